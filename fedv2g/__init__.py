@@ -1,0 +1,1 @@
+"""fedv2g package."""

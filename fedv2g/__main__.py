@@ -1,0 +1,5 @@
+import sys
+
+from fedv2g.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the `fedv2g` CLI; each module defines `register(subparsers)`."""
