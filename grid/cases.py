@@ -8,6 +8,7 @@ that every array leaves this module in MATPOWER's usual units (MW, MVAr, per uni
 
 from __future__ import annotations
 
+import difflib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +79,7 @@ def read_case(name_or_path: str | Path) -> MatpowerCase:
     if path.suffix != ".m":
         path = matpower_data_dir() / f"{name_or_path}.m"
         if not path.exists():
-            close = [c for c in available_cases() if str(name_or_path).lower() in c.lower()][:8]
+            close = difflib.get_close_matches(str(name_or_path), available_cases(), n=5, cutoff=0.6)
             hint = f"; similar: {', '.join(close)}" if close else ""
             raise CaseError(f"unknown case {str(name_or_path)!r}: no {path.name} in {path.parent}{hint}")
     elif not path.exists():

@@ -27,12 +27,13 @@ class Violation:
     limit: float
 
     def __str__(self) -> str:
+        if self.kind == "no_solution":
+            return f"{self.where}: no power-flow solution (voltage collapse): more load than the feeder can carry"
         what = {
             "v_min": "|V| below its minimum",
             "v_max": "|V| above its maximum",
             "branch_sending": "current at the sending end above its rating (4a)",
             "branch_receiving": "current at the receiving end above its rating (4b)",
-            "no_solution": "no power-flow solution (voltage collapse)",
         }[self.kind]
         return f"{self.where}: {what}: {self.value:.6g} vs limit {self.limit:.6g}"
 

@@ -4,11 +4,12 @@ A layer's weight has shape (N, in, out) and its bias (N, 1, out); the input has 
 the output is ``torch.baddbmm(bias, x, weight)`` of shape (N, B, out). Agent i only ever touches row i,
 so N agents batched together compute exactly what N single agents (N = 1) compute one by one.
 
-Why baddbmm and not ``torch.func.stack_module_state`` + ``vmap``: on this machine's CPU (2 cores,
-30 agents, batch 512, the paper's networks) a forward+backward of the actor took 11.6 ms with
-baddbmm against 14.2 ms with vmap over ``functional_call``; vmap lowers to the same bmm kernels but adds
-per-call functionalisation overhead and makes the parameters harder to hand to an optimiser and to
-FedAvg by name. Measured by the snippet in ``bench/train.py``'s docstring history (see report).
+Why baddbmm and not ``torch.func.stack_module_state`` + ``vmap``: on this machine's CPU (2 shared cores,
+30 agents, batch 512, the paper's networks) the two measured the same within noise -- actor
+forward+backward 31-36 ms with baddbmm vs 33-39 ms with vmap over ``functional_call``, critic 20-30 ms vs
+26-27 ms -- because vmap lowers ``nn.Linear`` to the same bmm kernels. baddbmm wins on everything else:
+the bias add is fused into the product (vmap adds a separate elementwise pass), the parameters are plain
+named tensors an optimiser and FedAvg can use directly, and there is no functionalisation layer.
 
 Initialisation is per agent: agent i's weights are drawn from its own ``torch.Generator`` (seeded from
 the agent's seed), layer by layer, from U(-1/sqrt(in), 1/sqrt(in)) for weights and biases -- the
@@ -61,7 +62,9 @@ class BatchedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers:
-            x = torch.relu(layer(x))
+            # In place: baddbmm's backward does not need its output, and skipping one (N, B, 128)
+            # allocation per layer measurably helps on CPU where these ops are memory-bound.
+            x = torch.relu_(layer(x))
         return x
 
 

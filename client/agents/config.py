@@ -1,0 +1,108 @@
+"""Pydantic configs of the learning agents, one model per algorithm (defaults = the paper's §IV.A).
+
+``AgentConfig`` is the discriminated union on ``algo``; ``parse_agent_config`` validates a plain mapping
+(from a TOML/JSON file or a Flower message) into the right model. Validation errors name the field, the
+value and the limit (pydantic's messages), and unknown fields are rejected.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, model_validator
+
+PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
+PAPER_CRITIC_HIDDEN: tuple[int, ...] = (128, 128, 128)
+
+
+class _AgentConfigBase(BaseModel):
+    """Fields shared by SAC, DDPG and TD3 (the paper uses the same settings for all three, §IV.E)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    obs_dim: int = Field(53, gt=0, description="State size: 48 past prices + t_d, t_x, SoC, SoC_x, SoC_d.")
+    act_dim: int = Field(1, gt=0, description="Action size: the EV's charging rate a_t (one number).")
+    action_low: float = Field(-0.2, description="Lowest charging rate (maximum V2G discharge), §IV.A.")
+    action_high: float = Field(1.0, description="Highest charging rate (maximum G2V charge), §IV.A.")
+    actor_hidden: tuple[PositiveInt, ...] = Field(
+        PAPER_ACTOR_HIDDEN, min_length=1, description="Actor hidden layer widths (paper: 4 x 128, ReLU)."
+    )
+    critic_hidden: tuple[PositiveInt, ...] = Field(
+        PAPER_CRITIC_HIDDEN, min_length=1, description="Critic hidden layer widths (paper: 3 x 128, ReLU)."
+    )
+    gamma: float = Field(0.99, ge=0.0, le=1.0, description="Discount factor gamma (paper: 0.99).")
+    tau: float = Field(
+        0.005, gt=0.0, le=1.0, description="Soft target update rate tau: target <- tau*online + (1-tau)*target."
+    )
+    actor_lr: float = Field(1e-4, gt=0.0, description="Actor Adam learning rate delta_pi (paper: 1e-4).")
+    critic_lr: float = Field(3e-4, gt=0.0, description="Critic Adam learning rate delta_Q (paper: 3e-4).")
+    buffer_size: int = Field(10_000, gt=0, description="Replay buffer capacity per agent (paper: 10,000).")
+    batch_size: int = Field(512, gt=0, description="Mini-batch size per agent and update (paper: 512).")
+
+    @model_validator(mode="after")
+    def _bounds_ordered(self) -> _AgentConfigBase:
+        if not self.action_low < self.action_high:
+            raise ValueError(
+                f"action_low ({self.action_low}) must be less than action_high ({self.action_high})"
+            )
+        return self
+
+
+class SACConfig(_AgentConfigBase):
+    """Soft Actor-Critic with twin critics and automatic temperature (§III.A, Algorithm 1)."""
+
+    algo: Literal["sac"] = Field("sac", description="Algorithm tag.")
+    alpha_lr: float = Field(2e-4, gt=0.0, description="Temperature Adam learning rate delta_alpha (2e-4).")
+    init_alpha: float = Field(1.0, gt=0.0, description="Initial temperature alpha (SB3/CleanRL default 1).")
+    target_entropy: float | None = Field(
+        None, description="Target entropy H of Eq. (23); None means -act_dim (the SAC paper's heuristic)."
+    )
+    log_std_min: float = Field(-20.0, description="Lower clamp of the actor's log sigma head.")
+    log_std_max: float = Field(2.0, description="Upper clamp of the actor's log sigma head.")
+
+    @model_validator(mode="after")
+    def _log_std_ordered(self) -> SACConfig:
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(
+                f"log_std_min ({self.log_std_min}) must be less than log_std_max ({self.log_std_max})"
+            )
+        return self
+
+    @property
+    def resolved_target_entropy(self) -> float:
+        return -float(self.act_dim) if self.target_entropy is None else self.target_entropy
+
+
+class DDPGConfig(_AgentConfigBase):
+    """DDPG baseline (§IV.E): deterministic actor, one critic, target copies of both."""
+
+    algo: Literal["ddpg"] = Field("ddpg", description="Algorithm tag.")
+    exploration_noise: float = Field(
+        0.1, ge=0.0, description="Std of Gaussian action noise, as a fraction of the action half-range."
+    )
+
+
+class TD3Config(_AgentConfigBase):
+    """TD3 baseline (§IV.E): clipped double-Q, target policy smoothing, delayed policy updates."""
+
+    algo: Literal["td3"] = Field("td3", description="Algorithm tag.")
+    exploration_noise: float = Field(
+        0.1, ge=0.0, description="Std of Gaussian action noise, as a fraction of the action half-range."
+    )
+    policy_noise: float = Field(
+        0.2, ge=0.0, description="Std of target policy smoothing noise, fraction of the action half-range."
+    )
+    noise_clip: float = Field(
+        0.5, ge=0.0, description="Clip of the smoothing noise, fraction of the action half-range."
+    )
+    policy_delay: int = Field(2, ge=1, description="Critic updates per actor (and target) update.")
+
+
+AgentConfig = Annotated[SACConfig | DDPGConfig | TD3Config, Field(discriminator="algo")]
+_ADAPTER: TypeAdapter[SACConfig | DDPGConfig | TD3Config] = TypeAdapter(AgentConfig)
+
+
+def parse_agent_config(data: Mapping[str, Any]) -> SACConfig | DDPGConfig | TD3Config:
+    """Validate a mapping with an ``algo`` key ('sac', 'ddpg', 'td3') into its config model."""
+    return _ADAPTER.validate_python(dict(data))

@@ -1,0 +1,188 @@
+"""Configuration of the EV world: battery, rewards, prices, drivers, fleet (paper §II.B-II.E, §IV.A).
+
+One pydantic model per concern, grouped in `EVWorldConfig`. Every field carries its meaning and unit in
+its description; pydantic errors name the field, the value and the limit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class BatteryConfig(_Frozen):
+    """Battery and charger of every EV (paper §II.B, §IV.A: all EVs share battery and charger)."""
+
+    capacity_mwh: float = Field(
+        0.03, gt=0.0, le=1.0, description="Usable battery capacity C_i in MWh (0.03 MWh = 30 kWh; 1 MVA base)."
+    )
+    eta_c: float = Field(0.98, gt=0.0, le=1.0, description="Charging efficiency eta_c of eq. (6).")
+    eta_d: float = Field(0.98, gt=0.0, le=1.0, description="Discharging efficiency eta_d of eq. (6).")
+    a_min: float = Field(
+        -0.2, ge=-1.0, lt=0.0, description="Lowest charging rate (most V2G), in SoC per hour (-a_bar^V2G)."
+    )
+    a_max: float = Field(
+        1.0, gt=0.0, le=1.0, description="Highest charging rate (most G2V), in SoC per hour (a_bar^G2V)."
+    )
+    slot_hours: float = Field(1.0, gt=0.0, le=1.0, description="Length of one control slot in hours.")
+    driving_consumption_per_h: float = Field(
+        0.05, ge=0.0, le=1.0, description="SoC consumed per hour of driving (paper §IV.C: 5 %/h)."
+    )
+    out_of_range_action: Literal["clip", "error"] = Field(
+        "clip",
+        description="Finite actions outside [a_min, a_max]: 'clip' to the bounds (reported in info as "
+        "requested vs applied) or 'error'. NaN/inf always raise.",
+    )
+
+
+class RewardConfig(_Frozen):
+    """Weights of the reward eqs. (14) and (17) (paper §IV.A values as defaults)."""
+
+    lambda_p: float = Field(9.0, ge=0.0, description="Weight lambda_p of the power reward in eq. (17).")
+    lambda_a: float = Field(1.0, ge=0.0, description="Weight lambda_a of the anxiety reward in eq. (17).")
+    lambda_g: float = Field(100.0, ge=0.0, description="Weight lambda_g of the grid reward in eq. (17).")
+    kappa_ta: float = Field(36.0, ge=0.0, description="Weight kappa_ta of time anxiety in eq. (14).")
+    kappa_ra: float = Field(16.0, ge=0.0, description="Weight kappa_ra of range anxiety in eq. (14).")
+
+
+class PriceConfig(_Frozen):
+    """Where prices come from and how each station perturbs them (paper §IV.A)."""
+
+    source: Literal["auto", "isone", "synthetic"] = Field(
+        "auto",
+        description="'isone': real files from data_dir (error if absent); 'synthetic': the embedded "
+        "generator calibrated to ISO-NE Jul 2021-Jun 2022; 'auto': real files if found, else synthetic.",
+    )
+    data_dir: Path | None = Field(
+        None,
+        description="Folder of ISO-NE price files (EIA hub CSVs or ISO-NE day-ahead CSVs). None: "
+        "$FEDV2G_PRICE_DIR, then $FEDV2G_SHARED/data/isone, then <repo>/../shared/data/isone, "
+        "then ~/.cache/fedv2g/isone.",
+    )
+    location: str = Field(
+        "4000",
+        min_length=1,
+        description="ISO-NE location: Location ID (day-ahead format) or hub name prefix (EIA format, "
+        "'Internal Hub'); '4000' is .H.INTERNAL_HUB and maps to 'Internal Hub' in EIA files.",
+    )
+    first_day: str = Field("2021-07-01", description="First calendar day (ISO date) of the weekday pool.")
+    last_day: str = Field("2022-06-30", description="Last calendar day (ISO date) of the weekday pool.")
+    n_test_days: int = Field(100, ge=1, description="Weekdays held out for testing; the rest train.")
+    split_seed: int = Field(2021, description="Seed of the random choice of the test weekdays.")
+    history_hours: int = Field(48, ge=1, le=168, description="Past hourly prices in the state (n of §II.E).")
+    station_noise_usd_per_mwh: float = Field(
+        10.0, ge=0.0, description="Per-station per-slot price noise drawn from U[-x, x] $/MWh."
+    )
+    station_offset_max_h: int = Field(
+        4, ge=0, le=12, description="Per-station time offset drawn from the integers in [-x, x] hours."
+    )
+    price_scale_usd_per_mwh: float = Field(
+        100.0,
+        gt=0.0,
+        description="Normalisation: xi = price / scale, used in the state and in eq. (11). Fixed, so it "
+        "is the same for real and synthetic prices and for train and test days.",
+    )
+    synthetic_seed: int = Field(7, description="Seed of the synthetic price year (source 'synthetic').")
+    max_fill_gap_hours: int = Field(
+        12, ge=0, description="Longest run of missing hours filled by linear interpolation; longer: error."
+    )
+
+
+class DriverKind(_Frozen):
+    """One kind of driver: travel habits (after paper Fig. 3 / NHTS 2017) and anxiety parameters."""
+
+    beta1_range: tuple[float, float] = Field(description="SoC^d = beta1 ~ U[lo, hi] per parking session.")
+    trip_hours_range: tuple[float, float] = Field(description="Trip duration ~ U[lo, hi] hours (each way).")
+    home_departure_mean_h: float = Field(7.5, ge=0.0, lt=24.0, description="Mean morning departure (h).")
+    home_departure_sd_h: float = Field(1.0, ge=0.0, description="Std of the morning departure (h).")
+    home_departure_clip_h: tuple[float, float] = Field((5.0, 10.0), description="Bounds of it (h).")
+    office_departure_mean_h: float = Field(17.0, ge=0.0, lt=24.0, description="Mean office departure (h).")
+    office_departure_sd_h: float = Field(1.0, ge=0.0, description="Std of the office departure (h).")
+    office_departure_clip_h: tuple[float, float] = Field((15.0, 20.0), description="Bounds of it (h).")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> DriverKind:
+        for name in ("beta1_range", "trip_hours_range", "home_departure_clip_h", "office_departure_clip_h"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name}: lower bound {lo} must be <= upper bound {hi}")
+        lo, hi = self.beta1_range
+        if not (0.0 <= lo and hi <= 1.0):
+            raise ValueError(f"beta1_range: ({lo}, {hi}) must lie in [0, 1]")
+        if self.trip_hours_range[0] < 0.5:
+            raise ValueError(f"trip_hours_range: lower bound {self.trip_hours_range[0]} must be >= 0.5 h")
+        return self
+
+
+def _default_kinds() -> tuple[DriverKind, ...]:
+    return (
+        DriverKind(beta1_range=(0.85, 0.95), trip_hours_range=(1.0, 4.0)),
+        # Kind 2 leaves the office early (paper §IV.A).
+        DriverKind(
+            beta1_range=(0.85, 0.90),
+            trip_hours_range=(1.0, 2.0),
+            office_departure_mean_h=15.0,
+            office_departure_clip_h=(12.0, 18.0),
+        ),
+        # Kind 3 works overtime and comes home late.
+        DriverKind(
+            beta1_range=(0.90, 0.95),
+            trip_hours_range=(2.0, 4.0),
+            office_departure_mean_h=20.0,
+            office_departure_clip_h=(18.0, 23.0),
+        ),
+    )
+
+
+class DriverConfig(_Frozen):
+    """Driver population and the per-session random quantities (paper §IV.A)."""
+
+    kinds: tuple[DriverKind, ...] = Field(default_factory=_default_kinds, min_length=1,
+                                          description="Driver kinds (default: the paper's three).")
+    kind_ratio: tuple[int, ...] = Field((3, 1, 1), description="Ratio of the kinds in the fleet (3:1:1).")
+    beta2_mean: float = Field(9.0, description="Mean of the shape parameter beta2 ~ N(mean, sd).")
+    beta2_sd: float = Field(1.0, ge=0.0, description="Std of beta2.")
+    beta2_clip: tuple[float, float] = Field((6.0, 12.0), description="Bounds of beta2 (never 0).")
+    initial_soc_range: tuple[float, float] = Field((0.0, 0.95), description="Initial SoC ~ U[lo, hi].")
+    min_stay_h: int = Field(1, ge=1, description="Shortest parking stay in hours (keeps schedules ordered).")
+
+    @model_validator(mode="after")
+    def _check(self) -> DriverConfig:
+        if len(self.kind_ratio) != len(self.kinds):
+            raise ValueError(f"kind_ratio: {len(self.kind_ratio)} entries for {len(self.kinds)} kinds")
+        if any(r < 0 for r in self.kind_ratio) or sum(self.kind_ratio) == 0:
+            raise ValueError(f"kind_ratio: {self.kind_ratio} must be non-negative with a positive sum")
+        lo, hi = self.beta2_clip
+        if not lo <= hi or lo <= 0.0 <= hi:
+            raise ValueError(f"beta2_clip: ({lo}, {hi}) must be ordered and exclude 0")
+        lo, hi = self.initial_soc_range
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ValueError(f"initial_soc_range: ({lo}, {hi}) must be ordered within [0, 1]")
+        return self
+
+
+class FleetConfig(_Frozen):
+    """The fleet on the network."""
+
+    n_evs: int = Field(30, ge=1, le=10_000, description="Number of EVs (paper: 30).")
+    case: str = Field("case74ds", min_length=1, description="Grid case name for grid.network.load_case.")
+    fleet_seed: int = Field(0, description="Seed of the fixed per-EV draws: home and office buses.")
+    distinct_home_buses: bool = Field(
+        True, description="Give every EV its own home station while stations suffice (paper: 'separately')."
+    )
+
+
+class EVWorldConfig(_Frozen):
+    """Everything the EV environments need; one object shared by gymnasium and PettingZoo faces."""
+
+    battery: BatteryConfig = Field(default_factory=BatteryConfig, description="Battery and charger.")
+    reward: RewardConfig = Field(default_factory=RewardConfig, description="Reward weights.")
+    prices: PriceConfig = Field(default_factory=PriceConfig, description="Prices and station noise.")
+    drivers: DriverConfig = Field(default_factory=DriverConfig, description="Driver habits.")
+    fleet: FleetConfig = Field(default_factory=FleetConfig, description="Fleet size, case and seed.")

@@ -1,0 +1,34 @@
+"""Shared fixtures: networks are loaded once per session (they are immutable)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared"))
+ISONE_DIR = SHARED / "data" / "isone"
+
+
+@pytest.fixture(scope="session")
+def net74():
+    from grid.network import load_case
+
+    return load_case("case74ds")
+
+
+@pytest.fixture(scope="session")
+def networks():
+    from grid.network import load_case
+
+    return {name: load_case(name) for name in ("case74ds", "case33bw", "case69")}
+
+
+def requires_isone() -> pytest.MarkDecorator:
+    return pytest.mark.skipif(
+        not ISONE_DIR.is_dir(),
+        reason=f"real ISO-NE price files not found at {ISONE_DIR} (../shared is absent in a fresh clone; "
+        "set FEDV2G_SHARED to the folder that holds data/isone)",
+    )
