@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from grid import cases as C
+from grid import cases
 
 StationRule = Literal["paper-odd", "matpower-odd", "all"]
 
@@ -109,29 +109,29 @@ def station_buses(bus_ids_sorted: np.ndarray, slack_id: int, rule: StationRule) 
     raise NetworkError(f"station rule {rule!r} is not one of paper-odd, matpower-odd, all")
 
 
-def build_network(case: C.MatpowerCase, station_rule: StationRule = "paper-odd") -> RadialNetwork:
+def build_network(case: cases.MatpowerCase, station_rule: StationRule = "paper-odd") -> RadialNetwork:
     """Check that the case is a radial tree with one slack bus and lay it out for the solvers."""
     bus, branch, gen = case.bus, case.branch, case.gen
-    ids = bus[:, C.BUS_I].astype(np.int64)
+    ids = bus[:, cases.BUS_I].astype(np.int64)
     if len(np.unique(ids)) != len(ids):
         dup = ids[np.unique(ids, return_counts=True)[1] > 1]
         raise NetworkError(f"{case.name}: bus id {int(dup[0])} appears more than once")
     row_of = {int(b): i for i, b in enumerate(ids)}
 
-    slack_rows = np.flatnonzero(bus[:, C.BUS_TYPE] == C.REF_BUS_TYPE)
+    slack_rows = np.flatnonzero(bus[:, cases.BUS_TYPE] == cases.REF_BUS_TYPE)
     if len(slack_rows) != 1:
         listed = ids[slack_rows].tolist()
         raise NetworkError(f"{case.name}: a radial feeder needs exactly one slack bus (type 3), found {listed}")
     slack = int(slack_rows[0])
 
     for g in gen:
-        if g[C.GEN_STATUS] > 0 and int(g[C.GEN_BUS]) != ids[slack]:
+        if g[cases.GEN_STATUS] > 0 and int(g[cases.GEN_BUS]) != ids[slack]:
             raise NetworkError(
-                f"{case.name}: in-service generator at bus {int(g[C.GEN_BUS])}; only the substation "
+                f"{case.name}: in-service generator at bus {int(g[cases.GEN_BUS])}; only the substation "
                 f"(slack bus {int(ids[slack])}) may supply power in this model"
             )
 
-    live = branch[branch[:, C.BR_STATUS] > 0]  # open branches (e.g. case33bw's tie lines) are out
+    live = branch[branch[:, cases.BR_STATUS] > 0]  # open branches (e.g. case33bw's tie lines) are out
     adjacency: list[list[tuple[int, int]]] = [[] for _ in ids]
     # Union-find names the branch that closes a loop, which BFS alone would only count.
     root_of = list(range(len(ids)))
@@ -143,14 +143,14 @@ def build_network(case: C.MatpowerCase, station_rule: StationRule = "paper-odd")
         return a
 
     for k, br in enumerate(live):
-        f_id, t_id = int(br[C.F_BUS]), int(br[C.T_BUS])
+        f_id, t_id = int(br[cases.F_BUS]), int(br[cases.T_BUS])
         for end in (f_id, t_id):
             if end not in row_of:
                 raise NetworkError(f"{case.name}: branch {f_id}-{t_id} ends at bus {end}, which does not exist")
-        if br[C.TAP] not in (0.0, 1.0) or br[C.SHIFT] != 0.0:
+        if br[cases.TAP] not in (0.0, 1.0) or br[cases.SHIFT] != 0.0:
             raise NetworkError(
-                f"{case.name}: branch {f_id}-{t_id} is a transformer (ratio {br[C.TAP]}, shift "
-                f"{br[C.SHIFT]}); the branch-flow model here has no off-nominal taps"
+                f"{case.name}: branch {f_id}-{t_id} is a transformer (ratio {br[cases.TAP]}, shift "
+                f"{br[cases.SHIFT]}); the branch-flow model here has no off-nominal taps"
             )
         f, t = row_of[f_id], row_of[t_id]
         if find(f) == find(t):
@@ -179,11 +179,11 @@ def build_network(case: C.MatpowerCase, station_rule: StationRule = "paper-odd")
     n, base = len(order), case.base_mva
     parent = np.array([-1] + [pos[parent_row[row]] for row in order[1:]], dtype=np.int64)
     br_rows = live[[feeder[row] for row in order[1:]]]
-    b_line = br_rows[:, C.BR_B].copy()
-    bsh = bus[order, C.BS] / base
+    b_line = br_rows[:, cases.BR_B].copy()
+    bsh = bus[order, cases.BS] / base
     np.add.at(bsh, np.arange(1, n), b_line / 2)  # pi model: half the charging at each end
     np.add.at(bsh, parent[1:], b_line / 2)
-    rate = br_rows[:, C.RATE_A] / base
+    rate = br_rows[:, cases.RATE_A] / base
     l_max = np.where(rate > 0, rate**2, np.inf)
 
     subtree = np.zeros((n - 1, n - 1))
@@ -194,27 +194,27 @@ def build_network(case: C.MatpowerCase, station_rule: StationRule = "paper-odd")
             a = parent[a]
 
     bus_ids = ids[order]
-    slack_v = float(bus[slack, C.VM])
+    slack_v = float(bus[slack, cases.VM])
     for g in gen:
-        if g[C.GEN_STATUS] > 0 and int(g[C.GEN_BUS]) == ids[slack]:
-            slack_v = float(g[C.GEN_VG])  # MATPOWER takes the slack voltage from its generator
+        if g[cases.GEN_STATUS] > 0 and int(g[cases.GEN_BUS]) == ids[slack]:
+            slack_v = float(g[cases.GEN_VG])  # MATPOWER takes the slack voltage from its generator
     return RadialNetwork(
         name=case.name,
         base_mva=base,
         bus_ids=bus_ids,
         parent=parent,
-        pd_pu=bus[order, C.PD] / base,
-        qd_pu=bus[order, C.QD] / base,
-        gsh_pu=bus[order, C.GS] / base,
+        pd_pu=bus[order, cases.PD] / base,
+        qd_pu=bus[order, cases.QD] / base,
+        gsh_pu=bus[order, cases.GS] / base,
         bsh_pu=bsh,
-        v_min_pu=bus[order, C.VMIN],
-        v_max_pu=bus[order, C.VMAX],
+        v_min_pu=bus[order, cases.VMIN],
+        v_max_pu=bus[order, cases.VMAX],
         v_slack_pu=slack_v,
-        r_pu=br_rows[:, C.BR_R].copy(),
-        x_pu=br_rows[:, C.BR_X].copy(),
+        r_pu=br_rows[:, cases.BR_R].copy(),
+        x_pu=br_rows[:, cases.BR_X].copy(),
         b_pu=b_line,
         l_max_pu=l_max,
-        branch_ends=br_rows[:, [C.F_BUS, C.T_BUS]].astype(np.int64),
+        branch_ends=br_rows[:, [cases.F_BUS, cases.T_BUS]].astype(np.int64),
         station_bus_ids=station_buses(np.sort(bus_ids), int(ids[slack]), station_rule),
         subtree=subtree,
         subtree_t=np.ascontiguousarray(subtree.T),
@@ -224,7 +224,7 @@ def build_network(case: C.MatpowerCase, station_rule: StationRule = "paper-odd")
 def load_case(name: str = "case74ds", station_rule: StationRule = "paper-odd") -> RadialNetwork:
     """Load a MATPOWER case by name (or .m path) and check it is a usable radial feeder."""
     try:
-        case = C.read_case(name)
-    except C.CaseError as exc:
+        case = cases.read_case(name)
+    except cases.CaseError as exc:
         raise NetworkError(str(exc)) from exc
     return build_network(case, station_rule)

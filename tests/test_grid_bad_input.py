@@ -44,8 +44,8 @@ def test_two_slack_buses(tmp_path):
 
 
 def test_islanded_bus(tmp_path):
-    path = edited_case(tmp_path, "case74ds", "island", lambda t: t.replace(
-        "\t73\t74\t", "\t73\t74\t").replace("mpc.bus = [", "mpc.bus = [\n\t75\t1\t10\t5\t0\t0\t1\t1\t0\t11\t1\t1.1\t0.9;", 1))
+    lonely_bus = "\t75\t1\t10\t5\t0\t0\t1\t1\t0\t11\t1\t1.1\t0.9;"
+    path = edited_case(tmp_path, "case74ds", "island", lambda t: t.replace("mpc.bus = [", "mpc.bus = [\n" + lonely_bus, 1))
     with pytest.raises(NetworkError, match=r"bus 75 is not connected to the substation"):
         load_case(str(path))
 
@@ -104,8 +104,9 @@ def test_power_past_collapse_is_no_solution(net74):
 
 
 def test_transformer_is_refused(tmp_path):
-    from grid.cases import TAP
     from grid_helpers import set_branch_field
+
+    from grid.cases import TAP
 
     path = edited_case(tmp_path, "case74ds", "tap", lambda t: set_branch_field(t, 5, 6, TAP, 1.05))
     with pytest.raises(NetworkError, match=r"branch 5-6 is a transformer"):

@@ -1,0 +1,55 @@
+"""`fedv2g grid solve` as a user runs it: a real subprocess, JSON and table output, clear errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+KEYS = {"case", "solver", "status", "p_sub_mw", "loss_mw", "v_min_pu", "v_max_pu", "solve_ms"}
+
+
+def fedv2g(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "fedv2g", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("solver", ["sweep", "ipopt"])
+def test_json_base_case(solver):
+    out = fedv2g("grid", "solve", "--case", "case74ds", "--solver", solver, "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc.keys() >= KEYS
+    assert doc["status"] == "optimal" and doc["solver"] == solver
+    assert abs(doc["p_sub_mw"] - 6.7621) < 1e-4 and abs(doc["loss_mw"] - 0.1451) < 1e-4
+    assert abs(doc["v_min_pu"] - 0.9537) < 1e-4
+
+
+def test_table_with_ev_power():
+    out = fedv2g("grid", "solve", "--ev-power", "12=0.03", "--ev-power", "12=0.02")
+    assert out.returncode == 0, out.stderr
+    assert "EV power (MW)         0.050000" in out.stdout and "substation P (MW)" in out.stdout
+
+
+def test_violation_exit_code_and_names():
+    out = fedv2g("grid", "solve", "--ev-power", "40=8", "--solver", "ipopt", "--json")
+    assert out.returncode == 1
+    doc = json.loads(out.stdout)
+    assert doc["status"] == "infeasible" and doc["p_sub_mw"] is None
+    assert doc["violations"][0]["where"] == "bus 57" and doc["violations"][0]["kind"] == "v_min"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--case", "case7"], "unknown case 'case7'"),
+        (["--ev-power", "99=0.1"], "bus 99 does not exist in case74ds"),
+        (["--ev-power", "12=inf"], "powers must be finite"),
+        (["--ev-power", "12"], "--ev-power expects BUS=MW"),
+    ],
+)
+def test_bad_input(args, message):
+    out = fedv2g("grid", "solve", *args)
+    assert out.returncode == 2
+    assert message in out.stderr
