@@ -45,7 +45,8 @@ def test_two_slack_buses(tmp_path):
 
 def test_islanded_bus(tmp_path):
     lonely_bus = "\t75\t1\t10\t5\t0\t0\t1\t1\t0\t11\t1\t1.1\t0.9;"
-    path = edited_case(tmp_path, "case74ds", "island", lambda t: t.replace("mpc.bus = [", "mpc.bus = [\n" + lonely_bus, 1))
+    add = lambda t: t.replace("mpc.bus = [", "mpc.bus = [\n" + lonely_bus, 1)  # noqa: E731
+    path = edited_case(tmp_path, "case74ds", "island", add)
     with pytest.raises(NetworkError, match=r"bus 75 is not connected to the substation"):
         load_case(str(path))
 
