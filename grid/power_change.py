@@ -63,27 +63,33 @@ class PowerChange:
             raise ValueError(f"solver must be 'sweep' or 'ipopt', got {self.solver!r}")
 
     def evaluate(self, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> PowerChangeResult:
-        """g_t (15) and every g_i,t for EVs at `ev_bus_ids` (N,) drawing `ev_power_mw` (..., N) MW.
+        """g_t (15) and every g_i,t for EVs at `ev_bus_ids` drawing `ev_power_mw` (..., N) MW.
 
-        Positive power charges the EV (G2V, drawn from the grid); negative discharges it (V2G).
+        `ev_bus_ids` is (N,) when the EVs stay put, or the shape of `ev_power_mw` when an EV's
+        station changes from slot to slot (home, office). Positive power charges the EV (G2V,
+        drawn from the grid); negative discharges it (V2G).
         """
         net = self.network
-        bus_idx = net.check_station_buses(np.asarray(ev_bus_ids))
         power = np.asarray(ev_power_mw, dtype=float)
-        n_ev = len(bus_idx)
+        buses = np.asarray(ev_bus_ids)
+        n_ev = buses.shape[-1] if buses.ndim else 0
         if power.ndim == 0 or power.shape[-1] != n_ev:
             raise ValueError(f"ev_power_mw must end in an axis of {n_ev} EVs, got shape {power.shape}")
+        if buses.ndim > 1 and buses.shape != power.shape:
+            raise ValueError(f"ev_bus_ids must have shape ({n_ev},) or {power.shape}, got {buses.shape}")
         if not np.all(np.isfinite(power)):
             i = int(np.argwhere(~np.isfinite(power))[0][-1])
             raise ValueError(f"EV {i} power is {power.reshape(-1, n_ev)[:, i]}; powers must be finite MW")
+        bus_idx = net.check_station_buses(buses.reshape(-1)).reshape(buses.shape)
         batch = power.shape[:-1]
         flat = power.reshape(-1, n_ev)
         n_slot = flat.shape[0]
+        bus_idx = np.broadcast_to(bus_idx.reshape(-1, n_ev), (n_slot, n_ev))
         # Scenario 0 of each slot: every EV; scenario 1 + i: EV i alone (eq. (7) sums per bus).
         inj = np.zeros((n_slot, n_ev + 1, net.n_bus))
         slots = np.arange(n_slot)[:, None]
-        np.add.at(inj[:, 0, :], (slots, bus_idx[None, :]), flat)
-        inj[:, 1 + np.arange(n_ev), bus_idx] = flat
+        np.add.at(inj[:, 0, :], (slots, bus_idx), flat)
+        inj[slots, 1 + np.arange(n_ev)[None, :], bus_idx] = flat
         if self._opf is not None:
             p_sub, v_min, v_max, feasible, violations = self._solve_ipopt(inj)
         else:

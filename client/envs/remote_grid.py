@@ -1,0 +1,112 @@
+"""`RemoteGridLink`: the gRPC grid service as an environment's grid (one EV per process).
+
+One bidirectional `Session` stream carries this EV's submissions and the grid's broadcasts, so a
+slot costs one message each way. The link is synchronous, as the environments are.
+"""
+
+from __future__ import annotations
+
+import queue
+from collections.abc import Iterator
+from typing import Any
+
+import grpc
+import numpy as np
+from numpy.typing import NDArray
+
+from client.envs.grid_link import GridReply
+from common.proto import grid_pb2 as pb
+from common.proto import grid_pb2_grpc as pb_grpc
+
+
+class GridServiceError(RuntimeError):
+    """The grid service refused a request or went away; the message carries its gRPC status."""
+
+
+def _status(exc: grpc.RpcError) -> str:
+    code = exc.code() if hasattr(exc, "code") else None
+    details = exc.details() if hasattr(exc, "details") else str(exc)
+    return f"{getattr(code, 'name', code)}: {details}"
+
+
+class RemoteGridLink:
+    """This EV's connection to the grid service at `target` ("host:port")."""
+
+    def __init__(
+        self,
+        target: str,
+        ev_id: str,
+        bus_ids: list[int],
+        token: str = "",
+        *,
+        root_certificates: bytes | None = None,
+        client_cert: tuple[bytes, bytes] | None = None,
+        timeout_s: float = 600.0,
+    ) -> None:
+        if root_certificates is None:
+            self._channel = grpc.insecure_channel(target)
+        else:
+            key, cert = client_cert if client_cert else (None, None)
+            creds = grpc.ssl_channel_credentials(root_certificates, key, cert)
+            self._channel = grpc.secure_channel(target, creds)
+        self._stub = pb_grpc.GridStub(self._channel)
+        self.ev_id, self.token, self.timeout_s = ev_id, token, timeout_s
+        try:
+            grpc.channel_ready_future(self._channel).result(timeout=timeout_s)
+            self.join = self._stub.Join(pb.JoinRequest(ev_id=ev_id, bus_ids=bus_ids, token=token), timeout=timeout_s)
+        except grpc.FutureTimeoutError:
+            raise GridServiceError(f"grid service at {target} did not answer within {timeout_s} s") from None
+        except grpc.RpcError as exc:
+            raise GridServiceError(f"grid service refused EV {ev_id!r} joining: {_status(exc)}") from None
+        self._station_bus_ids = np.asarray(self.join.station_bus_ids, dtype=np.int64)
+        self._outbox: queue.Queue[Any] = queue.Queue()
+        self._responses: Iterator[Any] | None = None
+        self.last: pb.Broadcast | None = None
+
+    @property
+    def station_bus_ids(self) -> NDArray[np.int64]:
+        return self._station_bus_ids
+
+    def _requests(self) -> Iterator[Any]:
+        while True:
+            item = self._outbox.get()
+            if item is None:
+                return
+            yield item
+
+    def begin_episode(self, episode: int, n_slots: int) -> None:
+        if n_slots != self.join.slots_per_episode:
+            raise GridServiceError(
+                f"episode of {n_slots} slots, but the grid service runs {self.join.slots_per_episode} per episode"
+            )
+
+    def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
+                 ev_power_mw: NDArray[np.float64]) -> GridReply:
+        """Submit this EV's power for the slot and wait for the slot's broadcast."""
+        if len(ev_bus_ids) != 1:
+            raise GridServiceError(f"a remote grid link carries one EV, got {len(ev_bus_ids)}")
+        action = pb.SlotAction(slot=slot, bus_id=int(ev_bus_ids[0]), power_mw=float(ev_power_mw[0]))
+        self._outbox.put(pb.Submission(ev_id=self.ev_id, token=self.token, episode=episode, actions=[action]))
+        if self._responses is None:
+            self._responses = self._stub.Session(self._requests())
+        try:
+            reply = next(self._responses)
+        except StopIteration:
+            raise GridServiceError("the grid service closed this EV's session") from None
+        except grpc.RpcError as exc:
+            self._responses = None
+            raise GridServiceError(f"grid service refused slot {slot} of episode {episode}: {_status(exc)}") from None
+        if (reply.episode, reply.slot) != (episode, slot):
+            raise GridServiceError(f"expected the broadcast of {episode}/{slot}, got {reply.episode}/{reply.slot}")
+        self.last = reply
+        return GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu)
+
+    def close(self) -> None:
+        self._outbox.put(None)
+        self._channel.close()
+
+    def __enter__(self) -> RemoteGridLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,231 @@
+"""The grid service: GridWorld behind an asyncio gRPC server (`fedv2g grid serve`).
+
+Handlers are registered by hand rather than through the generated `add_GridServicer_to_server`
+so that undecodable request bytes get INVALID_ARGUMENT with a message, instead of grpc's generic
+INTERNAL "Exception deserializing request!".
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import statistics
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+import grpc
+from google.protobuf.message import DecodeError
+
+from common.proto import grid_pb2 as pb
+from grid.network import load_case
+from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
+
+log = logging.getLogger("fedv2g.grid")
+SERVICE = "fedv2g.grid.v1.Grid"
+PriceFn = Callable[[int, int], tuple[float, str]]
+
+
+class _Undecodable:
+    def __init__(self, error: str):
+        self.error = error
+
+
+def _safe(message_type: Any) -> Callable[[bytes], Any]:
+    def deserialize(data: bytes) -> Any:
+        try:
+            return message_type.FromString(data)
+        except (DecodeError, RuntimeError, ValueError) as exc:
+            return _Undecodable(f"request is not a valid {message_type.DESCRIPTOR.full_name}: {exc}")
+
+    return deserialize
+
+
+async def _abort(context: grpc.aio.ServicerContext, exc: WorldError) -> None:
+    await context.abort(getattr(grpc.StatusCode, exc.code), str(exc))
+
+
+async def _check_decoded(request: Any, context: grpc.aio.ServicerContext) -> None:
+    if isinstance(request, _Undecodable):
+        await context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.error)
+
+
+class GridServicer:
+    """Translates gRPC calls into GridWorld calls; one instance per server."""
+
+    def __init__(self, world: GridWorld, prices: PriceFn):
+        self.world = world
+        self.prices = prices
+        self._logged = 0
+
+    def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[pb.Broadcast]:
+        out = []
+        for r in results:
+            price, date = self.prices(r.episode, r.slot)
+            out.append(pb.Broadcast(
+                episode=r.episode, slot=r.slot, g_mw=r.g_mw, g_i_mw=r.g_i_mw.get(ev_id, 0.0), price=price,
+                counted=r.counted, idle=r.idle, v_min_pu=r.v_min_pu, v_max_pu=r.v_max_pu, feasible=r.feasible,
+                price_date=date,
+            ))
+        self._log_episodes()
+        return out
+
+    def _log_episodes(self) -> None:
+        while self._logged < len(self.world.episode_log):  # one line per episode, not per slot
+            log.info(self.world.episode_log[self._logged])
+            self._logged += 1
+
+    async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
+        await _check_decoded(request, context)
+        try:
+            self.world.join(request.ev_id, list(request.bus_ids), request.token)
+        except WorldError as exc:
+            await _abort(context, exc)
+        cfg = self.world.config
+        return pb.JoinReply(
+            case_name=self.world.network.name, station_bus_ids=self.world.network.station_bus_ids.tolist(),
+            n_evs=cfg.n_evs, slots_per_episode=cfg.slots_per_episode, slot_deadline_s=cfg.slot_deadline_s,
+            world_seed=cfg.world_seed,
+        )
+
+    def _submit(self, request: Any) -> int:
+        actions = [(a.slot, a.bus_id, a.power_mw) for a in request.actions]
+        return self.world.submit(request.ev_id, request.token, request.episode, actions)
+
+    async def Submit(self, request: Any, context: grpc.aio.ServicerContext) -> pb.SubmitReply:  # noqa: N802
+        await _check_decoded(request, context)
+        try:
+            accepted = self._submit(request)
+        except WorldError as exc:
+            await _abort(context, exc)
+        return pb.SubmitReply(episode=request.episode, accepted=accepted)
+
+    async def _stream(
+        self, ev_id: str, queue: asyncio.Queue[Any], context: grpc.aio.ServicerContext
+    ) -> AsyncIterator[pb.Broadcast]:
+        self.world.listen(ev_id, lambda results: queue.put_nowait(self._broadcasts(ev_id, results)))
+        try:
+            while True:
+                item = await queue.get()
+                if isinstance(item, WorldError):
+                    await _abort(context, item)
+                for message in item:
+                    yield message
+        finally:
+            self.world.listen(ev_id, None)  # the client went away: do not wait for it
+
+    async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
+        await _check_decoded(request, context)
+        try:
+            if request.ev_id not in self.world.evs:
+                raise WorldError("NOT_FOUND", f"unknown EV {request.ev_id!r}: call Join first")
+            self.world.authenticate(request.ev_id, request.token)
+        except WorldError as exc:
+            await _abort(context, exc)
+        async for message in self._stream(request.ev_id, asyncio.Queue(), context):
+            yield message
+
+    async def Session(  # noqa: N802
+        self, request_iterator: AsyncIterator[Any], context: grpc.aio.ServicerContext
+    ) -> AsyncIterator[pb.Broadcast]:
+        first = await anext(aiter(request_iterator), None)
+        if first is None:
+            return
+        await _check_decoded(first, context)
+        queue: asyncio.Queue[Any] = asyncio.Queue()
+
+        async def read() -> None:
+            request = first
+            try:
+                while True:
+                    if isinstance(request, _Undecodable):
+                        raise WorldError("INVALID_ARGUMENT", request.error)
+                    if request.ev_id != first.ev_id:
+                        raise WorldError("PERMISSION_DENIED", f"a session of EV {first.ev_id!r} cannot act for {request.ev_id!r}")
+                    self._submit(request)
+                    request = await anext(aiter(request_iterator), None)
+                    if request is None:
+                        return
+            except WorldError as exc:
+                queue.put_nowait(exc)
+
+        try:
+            self.world._ev(first.ev_id, first.token)  # authenticate before listening
+        except WorldError as exc:
+            await _abort(context, exc)
+        reader = asyncio.get_running_loop().create_task(read())
+        try:
+            async for message in self._stream(first.ev_id, queue, context):
+                yield message
+        finally:
+            reader.cancel()
+
+    async def Health(self, request: Any, context: grpc.aio.ServicerContext) -> pb.HealthReply:  # noqa: N802
+        await _check_decoded(request, context)
+        w = self.world
+        p50 = statistics.median(w.solve_ms[-1000:]) if w.solve_ms else 0.0
+        return pb.HealthReply(status="serving", episode=w.episode, slot=w.slot, joined=len(w.evs), solve_ms_p50=p50)
+
+
+def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
+    ser = lambda m: m.SerializeToString()  # noqa: E731
+    handlers = {
+        "Join": grpc.unary_unary_rpc_method_handler(servicer.Join, _safe(pb.JoinRequest), ser),
+        "Submit": grpc.unary_unary_rpc_method_handler(servicer.Submit, _safe(pb.Submission), ser),
+        "Session": grpc.stream_stream_rpc_method_handler(servicer.Session, _safe(pb.Submission), ser),
+        "Subscribe": grpc.unary_stream_rpc_method_handler(servicer.Subscribe, _safe(pb.SubscribeRequest), ser),
+        "Health": grpc.unary_unary_rpc_method_handler(servicer.Health, _safe(pb.HealthRequest), ser),
+    }
+    return grpc.method_handlers_generic_handler(SERVICE, handlers)
+
+
+def read_secret(path: str | Path | None) -> bytes | None:
+    if path is None:
+        return None
+    secret = Path(path).read_bytes().strip()
+    if len(secret) < 16:
+        raise ValueError(f"secret file {path} holds {len(secret)} bytes; use at least 16 random bytes")
+    return secret
+
+
+async def serve(
+    config: GridServiceConfig,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 50151,
+    secret: bytes | None = None,
+    prices: PriceFn,
+    tls: tuple[bytes, bytes, bytes | None] | None = None,
+    ready: asyncio.Event | None = None,
+) -> None:
+    """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
+    world = GridWorld(load_case(config.case), config, secret)
+    server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
+    server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices)),))
+    address = f"{host}:{port}"
+    if tls is None:
+        bound = server.add_insecure_port(address)
+    else:
+        key, cert, client_ca = tls
+        creds = grpc.ssl_server_credentials([(key, cert)], root_certificates=client_ca,
+                                             require_client_auth=client_ca is not None)
+        bound = server.add_secure_port(address, creds)
+    if bound == 0:
+        raise OSError(f"grid service cannot listen on {address}")
+    await server.start()
+    log.info("grid service on %s: %s, %d EVs per episode, %d slots, solver %s%s", address, config.case,
+             config.n_evs, config.slots_per_episode, config.solver, "" if secret else " (no credentials: open)")
+    if ready is not None:
+        ready.set()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass
+    try:
+        await stop.wait()
+    finally:
+        await server.stop(grace=1.0)

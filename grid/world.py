@@ -1,0 +1,352 @@
+"""The grid's world clock: who is in an episode, the per-slot barrier, one solve per slot.
+
+Transport-free (asyncio only), so that the gRPC service in grid.service stays a thin translation
+and the rules are tested directly. Every rule an EV can break raises a `WorldError` whose `code`
+is the gRPC status the service answers with; the world itself is never left half-updated.
+
+Slots of an episode close in order. A slot closes when every EV of the episode has submitted, or
+at its deadline (counted from the first submission of the slot); an EV that did not report is
+counted idle (power 0) and named in the broadcast. An EV that missed a deadline, or whose
+connection dropped, is "absent": later slots do not wait for it until it submits again, so a
+vanished client costs one deadline, never a stall.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import hmac
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from grid.network import RadialNetwork
+from grid.power_change import PowerChange
+
+
+class GridServiceConfig(BaseModel):
+    """How the grid service runs the world; every field has a default for a local run."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    case: str = Field("case74ds", description="MATPOWER case of the feeder")
+    solver: str = Field("sweep", pattern="^(sweep|ipopt)$", description="sweep (fast, exact) or ipopt (the OPF)")
+    n_evs: int = Field(30, ge=1, le=10_000, description="EVs of each episode: an episode starts when all joined")
+    slots_per_episode: int = Field(24, ge=1, le=24 * 31, description="hourly slots per episode (24: one day)")
+    slot_deadline_s: float = Field(5.0, gt=0, le=3600, description="how long a slot waits for missing EVs")
+    first_slot_deadline_s: float = Field(
+        120.0, gt=0, le=3600,
+        description="deadline of an episode's first slot, which also waits for all n_evs to join: "
+        "clients may still be starting (importing torch)",
+    )
+    ev_power_min_mw: float = Field(
+        -0.2 * 0.03 * 0.98, le=0, description="least power an EV may submit (eq. (8), V2G bound): -a_v2g C eta_d"
+    )
+    ev_power_max_mw: float = Field(
+        1.0 * 0.03 / 0.98, ge=0, description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c"
+    )
+    world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
+
+    @model_validator(mode="after")
+    def _limits(self) -> GridServiceConfig:
+        if self.ev_power_min_mw >= self.ev_power_max_mw:
+            raise ValueError(f"ev_power_min_mw {self.ev_power_min_mw} must be below ev_power_max_mw")
+        return self
+
+
+class WorldError(Exception):
+    """A request the world refuses; `code` names the gRPC status (grpc.StatusCode member name)."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def ev_token(secret: bytes, ev_id: str) -> str:
+    """Each EV's credential: HMAC-SHA256 of its id under the grid's secret.
+
+    The launcher hands each EV only its own token, so an EV cannot act for another, and the grid
+    needs to keep only the secret.
+    """
+    return hmac.new(secret, ev_id.encode(), hashlib.sha256).hexdigest()
+
+
+@dataclass
+class SlotResult:
+    episode: int
+    slot: int
+    g_mw: float
+    g_i_mw: dict[str, float]
+    counted: list[str]
+    idle: list[str]
+    v_min_pu: float
+    v_max_pu: float
+    feasible: bool
+
+
+@dataclass
+class _Slot:
+    submissions: dict[str, tuple[int, float]] = field(default_factory=dict)  # ev -> (bus, MW)
+    opened_at: float | None = None
+    closed: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+@dataclass
+class _EV:
+    ev_id: str
+    bus_ids: tuple[int, ...]
+    absent: bool = False
+
+
+Listener = Callable[[list[SlotResult]], None]
+
+
+class GridWorld:
+    """The shared clock: episodes of `slots_per_episode` slots, closed one by one for everyone."""
+
+    def __init__(self, network: RadialNetwork, config: GridServiceConfig, secret: bytes | None):
+        self.network = network
+        self.config = config
+        self.secret = secret
+        self.power = PowerChange(network, solver=config.solver)  # type: ignore[arg-type]
+        self.evs: dict[str, _EV] = {}
+        self.episode = -1  # the episode now running; -1 before the first
+        self.members: list[str] = []  # EVs of the running episode, in join order
+        self.slot = 0  # the first slot of the running episode not yet closed
+        self._slots: dict[int, _Slot] = {}
+        self._batched: dict[str, dict[int, tuple[int, float]]] = {}
+        self._listeners: dict[str, Listener] = {}
+        self._deadline_task: asyncio.Task[None] | None = None
+        self.solve_ms: list[float] = []
+        self.episode_log: list[str] = []
+        self._episode_started = 0.0
+        self._episode_idle = 0
+        self._first_deadline_passed = False
+
+    # ------------------------------------------------------------------ membership
+    def authenticate(self, ev_id: str, token: str) -> None:
+        if self.secret is not None and not hmac.compare_digest(ev_token(self.secret, ev_id), token):
+            raise WorldError("PERMISSION_DENIED", f"the credential does not belong to EV {ev_id!r}")
+
+    def join(self, ev_id: str, bus_ids: list[int], token: str) -> None:
+        if not ev_id or len(ev_id) > 64 or not ev_id.isprintable():
+            raise WorldError("INVALID_ARGUMENT", f"ev_id must be 1-64 printable characters, got {ev_id!r}")
+        self.authenticate(ev_id, token)
+        if not bus_ids:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r} must name at least one station bus")
+        try:
+            self.network.check_station_buses(np.asarray(bus_ids))
+        except ValueError as exc:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: {exc}") from None
+        known = self.evs.get(ev_id)
+        if known is not None:
+            known.bus_ids, known.absent = tuple(bus_ids), False  # a restarted client rejoins
+            return
+        self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
+        if self._members_open():
+            self.members.append(ev_id)
+
+    def listen(self, ev_id: str, listener: Listener | None) -> None:
+        """Where `ev_id`'s broadcasts go (None: it disconnected, so it is absent from now on)."""
+        if listener is None:
+            self._listeners.pop(ev_id, None)
+            if ev_id in self.evs:
+                self.evs[ev_id].absent = True
+                self._maybe_close()
+        else:
+            self._listeners[ev_id] = listener
+
+    # ------------------------------------------------------------------ submissions
+    def _ev(self, ev_id: str, token: str) -> _EV:
+        ev = self.evs.get(ev_id)
+        if ev is None:
+            raise WorldError("NOT_FOUND", f"unknown EV {ev_id!r}: call Join first")
+        self.authenticate(ev_id, token)
+        return ev
+
+    def _check_action(self, ev: _EV, episode: int, slot: int, bus: int, power: float) -> None:
+        cfg = self.config
+        if not math.isfinite(power):
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev.ev_id!r} slot {slot}: power_mw is {power}; must be finite")
+        if not cfg.ev_power_min_mw - 1e-12 <= power <= cfg.ev_power_max_mw + 1e-12:
+            raise WorldError(
+                "INVALID_ARGUMENT",
+                f"EV {ev.ev_id!r} slot {slot}: power_mw {power} outside "
+                f"[{cfg.ev_power_min_mw:.6g}, {cfg.ev_power_max_mw:.6g}] MW (eq. (8))",
+            )
+        if bus not in ev.bus_ids:
+            raise WorldError(
+                "PERMISSION_DENIED",
+                f"EV {ev.ev_id!r} slot {slot}: bus {bus} is not one of its stations {list(ev.bus_ids)}",
+            )
+        if not 0 <= slot < cfg.slots_per_episode:
+            raise WorldError(
+                "OUT_OF_RANGE", f"slot {slot} outside the episode's slots 0..{cfg.slots_per_episode - 1}"
+            )
+
+    def _open_episode(self, episode: int) -> None:
+        if episode == self.episode:
+            return
+        if self.episode >= 0 and self.slot < self.config.slots_per_episode:
+            raise WorldError(
+                "FAILED_PRECONDITION",
+                f"episode {episode} is in the future: episode {self.episode} is at slot {self.slot}",
+            )
+        if episode != self.episode + 1:
+            state = "already over" if episode < self.episode else "in the future"
+            raise WorldError(
+                "FAILED_PRECONDITION", f"episode {episode} is {state}: the grid is at episode {self.episode}"
+            )
+        self.episode = episode
+        self.members = list(self.evs)
+        for ev in self.evs.values():
+            # An EV with no open connection is not waited for; it rejoins by submitting.
+            ev.absent = ev.ev_id not in self._listeners
+        self.slot = 0
+        self._slots = {}
+        self._batched = {}
+        self._episode_started = time.perf_counter()
+        self._episode_idle = 0
+        self._first_deadline_passed = False
+
+    def submit(self, ev_id: str, token: str, episode: int, actions: list[tuple[int, int, float]]) -> int:
+        """Accept one slot's action (per-slot mode) or all slots of an episode (episode batching)."""
+        ev = self._ev(ev_id, token)
+        if not actions:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
+        for slot, bus, power in actions:
+            self._check_action(ev, episode, slot, bus, power)
+        if episode < self.episode or (episode == self.episode and self.slot >= self.config.slots_per_episode):
+            raise WorldError(
+                "FAILED_PRECONDITION", f"episode {episode} is already over (the grid is at {self.episode})"
+            )
+        self._open_episode(episode)
+        if ev_id not in self.members and self._members_open():
+            self.members.append(ev_id)
+        if ev_id not in self.members:
+            raise WorldError(
+                "FAILED_PRECONDITION", f"EV {ev_id!r} joined during episode {episode}; it takes part from the next"
+            )
+        if len(actions) > 1:
+            return self._submit_batch(ev, actions)
+        slot, bus, power = actions[0]
+        if slot < self.slot:
+            raise WorldError(
+                "FAILED_PRECONDITION", f"slot {slot} of episode {episode} is stale: it closed (now at {self.slot})"
+            )
+        if slot > self.slot:
+            raise WorldError(
+                "FAILED_PRECONDITION", f"slot {slot} of episode {episode} is in the future (now at {self.slot})"
+            )
+        state = self._slots.setdefault(slot, _Slot())
+        if ev_id in state.submissions:
+            raise WorldError("ALREADY_EXISTS", f"EV {ev_id!r} already submitted slot {slot} of episode {episode}")
+        state.submissions[ev_id] = (bus, power)
+        ev.absent = False
+        if state.opened_at is None:
+            state.opened_at = time.perf_counter()
+            self._arm_deadline(episode, slot)
+        self._maybe_close()
+        return 1
+
+    def _submit_batch(self, ev: _EV, actions: list[tuple[int, int, float]]) -> int:
+        slots = sorted(a[0] for a in actions)
+        if slots != list(range(self.config.slots_per_episode)):
+            raise WorldError(
+                "INVALID_ARGUMENT",
+                f"EV {ev.ev_id!r}: an episode batch must hold every slot 0..{self.config.slots_per_episode - 1} once",
+            )
+        if self.slot > 0 or self._slots:
+            raise WorldError("FAILED_PRECONDITION", f"episode {self.episode} already runs slot by slot")
+        if ev.ev_id in self._batched:
+            raise WorldError("ALREADY_EXISTS", f"EV {ev.ev_id!r} already submitted episode {self.episode}")
+        self._batched[ev.ev_id] = {s: (b, p) for s, b, p in actions}
+        ev.absent = False
+        if len(self._batched) == 1:
+            self._arm_deadline(self.episode, -1)
+        self._maybe_close()
+        return len(actions)
+
+    def _members_open(self) -> bool:
+        """Until an episode's first slot closes, EVs that join take part in it."""
+        return self.episode >= 0 and self.slot == 0
+
+    # ------------------------------------------------------------------ closing slots
+    def _waiting_for(self, submitted: set[str]) -> list[str]:
+        missing = [e for e in self.members if e not in submitted and not self.evs[e].absent]
+        if self.slot == 0 and len(self.members) < self.config.n_evs and not self._first_deadline_passed:
+            missing.append(f"<{self.config.n_evs - len(self.members)} EVs not yet joined>")
+        return missing
+
+    def _arm_deadline(self, episode: int, slot: int) -> None:
+        first = slot <= 0
+        delay = self.config.first_slot_deadline_s if first else self.config.slot_deadline_s
+        if self._deadline_task is not None:
+            self._deadline_task.cancel()
+        self._deadline_task = asyncio.get_running_loop().create_task(self._deadline(episode, slot, delay))
+
+    async def _deadline(self, episode: int, slot: int, delay: float) -> None:
+        await asyncio.sleep(delay)
+        if episode != self.episode:
+            return
+        self._first_deadline_passed = True
+        if slot == -1 and self._batched:
+            for e in self._waiting_for(set(self._batched)):
+                self.evs[e].absent = True
+        elif slot == self.slot and slot in self._slots:
+            for e in self._waiting_for(set(self._slots[slot].submissions)):
+                self.evs[e].absent = True  # missed a deadline: later slots do not wait for it
+        self._maybe_close()
+
+    def _maybe_close(self) -> None:
+        if self.episode < 0:
+            return
+        if self._batched:
+            if not self._waiting_for(set(self._batched)):
+                self._close_batch()
+            return
+        state = self._slots.get(self.slot)
+        if state is None or self._waiting_for(set(state.submissions)):
+            return
+        self._close_slots([(self.slot, state.submissions)])
+
+    def _close_batch(self) -> None:
+        n = self.config.slots_per_episode
+        by_slot = [(s, {e: acts[s] for e, acts in self._batched.items()}) for s in range(n)]
+        self._batched = {}
+        self._close_slots(by_slot)
+
+    def _close_slots(self, slots: list[tuple[int, dict[str, tuple[int, float]]]]) -> None:
+        """Solve the given slots in one batched call and broadcast them."""
+        members = self.members
+        home = {e: self.evs[e].bus_ids[0] for e in members}
+        bus = np.array([[subs.get(e, (home[e], 0.0))[0] for e in members] for _, subs in slots])
+        power = np.array([[subs.get(e, (home[e], 0.0))[1] for e in members] for _, subs in slots])
+        t0 = time.perf_counter()
+        res = self.power.evaluate(bus, power)  # every slot of the call in one batched solve
+        results = []
+        for s_idx, (slot, subs) in enumerate(slots):
+            results.append(SlotResult(
+                self.episode, slot, float(res.g_mw[s_idx]),
+                {e: float(g) for e, g in zip(members, res.g_i_mw[s_idx], strict=True)},
+                [e for e in members if e in subs], [e for e in members if e not in subs],
+                float(res.v_min_pu[s_idx]), float(res.v_max_pu[s_idx]), bool(res.feasible[s_idx]),
+            ))
+        self.solve_ms.append((time.perf_counter() - t0) * 1e3 / len(slots))
+        if self._deadline_task is not None:
+            self._deadline_task.cancel()
+            self._deadline_task = None
+        self.slot = slots[-1][0] + 1
+        self._episode_idle += sum(len(r.idle) for r in results)
+        for listener in list(self._listeners.values()):
+            listener(results)
+        if self.slot >= self.config.slots_per_episode:
+            took = time.perf_counter() - self._episode_started
+            self.episode_log.append(
+                f"episode {self.episode}: {len(members)} EVs, {self.slot} slots in {took:.2f} s, "
+                f"{self._episode_idle} idle EV-slots"
+            )

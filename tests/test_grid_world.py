@@ -1,0 +1,165 @@
+"""The grid's world clock: barrier, deadlines, idle EVs, and every refusal with its gRPC status."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from grid.world import GridServiceConfig, GridWorld, WorldError, ev_token
+
+SECRET = b"0123456789abcdef-test-secret"
+
+
+def make_world(net74, **overrides) -> GridWorld:
+    cfg = GridServiceConfig(**{"n_evs": 3, "slots_per_episode": 4, "slot_deadline_s": 0.2,
+                               "first_slot_deadline_s": 0.5, **overrides})
+    return GridWorld(net74, cfg, SECRET)
+
+
+def joined(world: GridWorld, n: int) -> list[tuple[str, str]]:
+    evs = []
+    for i in range(n):
+        ev = f"ev-{i}"
+        world.join(ev, [2 + 2 * i, 40], ev_token(SECRET, ev))
+        evs.append((ev, ev_token(SECRET, ev)))
+    return evs
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def test_slot_closes_when_all_submitted_and_broadcasts_g(net74):
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3)
+        got: dict[str, list] = {e: [] for e, _ in evs}
+        for e, _ in evs:
+            world.listen(e, lambda r, e=e: got[e].extend(r))
+        powers = [0.03, -0.005, 0.01]
+        for (e, tok), p in zip(evs, powers, strict=True):
+            assert world.slot == 0
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], p)])
+        assert world.slot == 1
+        res = got["ev-0"][0]
+        direct = world.power.evaluate(np.array([2, 4, 6]), np.array(powers))
+        assert res.g_mw == pytest.approx(float(direct.g_mw), abs=1e-12)
+        assert res.g_i_mw["ev-2"] == pytest.approx(float(direct.g_i_mw[2]), abs=1e-12)
+        assert res.counted == ["ev-0", "ev-1", "ev-2"] and res.idle == []
+        assert got["ev-1"][0] is res  # one solve, broadcast to everyone
+
+    run(scenario())
+
+
+def test_deadline_counts_missing_ev_idle_and_stops_waiting_for_it(net74):
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3)
+        results = []
+        world.listen("ev-0", results.extend)
+        world.listen("ev-1", lambda r: None)
+        world.listen("ev-2", lambda r: None)
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.02)])
+        assert world.slot == 0  # waiting for ev-2
+        await asyncio.sleep(0.7)  # first-slot deadline 0.5 s
+        assert world.slot == 1 and results[0].idle == ["ev-2"]
+        # ev-2 is now absent: the next slot closes as soon as the two others are in, no deadline
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(1, world.evs[e].bus_ids[0], 0.02)])
+        assert world.slot == 2 and results[1].idle == ["ev-2"]
+        # it comes back by submitting
+        world.submit("ev-2", evs[2][1], 0, [(2, 6, 0.01)])
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(2, world.evs[e].bus_ids[0], 0.0)])
+        assert world.slot == 3 and results[2].idle == []
+
+    run(scenario())
+
+
+def test_disconnected_ev_is_not_waited_for(net74):
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3)
+        for e, _ in evs:
+            world.listen(e, lambda r: None)
+        world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
+        world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.01)])
+        world.listen("ev-2", None)  # its stream closed: killed client
+        assert world.slot == 1
+
+    run(scenario())
+
+
+def test_episode_batch_equals_slot_by_slot(net74):
+    async def scenario(batched: bool):
+        world = make_world(net74)
+        evs = joined(world, 3)
+        out = []
+        world.listen("ev-0", out.extend)
+        world.listen("ev-1", lambda r: None)
+        world.listen("ev-2", lambda r: None)
+        rng = np.random.default_rng(5)
+        plan = rng.uniform(-0.005, 0.03, (4, 3))
+        if batched:
+            for i, (e, tok) in enumerate(evs):
+                world.submit(e, tok, 0, [(s, world.evs[e].bus_ids[s % 2], plan[s, i]) for s in range(4)])
+        else:
+            for s in range(4):
+                for i, (e, tok) in enumerate(evs):
+                    world.submit(e, tok, 0, [(s, world.evs[e].bus_ids[s % 2], plan[s, i])])
+        return [(r.slot, r.g_mw, r.g_i_mw["ev-0"]) for r in out]
+
+    a, b = run(scenario(False)), run(scenario(True))
+    assert [x[0] for x in a] == [0, 1, 2, 3]
+    assert np.allclose(np.array(a), np.array(b), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("call", "code", "text"),
+    [
+        (lambda w, t: w.submit("ev-9", t, 0, [(0, 2, 0.0)]), "NOT_FOUND", "unknown EV 'ev-9'"),
+        (lambda w, t: w.submit("ev-0", ev_token(SECRET, "ev-1"), 0, [(0, 2, 0.0)]), "PERMISSION_DENIED",
+         "credential does not belong to EV 'ev-0'"),
+        (lambda w, t: w.submit("ev-0", t, 0, [(0, 2, math.nan)]), "INVALID_ARGUMENT", "power_mw is nan"),
+        (lambda w, t: w.submit("ev-0", t, 0, [(0, 2, 0.5)]), "INVALID_ARGUMENT", "outside [-0.00588, 0.0306122] MW"),
+        (lambda w, t: w.submit("ev-0", t, 0, [(0, 4, 0.0)]), "PERMISSION_DENIED", "bus 4 is not one of its stations"),
+        (lambda w, t: w.submit("ev-0", t, 0, [(1, 2, 0.0)]), "FAILED_PRECONDITION", "slot 1 of episode 0 is in the future"),
+        (lambda w, t: w.submit("ev-0", t, 3, [(0, 2, 0.0)]), "FAILED_PRECONDITION", "episode 3 is in the future"),
+        (lambda w, t: w.submit("ev-0", t, 0, [(9, 2, 0.0)]), "OUT_OF_RANGE", "slot 9 outside"),
+        (lambda w, t: w.join("ev-5", [3], ev_token(SECRET, "ev-5")), "INVALID_ARGUMENT", "bus 3 of case74ds has no"),
+    ],
+)
+def test_refusals(net74, call, code, text):
+    async def scenario():
+        world = make_world(net74)
+        joined(world, 3)
+        with pytest.raises(WorldError) as err:
+            call(world, ev_token(SECRET, "ev-0"))
+        assert err.value.code == code and text in str(err.value)
+        # the world is unharmed: a good submission still works
+        world.submit("ev-0", ev_token(SECRET, "ev-0"), 0, [(0, 2, 0.01)])
+
+    run(scenario())
+
+
+def test_duplicate_and_stale(net74):
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3)
+        for e, _ in evs:
+            world.listen(e, lambda r: None)
+        world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
+        with pytest.raises(WorldError, match="already submitted slot 0") as err:
+            world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
+        assert err.value.code == "ALREADY_EXISTS"
+        for e, tok in evs[1:]:
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
+        with pytest.raises(WorldError, match="slot 0 of episode 0 is stale") as err:
+            world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.0)])
+        assert err.value.code == "FAILED_PRECONDITION"
+
+    run(scenario())
