@@ -8,6 +8,7 @@ INTERNAL "Exception deserializing request!".
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import signal
 import statistics
@@ -142,7 +143,9 @@ class GridServicer:
                     if isinstance(request, _Undecodable):
                         raise WorldError("INVALID_ARGUMENT", request.error)
                     if request.ev_id != first.ev_id:
-                        raise WorldError("PERMISSION_DENIED", f"a session of EV {first.ev_id!r} cannot act for {request.ev_id!r}")
+                        raise WorldError(
+                            "PERMISSION_DENIED", f"a session of EV {first.ev_id!r} cannot act for {request.ev_id!r}"
+                        )
                     self._submit(request)
                     request = await anext(aiter(request_iterator), None)
                     if request is None:
@@ -221,10 +224,8 @@ async def serve(
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
+        with contextlib.suppress(NotImplementedError, RuntimeError):  # not the main thread
             loop.add_signal_handler(sig, stop.set)
-        except (NotImplementedError, RuntimeError):  # not the main thread
-            pass
     try:
         await stop.wait()
     finally:
