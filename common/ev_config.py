@@ -113,7 +113,7 @@ class DriverKind(_Frozen):
             if not lo <= hi:
                 raise ValueError(f"{name}: lower bound {lo} must be <= upper bound {hi}")
         lo, hi = self.beta1_range
-        if not (0.0 <= lo and hi <= 1.0):
+        if not (lo >= 0.0 and hi <= 1.0):
             raise ValueError(f"beta1_range: ({lo}, {hi}) must lie in [0, 1]")
         if self.trip_hours_range[0] < 0.5:
             raise ValueError(f"trip_hours_range: lower bound {self.trip_hours_range[0]} must be >= 0.5 h")

@@ -24,16 +24,16 @@ def validate_actions(a: ArrayLike, a_min: float, a_max: float, policy: str = "cl
     bad = ~np.isfinite(a)
     if bad.any():
         i = int(np.flatnonzero(bad.ravel())[0])
-        raise ValueError(f"action[{i}] = {a.ravel()[i]!r} is not finite (allowed range [{a_min}, {a_max}])")
+        raise ValueError(f"action[{i}] = {float(a.ravel()[i])} is not finite (allowed range [{a_min}, {a_max}])")
     if policy == "error":
         out = (a < a_min) | (a > a_max)
         if out.any():
             i = int(np.flatnonzero(out.ravel())[0])
-            raise ValueError(f"action[{i}] = {a.ravel()[i]!r} is outside the allowed range [{a_min}, {a_max}]")
+            raise ValueError(f"action[{i}] = {float(a.ravel()[i])} is outside the allowed range [{a_min}, {a_max}]")
         return a
     if policy != "clip":
         raise ValueError(f"out_of_range_action policy {policy!r} is not 'clip' or 'error'")
-    return np.clip(a, a_min, a_max)
+    return np.minimum(np.maximum(a, a_min), a_max)  # np.clip is slower on small arrays
 
 
 def cut_rate_to_soc_bounds(soc: ArrayLike, a: ArrayLike) -> FloatArray:
@@ -42,7 +42,7 @@ def cut_rate_to_soc_bounds(soc: ArrayLike, a: ArrayLike) -> FloatArray:
     Eq. (5) has SoC_{t+1} = SoC_t + a_t with SoC in [0, 1]; the applied rate is clip(a, -SoC, 1 - SoC).
     """
     soc = np.asarray(soc, dtype=np.float64)
-    return np.clip(np.asarray(a, dtype=np.float64), -soc, 1.0 - soc)
+    return np.minimum(np.maximum(np.asarray(a, dtype=np.float64), -soc), 1.0 - soc)
 
 
 def soc_transition(soc: ArrayLike, a: ArrayLike, plugged: ArrayLike) -> FloatArray:
@@ -53,7 +53,7 @@ def soc_transition(soc: ArrayLike, a: ArrayLike, plugged: ArrayLike) -> FloatArr
     """
     soc = np.asarray(soc, dtype=np.float64)
     nxt = np.where(np.asarray(plugged, dtype=bool), soc + np.asarray(a, dtype=np.float64), soc)
-    return np.clip(nxt, 0.0, 1.0)
+    return np.minimum(np.maximum(nxt, 0.0), 1.0)
 
 
 def ev_power_mw(a: ArrayLike, capacity_mwh: float, eta_c: float, eta_d: float) -> FloatArray:

@@ -1,0 +1,51 @@
+"""One EV as a gymnasium.Env: EV `ev_index` of the configured fleet, talking to a pluggable grid link.
+
+Same physics and rewards as FleetEnv (it is a FleetEnv of one EV). With the in-process grid link the
+EV is alone on the network, so g_t = g_i,t and the grid reward (16) is 0; with the grid service link
+g_t covers every EV of the world.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from client.envs.fleet_env import FleetEnv
+from client.envs.grid_link import GridLink
+from common.ev_config import EVWorldConfig
+from common.prices import DailyPrices
+from common.scenarios import Scenario
+
+
+class EVEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """Observation Box(53,) float32, action Box([-0.2], [1.0]) float32; info has every reward part."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EVWorldConfig | None = None, ev_index: int = 0, grid: GridLink | None = None,
+                 scenario: Scenario | None = None, prices: DailyPrices | None = None) -> None:
+        super().__init__()
+        self.fleet = FleetEnv(config, grid=grid, scenario=scenario, ev_indices=[ev_index], prices=prices)
+        self.ev_index = ev_index
+        self.observation_space = self.fleet.observation_space
+        self.action_space = self.fleet.action_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[
+            NDArray[np.float32], dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(2**63))
+        obs = self.fleet.reset(seed=seed, options=options)
+        return obs[0], {"date": self.fleet.start_date, "price_source": self.fleet.price_source}
+
+    def step(self, action: NDArray[np.floating]) -> tuple[NDArray[np.float32], float, bool, bool,
+                                                          dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.size != 1:
+            raise ValueError(f"action must hold one value, got shape {np.shape(action)}")
+        obs, r, term, trunc, info = self.fleet.step(a)
+        one = {k: (v[0] if isinstance(v, np.ndarray) and v.shape == (1,) else v) for k, v in info.items()}
+        return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), one

@@ -1,0 +1,242 @@
+"""N EVs stepping in lockstep on one network: the vectorised EV world (paper §II.B-II.E, §IV.A).
+
+`FleetEnv` holds the physics and rewards for a set of EVs of one fleet, as numpy arrays over EVs.
+All actions of a slot go to the grid in ONE call (one batched solve of N + 1 scenarios).
+`FleetParallelEnv` is its PettingZoo ParallelEnv face; client.envs.ev_env.EVEnv is the one-EV
+gymnasium face of the same class.
+
+Modelling choices (also in the report to the lead):
+* State (53 floats, float32): 48 normalised past prices xi_{t-47..t} of the station the EV is at (the
+  destination station while driving), then (t_d - t)/24 clipped to [0, 2], (t_x - t)/24 clipped to
+  [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session.
+* Action a_t in [-0.2, 1.0] SoC/h. NaN/inf raise ValueError; finite out-of-range values are clipped
+  (BatteryConfig.out_of_range_action). While driving the applied rate is 0. The part of a rate that
+  would leave SoC outside [0, 1] is cut (neither paid nor delivered). info has requested and applied.
+* Anxiety is judged at the end of the slot, tau = t + 1, on SoC_{t+1}: time anxiety (12) while
+  t_x <= tau < t_d, range anxiety (13) at tau = t_d. The power reward (11) uses the applied rate and
+  the slot's normalised price xi_t; the grid reward (16) the grid's g_t and g_i,t for the slot.
+* Randomness: EV k of the fleet draws its sessions and initial SoC from Generator([seed, k]); the
+  world (price day, station offsets and noise) from Generator([seed, WORLD]). So EV k is the same EV
+  whether simulated in the fleet or alone (EVEnv(ev_index=k)), and one seed gives one episode.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from client.envs.grid_link import GridLink, InProcessGridLink
+from common import ev_model as em
+from common.drivers import assign_buses, kind_of_ev, sample_sessions, slot_tables
+from common.ev_config import EVWorldConfig
+from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
+from common.scenarios import OneDay, Scenario, resolve, world_rng
+
+OBS_DIM_EXTRA = 5  # t_d, t_x, SoC, SoC^x, SoC^d
+REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
+
+
+def observation_space(history_hours: int = 48) -> gym.spaces.Box:
+    """Box(history + 5,) float32: prices unbounded (normalised $/MWh), times and SoCs bounded."""
+    low = np.full(history_hours + OBS_DIM_EXTRA, -np.inf, dtype=np.float32)
+    high = np.full(history_hours + OBS_DIM_EXTRA, np.inf, dtype=np.float32)
+    low[-5:], high[-5:] = (0.0, -1.0, 0.0, 0.0, 0.0), (2.0, 1.0, 1.0, 1.0, 1.0)
+    return gym.spaces.Box(low, high, dtype=np.float32)
+
+
+def action_space(a_min: float = -0.2, a_max: float = 1.0) -> gym.spaces.Box:
+    return gym.spaces.Box(np.float32(a_min), np.float32(a_max), shape=(1,), dtype=np.float32)
+
+
+class FleetEnv:
+    """EVs of one fleet in lockstep. reset(seed) -> obs (n, 53); step(actions (n,)) -> obs, rewards,
+    terminated, truncated, infos (dict of (n,) arrays: every reward component, SoC, powers, g)."""
+
+    def __init__(self, config: EVWorldConfig | None = None, grid: GridLink | None = None,
+                 scenario: Scenario | None = None, ev_indices: list[int] | None = None,
+                 prices: DailyPrices | None = None) -> None:
+        self.config = cfg = config or EVWorldConfig()
+        self.grid = grid if grid is not None else InProcessGridLink(cfg.fleet.case)
+        self.scenario: Scenario = scenario or OneDay()
+        self.prices = prices if prices is not None else load_prices(cfg.prices)
+        self.price_source = "synthetic" if self.prices.report.synthetic else "isone"
+        self.split = split_weekdays(self.prices, cfg.prices, episode_days=5)
+        n_fleet = cfg.fleet.n_evs
+        self.ev_indices = np.arange(n_fleet) if ev_indices is None else np.asarray(ev_indices, dtype=np.int64)
+        if self.ev_indices.size == 0 or self.ev_indices.min() < 0 or self.ev_indices.max() >= n_fleet:
+            raise ValueError(f"ev_indices {self.ev_indices.tolist()} must lie in [0, fleet.n_evs = {n_fleet})")
+        self.n = int(self.ev_indices.size)
+        self.station_bus_ids = np.asarray(self.grid.station_bus_ids, dtype=np.int64)
+        home, office = assign_buses(self.station_bus_ids, cfg.fleet)
+        self.home, self.office = home[self.ev_indices], office[self.ev_indices]
+        self.kind = kind_of_ev(n_fleet, cfg.drivers)[self.ev_indices]
+        b = cfg.battery
+        self.p_limits_mw = em.power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
+        self.observation_space = observation_space(cfg.prices.history_hours)
+        self.action_space = action_space(b.a_min, b.a_max)
+        self._episode = -1
+        self._t = -1
+        self.n_slots = 0
+
+    # ------------------------------------------------------------------ episode setup
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> NDArray[np.float32]:
+        """Start an episode; options may carry 'scenario' (OneDay / WeekdayTrip), 'date' (a weekday) and
+        'episode' (its number on the grid's clock; default: the previous one + 1)."""
+        cfg = self.config
+        options = options or {}
+        scenario = options.get("scenario", self.scenario)
+        if "date" in options:
+            d = options["date"]
+            split = "test" if d in self.split.test else "train"
+            scenario = OneDay(split=split, date=d)
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        world = world_rng(seed)
+        start, n_days = resolve(scenario, self.split, world)
+        L = 24 * n_days
+        # The episode's number on the grid's clock: given by a caller that resumes a run, else counted.
+        self._episode = int(options["episode"]) if "episode" in options else self._episode + 1
+        world_day = self.grid.begin_episode(self._episode, L)
+        self.start_date = world_day if world_day is not None else start
+        table, self.station_offsets = station_price_table(
+            self.prices, self.start_date, L, self.station_bus_ids.size, cfg.prices, world)
+        H = cfg.prices.history_hours
+        # (n_stations, L, H): the state's price window of each station at each slot, as a view.
+        self._windows = np.lib.stride_tricks.sliding_window_view(table, H, axis=1)
+        ev_rngs = [np.random.default_rng([seed, int(k)]) for k in self.ev_indices]
+        kinds = [cfg.drivers.kinds[int(k)] for k in self.kind]
+        sess, self._soc = sample_sessions(ev_rngs, kinds, cfg.drivers, n_days)
+        plugged, idx = slot_tables(sess, L)
+        take = lambda a: np.take_along_axis(a, idx, axis=1).T.copy()  # noqa: E731  (L, n) per slot
+        ta, td, tx, b1, b2 = (take(x) for x in (sess.t_a, sess.t_d, sess.t_x, sess.beta1, sess.beta2))
+        station = np.where(take(sess.at_office), self.office[None, :], self.home[None, :])
+        slots = np.arange(L)[:, None]
+        self._plugged = plugged.T.copy()
+        self._td, self._tx, self._b1 = td, tx, b1
+        self._bus = self.station_bus_ids[station]  # (L, n) MATPOWER id of the (destination) station
+        self._xi = table[station, slots + H - 1]  # (L, n) the slot's own normalised price
+        # SoC^x (eq. (10)) of each slot's session at the slot's end tau = t + 1 (judged in eq. (12)).
+        self._sx_end = em.expected_soc(slots + 1, ta, td, b1, b2)
+        # The state at times 0..L, all but SoC_t known now; time L repeats slot L-1's session.
+        col = np.minimum(np.arange(L + 1), L - 1)
+        tt = np.arange(L + 1)[:, None]
+        obs = np.empty((L + 1, self.n, H + OBS_DIM_EXTRA), dtype=np.float32)
+        obs[:, :, :H] = self._windows[station[col], col[:, None]]
+        obs[:, :, H] = np.clip((td[col] - tt) / 24.0, 0.0, 2.0)
+        obs[:, :, H + 1] = np.clip((tx[col] - tt) / 24.0, -1.0, 1.0)
+        sx = em.expected_soc(tt, ta[col], td[col], b1[col], b2[col])
+        obs[:, :, H + 3] = np.where((tt >= tx[col]) & (tt < td[col]), sx, 0.0)
+        obs[:, :, H + 4] = b1[col]
+        self._obs = obs
+        self.sessions = sess
+        self.n_slots = L
+        self._t = 0
+        return self._observe(0)
+
+    def _observe(self, t: int) -> NDArray[np.float32]:
+        obs = self._obs[t].copy()
+        obs[:, -3] = self._soc
+        return obs
+
+    # ------------------------------------------------------------------ one slot
+    def step(self, actions: NDArray[np.floating] | list[float]) -> tuple[
+            NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        t = self._t
+        if not 0 <= t < self.n_slots:
+            raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
+        cfg = self.config
+        b, w = cfg.battery, cfg.reward
+        a_req = np.asarray(actions, dtype=np.float64).reshape(-1)
+        if a_req.size != self.n:
+            raise ValueError(f"actions has {a_req.size} values for {self.n} EVs")
+        a_ok = em.validate_actions(a_req, b.a_min, b.a_max, b.out_of_range_action)
+        plugged = self._plugged[t]
+        soc = self._soc
+        a = np.where(plugged, em.cut_rate_to_soc_bounds(soc, a_ok * b.slot_hours), 0.0) / b.slot_hours
+        p = em.ev_power_mw(a, b.capacity_mwh, b.eta_c, b.eta_d)
+        em.check_power_limits(p, *self.p_limits_mw)
+        reply = self.grid.exchange(self._episode, t, self._bus[t], p)
+        use = b.driving_consumption_per_h * b.slot_hours
+        driving_soc = np.maximum(soc - use, 0.0)
+        shortfall = np.where(plugged, 0.0, np.maximum(use - soc, 0.0))  # trip energy the battery lacked
+        soc_next = np.where(plugged, em.soc_transition(soc, a * b.slot_hours, plugged), driving_soc)
+        tau = t + 1
+        r_p = em.power_reward(self._xi[t], a, plugged)
+        # Tables are per slot: for a driving slot they hold the next session, whose t_x and t_d lie
+        # after tau, so (12) and (13) give 0 there by construction.
+        td = self._td[t]
+        r_ta = em.time_anxiety_reward(tau, self._tx[t], td, self._sx_end[t], soc_next)
+        r_ra = em.range_anxiety_reward(tau, td, self._b1[t], soc_next)
+        r_a = em.anxiety_reward(r_ta, r_ra, w.kappa_ta, w.kappa_ra)
+        r_g = em.grid_reward(reply.g_mw, reply.g_i_mw, a)
+        r = em.sum_reward(r_p, r_a, r_g, w.lambda_p, w.lambda_a, w.lambda_g)
+        self._soc = soc_next
+        self._t = tau
+        done = tau >= self.n_slots
+        infos: dict[str, Any] = {
+            "r_power": r_p, "r_time_anxiety": r_ta, "r_range_anxiety": r_ra, "r_anxiety": r_a,
+            "r_grid": r_g, "r_sum": r,
+            "a_requested": a_req, "a_applied": a, "power_mw": p, "soc": soc_next, "plugged": plugged,
+            "driving_shortfall": shortfall,
+            "price_norm": self._xi[t], "g_mw": reply.g_mw, "g_i_mw": reply.g_i_mw,
+            "v_min_pu": reply.v_min_pu, "slot": t, "date": self.start_date, "price_source": self.price_source,
+        }
+        terminated = np.zeros(self.n, dtype=bool)
+        truncated = np.full(self.n, done)
+        return self._observe(tau), r, terminated, truncated, infos
+
+    @property
+    def slot(self) -> int:
+        return self._t
+
+    @property
+    def date(self) -> dt.date:
+        return self.start_date
+
+
+class FleetParallelEnv(ParallelEnv):  # type: ignore[misc]
+    """PettingZoo ParallelEnv face of FleetEnv: agents 'ev_0'..'ev_{n-1}', per-agent dicts."""
+
+    metadata = {"name": "fedv2g_fleet_v0", "render_modes": []}
+
+    def __init__(self, fleet: FleetEnv | None = None, **kwargs: Any) -> None:
+        self.fleet = fleet or FleetEnv(**kwargs)
+        self.possible_agents = [f"ev_{int(k)}" for k in self.fleet.ev_indices]
+        self.agents: list[str] = []
+        self.render_mode = None
+
+    def observation_space(self, agent: str) -> gym.spaces.Box:
+        return self.fleet.observation_space
+
+    def action_space(self, agent: str) -> gym.spaces.Box:
+        return self.fleet.action_space
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[
+            dict[str, NDArray[np.float32]], dict[str, dict[str, Any]]]:
+        obs = self.fleet.reset(seed=seed, options=options)
+        self.agents = list(self.possible_agents)
+        return ({a: obs[i] for i, a in enumerate(self.agents)},
+                {a: {"date": self.fleet.start_date, "price_source": self.fleet.price_source}
+                 for a in self.agents})
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict[str, Any], dict[str, float], dict[str, bool],
+                                                     dict[str, bool], dict[str, dict[str, Any]]]:
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"no action for agents {missing}")
+        acts = np.array([np.asarray(actions[a], dtype=np.float64).reshape(-1)[0] for a in self.possible_agents])
+        obs, r, term, trunc, info = self.fleet.step(acts)
+        names = self.possible_agents
+        per = {a: {k: (v[i] if isinstance(v, np.ndarray) and v.shape == (len(names),) else v)
+                   for k, v in info.items()} for i, a in enumerate(names)}
+        out = ({a: obs[i] for i, a in enumerate(names)}, {a: float(r[i]) for i, a in enumerate(names)},
+               {a: bool(term[i]) for i, a in enumerate(names)}, {a: bool(trunc[i]) for i, a in enumerate(names)},
+               per)
+        if trunc.any() or term.any():
+            self.agents = []
+        return out

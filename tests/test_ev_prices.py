@@ -1,0 +1,220 @@
+"""Price loaders: real ISO-NE files (weekdays, DST, missing hours), ISO-NE's own format, bad files."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.calibrate_prices import calibrate
+from common.ev_config import PriceConfig
+from common.price_synth import CALIBRATION
+from common.prices import (
+    PriceFormatError,
+    load_price_files,
+    load_prices,
+    price_files_in,
+    split_weekdays,
+    station_price_table,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+ISONE_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"
+needs_isone = pytest.mark.skipif(
+    not ISONE_DIR.is_dir(),
+    reason=f"real ISO-NE price files not found at {ISONE_DIR} (set FEDV2G_SHARED to the folder holding data/isone)",
+)
+
+HEADER = ('"H","Date","Hour Ending","Location ID","Location Name","Location Type","Locational Marginal Price",'
+          '"Energy Component","Congestion Component","Marginal Loss Component"\n'
+          '"H","Date","HE","String","String","String","Number","Number","Number","Number"\n')
+
+
+def write_isone(path: Path, days: list[tuple[str, list[str]]], price=lambda d, k: 20.0 + k) -> Path:
+    """An ISO-NE day-ahead report: per day (MM/DD/YYYY, hour labels); hub prices price(day_no, k)."""
+    out = ['"C","Day-Ahead Energy Market Hourly LMP Report"\n', '"C","Report for: test"\n', HEADER]
+    for n, (date, labels) in enumerate(days):
+        for k, he in enumerate(labels):
+            p = price(n, k)
+            out.append(f'"D","{date}","{he}","321","UN.DECOY13.8","NETWORK NODE",{p + 1000},0,0,0\n')
+            out.append(f'"D","{date}","{he}","4000",".H.INTERNAL_HUB","HUB",{p},{p},0.00,0.00\n')
+    out.append(f'"T","Total number of rows: {len(out)}"\n')
+    path.write_text("".join(out))
+    return path
+
+
+H24 = [f"{h:02d}" for h in range(1, 25)]
+SPRING = ["01", "02"] + [f"{h:02d}" for h in range(4, 25)]
+FALL = ["01", "02", "02X"] + [f"{h:02d}" for h in range(3, 25)]
+
+
+@pytest.fixture(scope="module")
+def real():
+    if not ISONE_DIR.is_dir():
+        pytest.skip(f"real ISO-NE price files not found at {ISONE_DIR}")
+    return load_price_files(price_files_in(ISONE_DIR), source=str(ISONE_DIR))
+
+
+# ------------------------------------------------------------------ real EIA hub files
+
+
+@needs_isone
+def test_real_weekdays_split_100_test_rest_train(real):
+    cfg = PriceConfig()
+    s = split_weekdays(real, cfg)
+    assert len(s.train) + len(s.test) == 261 and len(s.test) == 100 and not s.excluded
+    assert not set(s.train) & set(s.test)
+    assert all(d.weekday() < 5 for d in s.train + s.test)
+    assert min(s.train + s.test) == dt.date(2021, 7, 1) and max(s.train + s.test) == dt.date(2022, 6, 30)
+    assert split_weekdays(real, cfg).test == s.test  # seeded
+    assert split_weekdays(real, cfg.model_copy(update={"split_seed": 5})).test != s.test
+
+
+@needs_isone
+def test_real_dst_days_reported_and_resolved(real):
+    rep = real.report
+    assert [(d.date, d.hours) for d in rep.dst_days] == [
+        (dt.date(2021, 3, 14), 23), (dt.date(2021, 11, 7), 25), (dt.date(2022, 3, 13), 23),
+        (dt.date(2022, 11, 6), 25)]
+    # 2021-11-07: 01:00 EDT 50.68 and 01:00 EST 50.63 share wall slot 1; 02:00 EST is 55.09.
+    day = real.usd_per_mwh[real.day_index(dt.date(2021, 11, 7))]
+    assert day[0] == 51.09 and day[1] == pytest.approx((50.68 + 50.63) / 2) and day[2] == 55.09
+    # 2021-03-14: 01:00 EST 26.17, 03:00 EDT 25.60; the absent 02:00 slot is their mean.
+    day = real.usd_per_mwh[real.day_index(dt.date(2021, 3, 14))]
+    assert day[1] == 26.17 and day[2] == pytest.approx((26.17 + 25.6) / 2) and day[3] == 25.6
+
+
+@needs_isone
+def test_real_missing_hours_filled_and_listed(real):
+    filled = real.report.filled_hours_local
+    assert len(filled) == 148
+    window = [h for h in filled if "2021-07-01" <= h[:10] <= "2022-06-30"]
+    assert len(window) == 90
+    assert filled[0] == "2021-12-03T05:00:00-05:00"
+    # 04:00 34.15 and 06:00 39.86 around the missing 05:00 hour of 2021-12-03
+    assert real.usd_per_mwh[real.day_index(dt.date(2021, 12, 3)), 5] == pytest.approx((34.15 + 39.86) / 2)
+    assert np.isfinite(real.usd_per_mwh).all() and real.usd_per_mwh.shape == (730, 24)
+
+
+@needs_isone
+def test_embedded_synthetic_calibration_matches_real_files(real):
+    cal = calibrate(real, dt.date(2021, 7, 1), dt.date(2022, 6, 30))
+    for f in dataclasses.fields(CALIBRATION):
+        want = getattr(CALIBRATION, f.name)
+        got = cal[f.name]
+        assert (tuple(got) if isinstance(got, list) else got) == want, f.name
+
+
+# ------------------------------------------------------------------ ISO-NE's own format
+
+
+def test_isone_format_normal_day_keeps_hub_only(tmp_path):
+    p = write_isone(tmp_path / "WW_DALMP_ISO_20210701.csv", [("07/01/2021", H24)])
+    d = load_price_files([p])
+    assert d.first_date == dt.date(2021, 7, 1) and d.n_days == 1
+    np.testing.assert_array_equal(d.usd_per_mwh[0], 20.0 + np.arange(24))
+    assert not d.report.dst_days and not d.report.filled_hours_local and not d.report.synthetic
+
+
+def test_isone_format_dst_days(tmp_path):
+    days = [("03/12/2022", H24), ("03/13/2022", SPRING), ("03/14/2022", H24)]
+    a = write_isone(tmp_path / "spring.csv", days, price=lambda n, k: 100 * n + k)
+    days = [("11/05/2022", H24), ("11/06/2022", FALL), ("11/07/2022", H24)]
+    b = write_isone(tmp_path / "fall.csv", days, price=lambda n, k: 100 * n + k)
+    spring = load_price_files([a])
+    assert [(x.date, x.hours) for x in spring.report.dst_days] == [(dt.date(2022, 3, 13), 23)]
+    row = spring.usd_per_mwh[1]  # labels 01 02 04 ... -> values 100, 101, 102 ...
+    assert (row[0], row[1], row[3]) == (100, 101, 102) and row[2] == pytest.approx(101.5)
+    fall = load_price_files([b])
+    assert [(x.date, x.hours) for x in fall.report.dst_days] == [(dt.date(2022, 11, 6), 25)]
+    row = fall.usd_per_mwh[1]  # 01 -> 100, 02 -> 101, 02X -> 102, 03 -> 103
+    assert (row[0], row[2]) == (100, 103) and row[1] == pytest.approx(101.5)
+    assert fall.usd_per_mwh.shape == (3, 24)
+
+
+def test_isone_format_missing_hour_interpolated_and_reported(tmp_path):
+    labels = [h for h in H24 if h != "13"]
+    p = write_isone(tmp_path / "d.csv", [("07/01/2021", H24), ("07/02/2021", labels)],
+                    price=lambda n, k: float(10 * k))
+    d = load_price_files([p])
+    assert d.report.filled_hours_local == ("2021-07-02T12:00:00-04:00",)
+    # hour 12:00 (HE 13) sits between HE 12 (k=11 -> 110) and HE 14 (k=12 -> 120)
+    assert d.usd_per_mwh[1, 12] == pytest.approx(115.0)
+
+
+def test_isone_format_gap_too_long_is_an_error(tmp_path):
+    labels = H24[:5] + H24[20:]
+    p = write_isone(tmp_path / "d.csv", [("07/01/2021", H24), ("07/02/2021", labels)])
+    with pytest.raises(PriceFormatError, match="15 consecutive missing hours"):
+        load_price_files([p], max_fill_gap_hours=12)
+
+
+def test_isone_format_nonexistent_hour_names_file_and_line(tmp_path):
+    p = write_isone(tmp_path / "bad.csv", [("03/13/2022", H24)])  # HE 03 does not exist that day
+    with pytest.raises(PriceFormatError, match=r"bad\.csv:10: Hour Ending '03' does not exist on 2022-03-13"):
+        load_price_files([p])
+
+
+def test_isone_format_bad_price_names_file_and_line(tmp_path):
+    p = write_isone(tmp_path / "bad.csv", [("07/01/2021", H24)])
+    lines = p.read_text().splitlines()
+    lines[7] = lines[7].replace(",21.0,21.0,", ",abc,21.0,")  # line 8: the hub row of HE 02
+    p.write_text("\n".join(lines))
+    with pytest.raises(PriceFormatError, match=r"bad\.csv:8: cannot read date/price"):
+        load_price_files([p])
+
+
+def test_unknown_format_names_file_and_line(tmp_path):
+    p = tmp_path / "prices.csv"
+    p.write_text("timestamp;price\n2021-07-01 00:00;30\n")
+    with pytest.raises(PriceFormatError, match=r"prices\.csv:1: unknown price file format"):
+        load_price_files([p])
+
+
+def test_eia_format_bad_row_names_file_and_line(tmp_path):
+    p = tmp_path / "isone_lmp_rt_hr_hubs_2021.csv"
+    p.write_text(
+        "ISONE Hourly Real-Time Locational Marginal Prices ($/megawatt) for Hubs\nx\ny\n"
+        "UTC Timestamp (Interval Ending),Local Timestamp Eastern Time (Interval Beginning),"
+        "Local Timestamp Eastern Time (Interval Ending),Local Date,Hour Number,Internal Hub LMP,"
+        "Internal Hub (Congestion),Internal Hub (Energy),Internal Hub (Loss)\n"
+        "2021-07-01 05:00:00,2021-07-01 00:00:00,2021-07-01 01:00:00,2021-07-01,1,26.76,0.0,26.53,0.23\n"
+        "2021-07-01 06:00:00,2021-07-01 01:00:00,2021-07-01 02:00:00,2021-07-01,2,NaN,0.0,26.53,0.23\n")
+    with pytest.raises(PriceFormatError, match=r"isone_lmp_rt_hr_hubs_2021\.csv:6: price 'NaN' is not finite"):
+        load_price_files([p])
+
+
+# ------------------------------------------------------------------ station prices and sources
+
+
+def test_station_prices_offset_and_noise(tmp_path):
+    days = [(f"07/{d:02d}/2021", H24) for d in range(1, 8)]
+    p = write_isone(tmp_path / "w.csv", days, price=lambda n, k: float(24 * n + k))  # price = hour index
+    prices = load_price_files([p])
+    cfg = PriceConfig(station_noise_usd_per_mwh=0.0, history_hours=48)
+    table, off = station_price_table(prices, dt.date(2021, 7, 4), 24, 6, cfg, np.random.default_rng(1))
+    assert table.shape == (6, 48 + 24 - 1) and np.all(np.abs(off) <= 4)
+    h0 = 3 * 24 - 47  # column 0 is hour -47 relative to 00:00 of 4 July
+    np.testing.assert_allclose(table * 100, h0 + off[:, None] + np.arange(71)[None, :])
+    noisy, off2 = station_price_table(prices, dt.date(2021, 7, 4), 24, 6, PriceConfig(),
+                                      np.random.default_rng(1))
+    dev = noisy * 100 - (h0 + off2[:, None] + np.arange(71)[None, :])
+    assert np.abs(dev).max() <= 10.0 and np.abs(dev).max() > 5.0
+
+
+def test_synthetic_source_is_labelled_and_splits():
+    s = load_prices(PriceConfig(source="synthetic"))
+    assert s.report.synthetic and "SYNTHETIC" in s.report.summary()
+    sp = split_weekdays(s, PriceConfig())
+    assert len(sp.test) == 100 and len(sp.train) == 161
+    m = s.usd_per_mwh[10:-10]
+    assert 40 < m.mean() < 100 and m[:, 17:20].mean() > m[:, 2:5].mean()  # evening peak over night
+
+
+def test_isone_source_without_files_is_an_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no ISO-NE price files"):
+        load_prices(PriceConfig(source="isone", data_dir=tmp_path))
