@@ -21,11 +21,11 @@ from google.protobuf.message import DecodeError
 
 from common.proto import grid_pb2 as pb
 from grid.network import load_case
+from grid.price_schedule import PriceSchedule
 from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
 
 log = logging.getLogger("fedv2g.grid")
 SERVICE = "fedv2g.grid.v1.Grid"
-PriceFn = Callable[[int, int], tuple[float, str]]
 
 
 class _Undecodable:
@@ -55,7 +55,7 @@ async def _check_decoded(request: Any, context: grpc.aio.ServicerContext) -> Non
 class GridServicer:
     """Translates gRPC calls into GridWorld calls; one instance per server."""
 
-    def __init__(self, world: GridWorld, prices: PriceFn):
+    def __init__(self, world: GridWorld, prices: PriceSchedule):
         self.world = world
         self.prices = prices
         self._logged = 0
@@ -164,6 +164,18 @@ class GridServicer:
         finally:
             reader.cancel()
 
+    async def Episode(self, request: Any, context: grpc.aio.ServicerContext) -> pb.EpisodeInfo:  # noqa: N802
+        await _check_decoded(request, context)
+        if request.episode < 0:
+            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"episode must be >= 0, got {request.episode}")
+        start, n_days = self.prices.days(request.episode)
+        if 24 * n_days != self.world.config.slots_per_episode:
+            slots = self.world.config.slots_per_episode
+            await context.abort(grpc.StatusCode.FAILED_PRECONDITION,
+                                f"{n_days} price day(s) per episode do not fill {slots} slots")
+        return pb.EpisodeInfo(episode=request.episode, first_date=start.isoformat(), n_days=n_days,
+                              price=self.prices.slot_prices(request.episode).tolist())
+
     async def Health(self, request: Any, context: grpc.aio.ServicerContext) -> pb.HealthReply:  # noqa: N802
         await _check_decoded(request, context)
         w = self.world
@@ -178,6 +190,7 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
         "Submit": grpc.unary_unary_rpc_method_handler(servicer.Submit, _safe(pb.Submission), ser),
         "Session": grpc.stream_stream_rpc_method_handler(servicer.Session, _safe(pb.Submission), ser),
         "Subscribe": grpc.unary_stream_rpc_method_handler(servicer.Subscribe, _safe(pb.SubscribeRequest), ser),
+        "Episode": grpc.unary_unary_rpc_method_handler(servicer.Episode, _safe(pb.EpisodeRequest), ser),
         "Health": grpc.unary_unary_rpc_method_handler(servicer.Health, _safe(pb.HealthRequest), ser),
     }
     return grpc.method_handlers_generic_handler(SERVICE, handlers)
@@ -198,7 +211,7 @@ async def serve(
     host: str = "127.0.0.1",
     port: int = 50151,
     secret: bytes | None = None,
-    prices: PriceFn,
+    prices: PriceSchedule,
     tls: tuple[bytes, bytes, bytes | None] | None = None,
     ready: asyncio.Event | None = None,
 ) -> None:

@@ -202,10 +202,8 @@ class GridWorld:
                 "FAILED_PRECONDITION", f"episode {episode} is {state}: the grid is at episode {self.episode}"
             )
         self.episode = episode
+        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit again.
         self.members = list(self.evs)
-        for ev in self.evs.values():
-            # An EV with no open connection is not waited for; it rejoins by submitting.
-            ev.absent = ev.ev_id not in self._listeners
         self.slot = 0
         self._slots = {}
         self._batched = {}

@@ -6,6 +6,7 @@ slot costs one message each way. The link is synchronous, as the environments ar
 
 from __future__ import annotations
 
+import datetime as dt
 import queue
 from collections.abc import Iterator
 from typing import Any
@@ -74,11 +75,17 @@ class RemoteGridLink:
                 return
             yield item
 
-    def begin_episode(self, episode: int, n_slots: int) -> None:
+    def begin_episode(self, episode: int, n_slots: int) -> dt.date:
+        """The price day the grid picked for this episode (the environment runs on it)."""
         if n_slots != self.join.slots_per_episode:
             raise GridServiceError(
                 f"episode of {n_slots} slots, but the grid service runs {self.join.slots_per_episode} per episode"
             )
+        try:
+            info = self._stub.Episode(pb.EpisodeRequest(episode=episode), timeout=self.timeout_s)
+        except grpc.RpcError as exc:
+            raise GridServiceError(f"grid service has no episode {episode}: {_status(exc)}") from None
+        return dt.date.fromisoformat(info.first_date)
 
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
                  ev_power_mw: NDArray[np.float64]) -> GridReply:

@@ -96,6 +96,24 @@ class Broadcast(_message.Message):
     price_date: str
     def __init__(self, episode: _Optional[int] = ..., slot: _Optional[int] = ..., g_mw: _Optional[float] = ..., g_i_mw: _Optional[float] = ..., price: _Optional[float] = ..., counted: _Optional[_Iterable[str]] = ..., idle: _Optional[_Iterable[str]] = ..., v_min_pu: _Optional[float] = ..., v_max_pu: _Optional[float] = ..., feasible: _Optional[bool] = ..., price_date: _Optional[str] = ...) -> None: ...
 
+class EpisodeRequest(_message.Message):
+    __slots__ = ("episode",)
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    episode: int
+    def __init__(self, episode: _Optional[int] = ...) -> None: ...
+
+class EpisodeInfo(_message.Message):
+    __slots__ = ("episode", "first_date", "n_days", "price")
+    EPISODE_FIELD_NUMBER: _ClassVar[int]
+    FIRST_DATE_FIELD_NUMBER: _ClassVar[int]
+    N_DAYS_FIELD_NUMBER: _ClassVar[int]
+    PRICE_FIELD_NUMBER: _ClassVar[int]
+    episode: int
+    first_date: str
+    n_days: int
+    price: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, episode: _Optional[int] = ..., first_date: _Optional[str] = ..., n_days: _Optional[int] = ..., price: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class HealthRequest(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...

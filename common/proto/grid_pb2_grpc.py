@@ -54,6 +54,11 @@ class GridStub:
                 request_serializer=common_dot_proto_dot_grid__pb2.SubscribeRequest.SerializeToString,
                 response_deserializer=common_dot_proto_dot_grid__pb2.Broadcast.FromString,
                 _registered_method=True)
+        self.Episode = channel.unary_unary(
+                '/fedv2g.grid.v1.Grid/Episode',
+                request_serializer=common_dot_proto_dot_grid__pb2.EpisodeRequest.SerializeToString,
+                response_deserializer=common_dot_proto_dot_grid__pb2.EpisodeInfo.FromString,
+                _registered_method=True)
         self.Health = channel.unary_unary(
                 '/fedv2g.grid.v1.Grid/Health',
                 request_serializer=common_dot_proto_dot_grid__pb2.HealthRequest.SerializeToString,
@@ -94,6 +99,13 @@ class GridServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Episode(self, request, context):
+        """The price day(s) the grid picked for an episode (the grid is the world's clock).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def Health(self, request, context):
         """Missing associated documentation comment in .proto file."""
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
@@ -122,6 +134,11 @@ def add_GridServicer_to_server(servicer, server):
                     servicer.Subscribe,
                     request_deserializer=common_dot_proto_dot_grid__pb2.SubscribeRequest.FromString,
                     response_serializer=common_dot_proto_dot_grid__pb2.Broadcast.SerializeToString,
+            ),
+            'Episode': grpc.unary_unary_rpc_method_handler(
+                    servicer.Episode,
+                    request_deserializer=common_dot_proto_dot_grid__pb2.EpisodeRequest.FromString,
+                    response_serializer=common_dot_proto_dot_grid__pb2.EpisodeInfo.SerializeToString,
             ),
             'Health': grpc.unary_unary_rpc_method_handler(
                     servicer.Health,
@@ -237,6 +254,33 @@ class Grid:
             '/fedv2g.grid.v1.Grid/Subscribe',
             common_dot_proto_dot_grid__pb2.SubscribeRequest.SerializeToString,
             common_dot_proto_dot_grid__pb2.Broadcast.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Episode(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/fedv2g.grid.v1.Grid/Episode',
+            common_dot_proto_dot_grid__pb2.EpisodeRequest.SerializeToString,
+            common_dot_proto_dot_grid__pb2.EpisodeInfo.FromString,
             options,
             channel_credentials,
             insecure,

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import logging
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -37,6 +40,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="ipopt only: let the OPF curtail aggregator power at this cost per MW")
     solve.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     solve.set_defaults(func=run_solve)
+
+    serve = grid_sub.add_parser(
+        "serve",
+        help="run the grid service (gRPC): the world clock of a distributed run",
+        description="Serve the grid over gRPC: per-slot barrier, one batched solve per slot, broadcasts.",
+    )
+    serve.add_argument("--case", default="case74ds")
+    serve.add_argument("--solver", choices=("sweep", "ipopt"), default="sweep")
+    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 in a container)")
+    serve.add_argument("--port", type=int, default=50151)
+    serve.add_argument("--evs", type=int, default=30, help="EVs of each episode")
+    serve.add_argument("--slots", type=int, default=24, help="slots per episode (24: one day; 120: a 5-day trip)")
+    serve.add_argument("--deadline", type=float, default=5.0, help="seconds a slot waits for missing EVs")
+    serve.add_argument("--first-deadline", type=float, default=120.0,
+                       help="seconds an episode's first slot waits (clients may still be starting)")
+    serve.add_argument("--seed", type=int, default=0, help="run seed: picks each episode's price day")
+    serve.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
+    serve.add_argument("--config", type=Path, default=None, help="EV world config (JSON) for the price settings")
+    serve.add_argument("--secret-file", type=Path, default=None,
+                       help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id); none: open")
+    serve.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
+    serve.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
+    serve.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
+    serve.set_defaults(func=run_serve)
+
+    token = grid_sub.add_parser("token", help="print an EV's credential for a grid secret")
+    token.add_argument("--secret-file", type=Path, required=True)
+    token.add_argument("--ev-id", required=True)
+    token.set_defaults(func=run_token)
 
 
 def run_solve(args: argparse.Namespace) -> int:
@@ -117,3 +149,51 @@ def _print_table(out: dict[str, object]) -> None:
         print(f"{name:<22}{text}")
     for v in out["violations"][:10]:  # type: ignore[index]
         print(f"  violated: {v['where']}: {v['kind']} value {v['value']:.6g} limit {v['limit']:.6g}")
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from common.ev_config import EVWorldConfig
+    from common.scenarios import OneDay
+    from grid.price_schedule import PriceSchedule
+    from grid.service import read_secret, serve
+    from grid.world import GridServiceConfig
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    try:
+        config = GridServiceConfig(
+            case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
+            slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
+        )
+        world_cfg = (EVWorldConfig.model_validate_json(args.config.read_text()) if args.config
+                     else EVWorldConfig())
+        n_days = -(-args.slots // 24)
+        prices = PriceSchedule(world_cfg.prices, args.seed, OneDay(args.split, n_days=n_days))
+        secret = read_secret(args.secret_file)
+        tls = None
+        if args.tls_cert or args.tls_key:
+            if not (args.tls_cert and args.tls_key):
+                raise ValueError("TLS needs both --tls-cert and --tls-key")
+            ca = args.tls_client_ca.read_bytes() if args.tls_client_ca else None
+            tls = (args.tls_key.read_bytes(), args.tls_cert.read_bytes(), ca)
+    except (ValidationError, ValueError, OSError) as exc:
+        print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
+        return 2
+    logging.getLogger("fedv2g.grid").info("prices: %s", prices.prices.report.summary())
+    asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
+    return 0
+
+
+def run_token(args: argparse.Namespace) -> int:
+    from grid.service import read_secret
+    from grid.world import ev_token
+
+    try:
+        secret = read_secret(args.secret_file)
+    except (ValueError, OSError) as exc:
+        print(f"fedv2g grid token: error: {exc}", file=sys.stderr)
+        return 2
+    assert secret is not None
+    print(ev_token(secret, args.ev_id))
+    return 0

@@ -1,0 +1,113 @@
+"""The grid service as a real process: bad requests get clear gRPC statuses, and it keeps serving."""
+
+from __future__ import annotations
+
+import threading
+
+import grpc
+import numpy as np
+import pytest
+from service_helpers import grid_service
+
+from client.envs.remote_grid import GridServiceError, RemoteGridLink
+from common.proto import grid_pb2 as pb
+from common.proto import grid_pb2_grpc as pb_grpc
+from grid.world import ev_token
+
+SECRET = b"a-test-secret-of-enough-bytes"
+
+
+@pytest.fixture
+def service(tmp_path):
+    with grid_service(tmp_path, "--evs", "2", "--slots", "24", "--deadline", "1", "--first-deadline", "3",
+                      secret=SECRET) as (target, proc):
+        yield target, proc
+
+
+def stub(target):
+    return pb_grpc.GridStub(grpc.insecure_channel(target))
+
+
+def join(s, ev, buses=(2, 40)):
+    return s.Join(pb.JoinRequest(ev_id=ev, bus_ids=list(buses), token=ev_token(SECRET, ev)), timeout=5)
+
+
+def code_of(call):
+    with pytest.raises(grpc.RpcError) as err:
+        call()
+    return err.value.code(), err.value.details()
+
+
+def test_bad_requests_get_clear_statuses(service):
+    target, proc = service
+    s = stub(target)
+    join(s, "ev-a")
+    tok = ev_token(SECRET, "ev-a")
+
+    def submit(ev="ev-a", token=tok, episode=0, slot=0, bus=2, power=0.01):
+        action = pb.SlotAction(slot=slot, bus_id=bus, power_mw=power)
+        return lambda: s.Submit(pb.Submission(ev_id=ev, token=token, episode=episode, actions=[action]), timeout=5)
+
+    cases = [
+        (submit(ev="ev-zz", token="x"), grpc.StatusCode.NOT_FOUND, "unknown EV 'ev-zz'"),
+        (submit(token=ev_token(SECRET, "ev-b")), grpc.StatusCode.PERMISSION_DENIED, "credential does not belong"),
+        (submit(power=float("nan")), grpc.StatusCode.INVALID_ARGUMENT, "power_mw is nan"),
+        (submit(power=5.0), grpc.StatusCode.INVALID_ARGUMENT, "outside"),
+        (submit(slot=5), grpc.StatusCode.FAILED_PRECONDITION, "in the future"),
+        (submit(episode=7), grpc.StatusCode.FAILED_PRECONDITION, "episode 7 is in the future"),
+        (lambda: s.Join(pb.JoinRequest(ev_id="ev-c", bus_ids=[3], token=ev_token(SECRET, "ev-c")), timeout=5),
+         grpc.StatusCode.INVALID_ARGUMENT, "bus 3 of case74ds has no charging station"),
+        (lambda: s.Join(pb.JoinRequest(ev_id="ev-c", bus_ids=[2], token="forged"), timeout=5),
+         grpc.StatusCode.PERMISSION_DENIED, "credential"),
+        (lambda: grpc.insecure_channel(target).unary_unary("/fedv2g.grid.v1.Grid/Submit")(b"\xff\xff\xff\x0fjunk",
+                                                                                          timeout=5),
+         grpc.StatusCode.INVALID_ARGUMENT, "not a valid fedv2g.grid.v1.Submission"),
+    ]
+    for call, code, text in cases:
+        got_code, details = code_of(call)
+        assert got_code == code and text in details, (got_code, details)
+        assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"
+    # a good submission, then the same again: a duplicate
+    submit()()
+    got_code, details = code_of(submit())
+    assert got_code == grpc.StatusCode.ALREADY_EXISTS and "already submitted slot 0" in details
+    assert proc.poll() is None
+
+
+def test_two_evs_run_an_episode_over_streams(service):
+    target, _ = service
+    rng = np.random.default_rng(0)
+    plan = {"ev-d": rng.uniform(0, 0.03, 24), "ev-e": rng.uniform(-0.005, 0.03, 24)}
+    got: dict[str, list] = {}
+    errors: list[BaseException] = []
+
+    def ev(name, bus):
+        try:
+            link = RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20)
+            episode = 0
+            link.begin_episode(episode, 24)
+            got[name] = [link.exchange(episode, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
+            link.close()
+        except BaseException as exc:  # noqa: BLE001 - surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=ev, args=a) for a in (("ev-d", 10), ("ev-e", 20))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(60)
+    assert not errors, errors
+    from grid.network import load_case
+    from grid.power_change import PowerChange
+
+    pc = PowerChange(load_case("case74ds"))
+    for t in (0, 11, 23):
+        direct = pc.evaluate(np.array([10, 20]), np.array([plan["ev-d"][t], plan["ev-e"][t]]))
+        assert got["ev-d"][t].g_mw == pytest.approx(float(direct.g_mw), abs=1e-12)
+        assert got["ev-e"][t].g_i_mw[0] == pytest.approx(float(direct.g_i_mw[1]), abs=1e-12)
+
+
+def test_remote_link_reports_refusal(service):
+    target, _ = service
+    with pytest.raises(GridServiceError, match="PERMISSION_DENIED"):
+        RemoteGridLink(target, "ev-f", [2], "forged-token", timeout_s=10)
