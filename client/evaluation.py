@@ -1,0 +1,133 @@
+"""Evaluation on the held-out weekdays (§IV.E, Table I): rewards per component, sigma_g, voltages.
+
+A policy here is anything with `act(obs (N, 53), deterministic) -> actions (N, 1)`: a trained
+agent (its deterministic, squashed-mean action), or one of the reference policies below.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import asdict, dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from client.envs.fleet_env import FleetEnv
+from common.scenarios import OneDay
+
+
+class Policy(Protocol):
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
+
+
+@dataclass
+class ConstantPolicy:
+    """Every EV asks for the same rate every slot (1.0: always charge at the maximum)."""
+
+    rate: float
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return np.full((len(obs), 1), self.rate, dtype=np.float32)
+
+
+@dataclass
+class RandomPolicy:
+    """Uniform random rates in [low, high], seeded."""
+
+    low: float = -0.2
+    high: float = 1.0
+    seed: int = 0
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return self.rng.uniform(self.low, self.high, (len(obs), 1)).astype(np.float32)
+
+
+@dataclass
+class EvalReport:
+    """Cumulative test rewards per EV (averaged over EVs) and grid indicators over all test slots."""
+
+    days: int
+    first_day: str
+    last_day: str
+    sum: float
+    power: float
+    anxiety: float
+    grid: float
+    sigma_g_mw: float  # std of g_t over every test slot (paper's sigma_g)
+    mean_g_mw: float
+    v_min_pu: float
+    v_max_pu: float
+    voltage_violation_slots: int  # slots with some |V| outside [v_min, v_max]
+    curtailment_mwh: float  # the sweep never curtails; nonzero only with the OPF's curtailment
+    price_source: str
+
+    def as_dict(self) -> dict[str, float | int | str]:
+        return asdict(self)
+
+
+def test_days(env: FleetEnv, days: int) -> list[dt.date]:
+    pool = list(env.split.test)
+    if not 1 <= days <= len(pool):
+        raise ValueError(f"--days {days}: the price split holds {len(pool)} test weekdays")
+    return pool[:days]
+
+
+def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
+             trace: list[float] | None = None) -> EvalReport:
+    """Run `policy` on the first `days` held-out weekdays, one one-day episode each (no learning).
+
+    `trace`, when given, receives g_t of every slot in order (for plots)."""
+    w = env.config.reward
+    totals = {k: np.zeros(env.n) for k in ("sum", "power", "anxiety", "grid")}
+    g: list[float] = []
+    v_lo, v_hi, bad = np.inf, -np.inf, 0
+    v_min_limit, v_max_limit = 0.9, 1.1
+    grid_net = getattr(env.grid, "network", None)
+    if grid_net is not None:
+        v_min_limit, v_max_limit = float(grid_net.v_min_pu.min()), float(grid_net.v_max_pu.max())
+    chosen = test_days(env, days)
+    for k, day in enumerate(chosen):
+        obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day)})
+        for _ in range(env.n_slots):
+            a = policy.act(obs, deterministic=True)
+            obs, r, _, _, info = env.step(np.asarray(a).reshape(-1))
+            totals["sum"] += r
+            totals["power"] += w.lambda_p * info["r_power"]
+            totals["anxiety"] += w.lambda_a * info["r_anxiety"]
+            totals["grid"] += w.lambda_g * info["r_grid"]
+            g.append(float(info["g_mw"]))
+            v_lo = min(v_lo, float(info["v_min_pu"]))
+            v_hi = max(v_hi, float(info["v_max_pu"]))
+            bad += int(info["v_min_pu"] < v_min_limit - 1e-9 or info["v_max_pu"] > v_max_limit + 1e-9)
+    g_arr = np.asarray(g)
+    if trace is not None:
+        trace.extend(g)
+    return EvalReport(
+        days=len(chosen), first_day=str(chosen[0]), last_day=str(chosen[-1]),
+        sum=float(totals["sum"].mean()), power=float(totals["power"].mean()),
+        anxiety=float(totals["anxiety"].mean()), grid=float(totals["grid"].mean()),
+        sigma_g_mw=float(g_arr.std()), mean_g_mw=float(g_arr.mean()), v_min_pu=v_lo, v_max_pu=v_hi,
+        voltage_violation_slots=bad, curtailment_mwh=0.0, price_source=env.price_source,
+    )
+
+
+def markdown_table(reports: dict[str, EvalReport]) -> str:
+    """Table I (a) and (b) of the paper, for the given policies."""
+    lines = ["(a) Cumulative average test rewards", "",
+             "| | sum reward | power reward | anxiety reward | grid reward |", "|---|---|---|---|---|"]
+    for name, r in reports.items():
+        lines.append(f"| {name} | {r.sum:.1f} | {r.power:.1f} | {r.anxiety:.1f} | {r.grid:.1f} |")
+    lines += ["", "(b) Power change on the RDN", "",
+              "| | sigma_g (MW) | mean g_t (MW) | min V (pu) | max V (pu) | violation slots |",
+              "|---|---|---|---|---|---|"]
+    for name, r in reports.items():
+        lines.append(f"| {name} | {r.sigma_g_mw:.4f} | {r.mean_g_mw:.4f} | {r.v_min_pu:.4f} | {r.v_max_pu:.4f} "
+                     f"| {r.voltage_violation_slots} |")
+    days = next(iter(reports.values()))
+    lines += ["", f"{days.days} held-out weekdays {days.first_day} .. {days.last_day}; prices: {days.price_source}"
+              + (" (SYNTHETIC, calibrated to ISO-NE Jul 2021 - Jun 2022)" if days.price_source == "synthetic" else "")]
+    return "\n".join(lines)

@@ -1,0 +1,150 @@
+"""The training loop of Algorithm 1, shared by the local engine (N EVs) and an EV client (N = 1).
+
+One episode: every EV observes, acts, and the fleet steps slot by slot (the grid answers each
+slot); each transition goes to the EV's own replay buffer; after the episode, the gradient steps.
+The learning reward follows the algorithm: `sac` learns without the grid reward (the paper's
+ablation), every other algorithm with it; the metrics always report every component with the
+paper's weights, so that algorithms compare on the same scale (Table I).
+
+Everything random is seeded from (run seed, episode number, EV index), never from a counter that
+depends on how the run was split into processes or rounds: a resumed run, or an EV client
+process, draws exactly what the uninterrupted local run draws.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config
+from client.envs.fleet_env import FleetEnv
+from common.scenarios import episode_seed
+
+Algo = Literal["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"]
+ALGOS: tuple[str, ...] = ("sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac")
+_WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """What an algorithm name means (§IV.D-E)."""
+
+    agent: type[SACConfig] | type[DDPGConfig] | type[TD3Config]
+    grid_reward: bool  # learns from eq. (16)
+    federated: bool  # FedAvg of actor and critics after every round
+
+
+ALGO_SPECS: dict[str, AlgoSpec] = {
+    "sac": AlgoSpec(SACConfig, grid_reward=False, federated=False),
+    "sac-marl": AlgoSpec(SACConfig, grid_reward=True, federated=False),
+    "ddpg-marl": AlgoSpec(DDPGConfig, grid_reward=True, federated=False),
+    "td3-marl": AlgoSpec(TD3Config, grid_reward=True, federated=False),
+    "fedsac": AlgoSpec(SACConfig, grid_reward=True, federated=True),
+}
+
+
+def algo_spec(algo: str) -> AlgoSpec:
+    if algo not in ALGO_SPECS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
+    return ALGO_SPECS[algo]
+
+
+class LoopConfig(BaseModel):
+    """How episodes turn into gradient steps."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gradient_steps_per_episode: int = Field(
+        24, ge=0, le=10_000, description="gradient steps after each episode (Algorithm 1, lines 19-28)"
+    )
+    learning_starts: int = Field(
+        512, ge=1, le=1_000_000,
+        description="transitions per EV before learning starts; until then actions are uniform random "
+        "(exploration, as SB3 and CleanRL do); at least the batch size",
+    )
+
+
+@dataclass
+class EpisodeMetrics:
+    """One episode of the fleet: each reward component summed over slots, averaged over EVs."""
+
+    episode: int
+    date: str
+    sum: float
+    power: float
+    anxiety: float
+    grid: float
+    learn: float  # the reward the agents learned from (sum without grid for `sac`)
+    g_mean_mw: float
+    g_std_mw: float
+    v_min_pu: float
+    per_ev_sum: np.ndarray  # (N,)
+
+    def row(self) -> dict[str, float | int | str]:
+        return {k: v for k, v in self.__dict__.items() if k != "per_ev_sum"}
+
+
+def warmup_actions(run_seed: int, episode: int, ev_indices: np.ndarray, n_slots: int,
+                   low: float, high: float) -> np.ndarray:
+    """(n_slots, N) uniform random actions, EV k's drawn from its own (run, episode, k) stream."""
+    seed = episode_seed(run_seed, episode)
+    return np.stack([np.random.default_rng([seed, _WARMUP_STREAM, int(k)]).uniform(low, high, n_slots)
+                     for k in ev_indices], axis=1)
+
+
+def run_episode(
+    env: FleetEnv,
+    agent: BatchedAgent,
+    run_seed: int,
+    episode: int,
+    *,
+    grid_reward: bool,
+    learn: bool,
+    loop: LoopConfig,
+    deterministic: bool = False,
+    options: dict | None = None,
+    on_slot: Callable[[int, dict], None] | None = None,
+) -> EpisodeMetrics:
+    """Run one episode (and, when `learn`, store its transitions and take its gradient steps)."""
+    w = env.config.reward
+    obs = env.reset(seed=episode_seed(run_seed, episode), options={"episode": episode, **(options or {})})
+    n, slots = env.n, env.n_slots
+    exploring = learn and len(agent.replay) < loop.learning_starts
+    if exploring:
+        cfg = agent.config
+        random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
+    comps = {k: np.zeros(n) for k in ("r_sum", "r_power", "r_anxiety", "r_grid", "learn")}
+    g, v_min = np.empty(slots), np.inf
+    for t in range(slots):
+        a = random_a[t][:, None] if exploring else agent.act(obs, deterministic=deterministic)
+        next_obs, r, terminated, _, info = env.step(a[:, 0])
+        r_learn = r if grid_reward else r - w.lambda_g * info["r_grid"]
+        if learn:
+            # The action the policy chose: what the battery could not take (SoC bounds, driving) is
+            # part of the environment's response to it, as a clipped action is in SB3.
+            agent.replay.add(obs, a.astype(np.float32), r_learn.astype(np.float32), next_obs,
+                             terminated.astype(np.float32))
+        comps["r_sum"] += r
+        comps["r_power"] += w.lambda_p * info["r_power"]
+        comps["r_anxiety"] += w.lambda_a * info["r_anxiety"]
+        comps["r_grid"] += w.lambda_g * info["r_grid"]
+        comps["learn"] += r_learn
+        g[t] = info["g_mw"]
+        v_min = min(v_min, float(info["v_min_pu"]))
+        if on_slot is not None:
+            on_slot(t, info)
+        obs = next_obs
+    if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
+        for _ in range(loop.gradient_steps_per_episode):
+            agent.update(agent.sample_batch())
+    return EpisodeMetrics(
+        episode=episode, date=str(env.start_date),
+        sum=float(comps["r_sum"].mean()), power=float(comps["r_power"].mean()),
+        anxiety=float(comps["r_anxiety"].mean()), grid=float(comps["r_grid"].mean()),
+        learn=float(comps["learn"].mean()), g_mean_mw=float(g.mean()), g_std_mw=float(g.std()),
+        v_min_pu=v_min, per_ev_sum=comps["r_sum"].copy(),
+    )

@@ -1,0 +1,122 @@
+"""`fedv2g train` and `fedv2g evaluate`: the local engine and the held-out evaluation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    train = subparsers.add_parser(
+        "train", help="train the EV fleet in one process (fast local engine)",
+        description="Train the 30-EV fleet on the in-process grid: rounds of episodes, FedAvg for fedsac, "
+        "a checkpoint per round, then the held-out evaluation.",
+    )
+    train.add_argument("--algo", default=None, help="sac, sac-marl, ddpg-marl, td3-marl or fedsac (default: fedsac)")
+    train.add_argument("--profile", default="quick", help="quick (about 10 min on 2 cores) or paper (6 x 5000)")
+    train.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields to override")
+    train.add_argument("--seed", type=int, default=None)
+    train.add_argument("--rounds", type=int, default=None)
+    train.add_argument("--episodes-per-round", type=int, default=None)
+    train.add_argument("--out", type=Path, default=Path("runs/fedsac-quick"), help="run folder")
+    train.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
+    train.add_argument("--device", default=None, help="cpu (default) or cuda")
+    train.add_argument("--no-evaluate", action="store_true", help="skip the held-out evaluation at the end")
+    train.add_argument("--eval-days", type=int, default=None, help="held-out weekdays to evaluate on (100)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(func=run_train)
+
+    ev = subparsers.add_parser(
+        "evaluate", help="evaluate a checkpoint on the held-out weekdays (Table I)",
+        description="Run a checkpoint's policy on held-out weekdays: rewards per component, sigma_g, voltages; "
+        "with the random and always-charge-at-maximum policies beside it.",
+    )
+    ev.add_argument("--checkpoint", type=Path, required=True)
+    ev.add_argument("--days", type=int, default=100)
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.add_argument("--no-baselines", action="store_true", help="evaluate the checkpoint only")
+    ev.add_argument("--out", type=Path, default=None, help="folder for eval.json, table.md and plots")
+    ev.add_argument("--device", default="cpu")
+    ev.set_defaults(func=run_evaluate)
+
+
+def _fail(command: str, exc: BaseException) -> int:
+    print(f"fedv2g {command}: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from fedv2g.engine import LocalEngine, build_config
+
+    overrides: dict[str, Any] = {}
+    try:
+        if args.config is not None:
+            overrides.update(json.loads(args.config.read_text()))
+        for key, value in (("algo", args.algo), ("seed", args.seed), ("rounds", args.rounds),
+                           ("episodes_per_round", args.episodes_per_round), ("device", args.device),
+                           ("eval_days", args.eval_days)):
+            if value is not None:
+                overrides[key] = value
+        config = build_config(args.profile, overrides)
+        if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not args.resume:
+            raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
+        engine = LocalEngine(config, args.out, progress=not args.no_progress)
+        if args.resume:
+            start = engine.resume()
+            print(f"resuming {args.out} at round {start} of {config.rounds}", file=sys.stderr)
+    except (ValidationError, ValueError, OSError, json.JSONDecodeError) as exc:
+        return _fail("train", exc)
+    engine.train()
+    from fedv2g.plots import plot_training
+
+    plot_training(args.out / "metrics.csv", args.out / "training.png")
+    last = engine.checkpoint_path(config.rounds - 1)
+    print(f"trained {config.algo}: checkpoints in {last.parent}, metrics in {args.out / 'metrics.csv'}, "
+          f"curves in {args.out / 'training.png'}")
+    if args.no_evaluate:
+        return 0
+    return _evaluate(last, config.eval_days, args.out, as_json=False, baselines=True, device=config.device)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device)
+
+
+def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str) -> int:
+    from client.agents import CheckpointMismatchError
+    from client.envs.fleet_env import FleetEnv
+    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table
+    from fedv2g.engine import agent_from_checkpoint
+    from fedv2g.plots import plot_power_change
+
+    try:
+        agent, cfg = agent_from_checkpoint(checkpoint, device)
+        env = FleetEnv(cfg.world)
+        if list(env.ev_indices) != list(agent.agent_ids):
+            raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
+                                          f"the world has {env.ev_indices.tolist()}")
+        trace: list[float] = []
+        reports = {cfg.algo: evaluate(env, agent, days, trace=trace)}
+    except (ValueError, OSError, CheckpointMismatchError) as exc:
+        return _fail("evaluate", exc)
+    if baselines:
+        reports["random"] = evaluate(env, RandomPolicy(seed=cfg.seed), days)
+        reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
+    out = out or checkpoint.parent.parent
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {name: r.as_dict() for name, r in reports.items()}
+    (out / "eval.json").write_text(json.dumps(doc, indent=2))
+    table = markdown_table(reports)
+    (out / "table.md").write_text(table + "\n")
+    plot_power_change(trace, out / "power_change.png", f"{cfg.algo}: g_t on {days} held-out weekdays")
+    if as_json:
+        print(json.dumps(doc))
+    else:
+        print(table)
+        print(f"\nresults: {out / 'eval.json'}, {out / 'table.md'}, {out / 'power_change.png'}")
+    return 0

@@ -1,0 +1,223 @@
+"""The fast local engine: the 30-EV fleet, its agents and FedAvg in one process (`fedv2g train`).
+
+Reads top to bottom as Algorithm 2: for each round, every EV trains for `episodes_per_round`
+episodes (Algorithm 1, all EVs stepping together on one grid), then, for `fedsac`, the server
+averages actor and critics (common.fedavg, the same function the Flower server calls) and
+broadcasts them back. One checkpoint per round; `resume` continues from the last one and ends
+exactly where an uninterrupted run ends (every random draw is keyed by run seed, episode and EV).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from client.agents import BatchedAgent, make_agent, parse_agent_config
+from client.envs.fleet_env import FleetEnv
+from client.training import EpisodeMetrics, LoopConfig, algo_spec, run_episode
+from common.ev_config import EVWorldConfig
+from common.fedavg import fedavg_agent_axis
+
+CHECKPOINT_VERSION = 1
+METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
+                 "v_min_pu", "seconds")
+
+
+class TrainConfig(BaseModel):
+    """One training run. Profiles fill the sizes; a --config file or flags override any field."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    algo: str = Field("fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac (§IV.D-E)")
+    seed: int = Field(0, ge=0, description="run seed: agents' weights, episodes' days and drivers")
+    rounds: int = Field(3, ge=1, le=10_000, description="federated rounds (paper: 6); a checkpoint after each")
+    episodes_per_round: int = Field(40, ge=1, le=1_000_000, description="episodes per round (paper: 5000)")
+    loop: LoopConfig = Field(default_factory=LoopConfig, description="gradient steps and warm-up")
+    agent: dict[str, Any] = Field(default_factory=dict, description="overrides of the agent's config fields")
+    world: EVWorldConfig = Field(default_factory=EVWorldConfig, description="the EV world (prices, drivers, ...)")
+    sync_targets: bool = Field(False, description="fedsac: also copy the averaged critics into the target critics")
+    eval_days: int = Field(100, ge=1, le=1000, description="held-out weekdays for the final evaluation")
+    device: str = Field("cpu", description="torch device: cpu or cuda")
+    torch_threads: int = Field(0, ge=0, le=256, description="torch CPU threads (0: torch's default)")
+
+    @field_validator("algo")
+    @classmethod
+    def _known_algo(cls, v: str) -> str:
+        algo_spec(v)
+        return v
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        if v.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"device {v!r}: torch sees no CUDA GPU on this machine")
+        if not (v == "cpu" or v.startswith("cuda")):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:n]', got {v!r}")
+        return v
+
+    def agent_config(self) -> Any:
+        return parse_agent_config({"algo": algo_spec(self.algo).agent.model_fields["algo"].default, **self.agent})
+
+
+PROFILES: dict[str, dict[str, Any]] = {
+    # About 10 minutes on 2 CPU cores, evaluation included: enough to beat the reference policies.
+    "quick": {"rounds": 3, "episodes_per_round": 40, "loop": {"gradient_steps_per_episode": 6, "learning_starts": 512}},
+    # The paper's budget: 6 rounds x 5000 episodes (§IV.B), one gradient step per slot.
+    "paper": {"rounds": 6, "episodes_per_round": 5000, "loop": {"gradient_steps_per_episode": 24,
+                                                               "learning_starts": 512}},
+}
+Profile = Literal["quick", "paper"]
+
+
+def build_config(profile: str = "quick", overrides: dict[str, Any] | None = None) -> TrainConfig:
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    data = json.loads(json.dumps(PROFILES[profile]))
+    for key, value in (overrides or {}).items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    return TrainConfig.model_validate(data)
+
+
+class LocalEngine:
+    """The fleet, its batched agent and the run's files under `out_dir`."""
+
+    def __init__(self, config: TrainConfig, out_dir: Path, *, progress: bool = True):
+        self.config, self.out = config, Path(out_dir)
+        self.progress = progress
+        if config.torch_threads:
+            torch.set_num_threads(config.torch_threads)
+        self.spec = algo_spec(config.algo)
+        self.env = FleetEnv(config.world)
+        self.agent: BatchedAgent = make_agent(config.agent_config(), list(self.env.ev_indices), config.seed,
+                                              config.device)
+        self.next_round = 0
+
+    # ------------------------------------------------------------------ files
+    def checkpoint_path(self, rnd: int) -> Path:
+        return self.out / "checkpoints" / f"round-{rnd:03d}.pt"
+
+    def save(self, rnd: int) -> Path:
+        path = self.checkpoint_path(rnd)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"version": CHECKPOINT_VERSION, "round": rnd, "train_config": self.config.model_dump(mode="json"),
+                    "ev_indices": self.env.ev_indices.tolist(), "agent": self.agent.state_dict()}, path)
+        return path
+
+    def resume(self) -> int:
+        """Load the last round's checkpoint; returns the next round to run (0 when there is none)."""
+        done = sorted((self.out / "checkpoints").glob("round-*.pt"))
+        if not done:
+            return 0
+        state = load_checkpoint(done[-1])
+        saved = TrainConfig.model_validate(state["train_config"])
+        if saved.model_dump(exclude={"rounds", "device", "torch_threads"}) != self.config.model_dump(
+                exclude={"rounds", "device", "torch_threads"}):
+            raise ValueError(f"--resume: {done[-1]} was written by another configuration; use a new --out")
+        self.agent.load_state_dict(state["agent"])
+        self.next_round = int(state["round"]) + 1
+        self._truncate_metrics(self.next_round)
+        return self.next_round
+
+    def _truncate_metrics(self, first_round: int) -> None:
+        path = self.out / "metrics.csv"
+        if not path.exists():
+            return
+        with path.open() as f:
+            rows = [r for r in csv.DictReader(f) if int(r["round"]) < first_round]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    # ------------------------------------------------------------------ the run
+    def train(self) -> list[EpisodeMetrics]:
+        cfg, spec = self.config, self.spec
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(cfg.model_dump_json(indent=2))
+        path = self.out / "metrics.csv"
+        new_file = not path.exists()
+        writer_file = path.open("a", newline="")
+        writer = csv.DictWriter(writer_file, METRIC_FIELDS)
+        if new_file:
+            writer.writeheader()
+        board = _tensorboard(self.out)
+        total = (cfg.rounds - self.next_round) * cfg.episodes_per_round
+        bar = _progress(total, f"{cfg.algo}", self.progress)
+        history: list[EpisodeMetrics] = []
+        try:
+            for rnd in range(self.next_round, cfg.rounds):
+                for k in range(cfg.episodes_per_round):
+                    episode = rnd * cfg.episodes_per_round + k
+                    t0 = time.perf_counter()
+                    m = run_episode(self.env, self.agent, cfg.seed, episode, grid_reward=spec.grid_reward,
+                                    learn=True, loop=cfg.loop)
+                    writer.writerow({"round": rnd, **m.row(), "seconds": round(time.perf_counter() - t0, 4)})
+                    if board is not None:
+                        for key in ("sum", "power", "anxiety", "grid"):
+                            board.add_scalar(f"reward/{key}", getattr(m, key), episode)
+                    history.append(m)
+                    bar.update(1)
+                    bar.set_postfix(round=rnd, sum=f"{m.sum:.1f}", grid=f"{m.grid:.1f}")
+                if spec.federated:
+                    # Algorithm 2, lines 7-11: average over the EVs, broadcast back to every EV.
+                    self.agent.set_federated_arrays(fedavg_agent_axis(self.agent.federated_arrays()),
+                                                    sync_targets=cfg.sync_targets)
+                writer_file.flush()
+                self.save(rnd)
+        finally:
+            bar.close()
+            writer_file.close()
+            if board is not None:
+                board.close()
+        return history
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file gets the same clear message
+        raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint: {exc}") from None
+    if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION or "agent" not in state:
+        raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint (version {CHECKPOINT_VERSION})")
+    return state
+
+
+def agent_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, TrainConfig]:
+    state = load_checkpoint(path)
+    cfg = TrainConfig.model_validate({**state["train_config"], "device": device})
+    agent = make_agent(cfg.agent_config(), state["ev_indices"], cfg.seed, device)
+    agent.load_state_dict(state["agent"])
+    return agent, cfg
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True)
+
+
+def _tensorboard(out: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+
+
+def seed_everything(seed: int) -> None:
+    """Libraries' global generators, for code outside ours; our own draws are all explicitly seeded."""
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
