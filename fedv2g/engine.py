@@ -154,6 +154,11 @@ class LocalEngine:
         total = (cfg.rounds - self.next_round) * cfg.episodes_per_round
         bar = _progress(total, f"{cfg.algo}", self.progress)
         history: list[EpisodeMetrics] = []
+        if spec.federated and self.next_round == 0:
+            # Algorithm 2, line 1: one global model to start from; EV 0's initial weights (targets too).
+            first = {k: v[:1] for k, v in self.agent.federated_arrays().items()}
+            self.agent.set_federated_arrays({k: np.repeat(v, self.agent.n_agents, axis=0) for k, v in first.items()},
+                                            sync_targets=True)
         try:
             for rnd in range(self.next_round, cfg.rounds):
                 for k in range(cfg.episodes_per_round):

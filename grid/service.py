@@ -58,7 +58,6 @@ class GridServicer:
     def __init__(self, world: GridWorld, prices: PriceSchedule):
         self.world = world
         self.prices = prices
-        self._logged = 0
 
     def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[pb.Broadcast]:
         out = []
@@ -69,13 +68,7 @@ class GridServicer:
                 counted=r.counted, idle=r.idle, v_min_pu=r.v_min_pu, v_max_pu=r.v_max_pu, feasible=r.feasible,
                 price_date=date,
             ))
-        self._log_episodes()
         return out
-
-    def _log_episodes(self) -> None:
-        while self._logged < len(self.world.episode_log):  # one line per episode, not per slot
-            log.info(self.world.episode_log[self._logged])
-            self._logged += 1
 
     async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
         await _check_decoded(request, context)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -103,6 +104,7 @@ class _EV:
 
 
 Listener = Callable[[list[SlotResult]], None]
+log = logging.getLogger("fedv2g.grid")
 
 
 class GridWorld:
@@ -151,14 +153,19 @@ class GridWorld:
             self.members.append(ev_id)
 
     def listen(self, ev_id: str, listener: Listener | None) -> None:
-        """Where `ev_id`'s broadcasts go (None: it disconnected, so it is absent from now on)."""
-        if listener is None:
-            self._listeners.pop(ev_id, None)
-            if ev_id in self.evs:
-                self.evs[ev_id].absent = True
-                self._maybe_close()
-        else:
+        """Where `ev_id`'s broadcasts go; None: its connection closed.
+
+        A connection that closes in the middle of an episode is a vanished client: it is absent
+        (not waited for) until it joins again. One that closes between episodes is a client at the
+        end of its round (Flower starts a fresh process per round): the next episode waits for it.
+        """
+        if listener is not None:
             self._listeners[ev_id] = listener
+            return
+        self._listeners.pop(ev_id, None)
+        if ev_id in self.evs and self.episode >= 0 and self.slot < self.config.slots_per_episode:
+            self.evs[ev_id].absent = True
+            self._maybe_close()
 
     # ------------------------------------------------------------------ submissions
     def _ev(self, ev_id: str, token: str) -> _EV:
@@ -344,7 +351,7 @@ class GridWorld:
             listener(results)
         if self.slot >= self.config.slots_per_episode:
             took = time.perf_counter() - self._episode_started
-            self.episode_log.append(
-                f"episode {self.episode}: {len(members)} EVs, {self.slot} slots in {took:.2f} s, "
-                f"{self._episode_idle} idle EV-slots"
-            )
+            line = (f"episode {self.episode}: {len(members)} EVs, {self.slot} slots in {took:.2f} s, "
+                    f"{self._episode_idle} idle EV-slots")
+            self.episode_log.append(line)
+            log.info(line)  # one line per episode, not per slot

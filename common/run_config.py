@@ -1,0 +1,44 @@
+"""The Flower run's settings: pyproject's `[tool.flwr.app.config]` (kebab-case), validated once.
+
+Shared by the ServerApp and every ClientApp, so both read the same names with the same checks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class FlowerRunConfig(BaseModel):
+    """Run config of a distributed FedSAC run; keys are the kebab-case names in pyproject.toml."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True,
+                              alias_generator=lambda name: name.replace("_", "-"))
+
+    num_server_rounds: int = Field(2, ge=1, le=10_000, description="federated rounds")
+    episodes_per_round: int = Field(2, ge=1, le=1_000_000, description="episodes each EV runs per round")
+    algo: str = Field("fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac")
+    seed: int = Field(0, ge=0, description="run seed (agents, price days, drivers): as the local engine's")
+    gradient_steps: int = Field(6, ge=0, description="gradient steps after each episode")
+    learning_starts: int = Field(512, ge=1, description="transitions per EV before learning starts")
+    batch_size: int = Field(512, ge=1, description="mini-batch per EV and update")
+    num_evs: int = Field(3, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
+    grid_address: str = Field("127.0.0.1:50151", description="host:port of the grid service")
+    grid_spawn: bool = Field(False, description="the ServerApp starts the grid service itself (simulation)")
+    grid_secret_file: str = Field("", description="the grid's secret (spawned grid only); empty: no credentials")
+    slot_deadline_s: float = Field(5.0, gt=0, description="grid: seconds a slot waits for missing EVs")
+    first_slot_deadline_s: float = Field(180.0, gt=0, description="grid: first slot's wait (clients starting)")
+    round_timeout_s: float = Field(3600.0, gt=0, description="server: how long a round waits for replies")
+    nodes_timeout_s: float = Field(600.0, gt=0, description="server: how long to wait for all SuperNodes")
+    out_dir: str = Field("runs/flower", description="server: checkpoints and metrics")
+    state_dir: str = Field("runs/flower/ev-state", description="client: where each EV keeps its local state")
+    resume: bool = Field(False, description="server: continue from out-dir's last checkpoint")
+
+    @classmethod
+    def from_flower(cls, run_config: Mapping[str, Any]) -> FlowerRunConfig:
+        try:
+            return cls.model_validate(dict(run_config))
+        except ValidationError as exc:
+            raise ValueError(f"run config (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None

@@ -1,0 +1,168 @@
+"""`fedv2g launch --local`: the distributed system as real processes on this machine.
+
+Starts the grid service, a Flower SuperLink, one SuperNode per EV and submits the run (`flwr run`
+against the SuperLink), then waits for it to finish. Everything it started is stopped on exit,
+on Ctrl-C and on SIGTERM. Each EV gets only its own grid credential.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from grid.world import ev_token
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_ports(n: int) -> list[int]:
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(int(s.getsockname()[1]))
+    for s in socks:
+        s.close()
+    return ports
+
+
+def wait_for_port(port: int, timeout_s: float, proc: subprocess.Popen | None = None, what: str = "") -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"{what} exited with code {proc.returncode} before listening on {port}")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return
+        time.sleep(0.2)
+    raise TimeoutError(f"{what} did not listen on port {port} within {timeout_s} s")
+
+
+@dataclass
+class ProcessGroup:
+    """Processes started for a run, stopped together (each in its own session, children included)."""
+
+    log_dir: Path
+    procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
+
+    def start(self, name: str, cmd: Sequence[str], env: dict[str, str] | None = None,
+              cwd: Path | None = None) -> subprocess.Popen:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - the process owns it until stop()
+        proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
+                                start_new_session=True)
+        self.procs.append((name, proc))
+        return proc
+
+    def stop(self) -> None:
+        for _, proc in reversed(self.procs):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for _, proc in reversed(self.procs):
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        self.procs.clear()
+
+
+@contextlib.contextmanager
+def stopped_on_exit(group: ProcessGroup) -> Iterator[ProcessGroup]:
+    """Stop the group on normal exit, on exceptions, on Ctrl-C and on SIGTERM."""
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield group
+    finally:
+        group.stop()
+        signal.signal(signal.SIGTERM, previous)
+
+
+def flower_env(flwr_home: Path) -> dict[str, str]:
+    venv_bin = str(Path(sys.executable).parent)
+    return {**os.environ, "FLWR_HOME": str(flwr_home), "PATH": f"{venv_bin}:{os.environ.get('PATH', '')}",
+            "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1",
+            "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1", "PYTHONPATH": str(REPO)}
+
+
+def run_config_arg(values: dict[str, object]) -> str:
+    def toml(v: object) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        return repr(v)
+
+    return " ".join(f"{k}={toml(v)}" for k, v in values.items())
+
+
+def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int = 0, algo: str = "fedsac",
+                 gradient_steps: int = 6, learning_starts: int = 512, batch_size: int = 512,
+                 slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
+                 timeout_s: float = 3600.0, on_started: object = None) -> int:
+    """Run a distributed training on loopback; returns `flwr run`'s exit code."""
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    grid_port, link_port, *node_ports = free_ports(2 + evs)
+    flwr_home = out / "flwr-home"
+    flwr_home.mkdir(exist_ok=True)
+    (flwr_home / "config.toml").write_text(
+        f'[superlink]\ndefault = "fedv2g-local"\n\n[superlink.fedv2g-local]\naddress = "127.0.0.1:{link_port}"\n'
+        "insecure = true\n"
+    )
+    secret = secrets.token_hex(32).encode()
+    secret_file = out / "grid.secret"
+    secret_file.write_bytes(secret)
+    secret_file.chmod(0o600)
+    env = flower_env(flwr_home)
+    group = ProcessGroup(out / "logs")
+    with stopped_on_exit(group):
+        fedv2g = [sys.executable, "-m", "fedv2g"]
+        grid = group.start("grid", [*fedv2g, "grid", "serve", "--port", str(grid_port), "--evs", str(evs),
+                                    "--seed", str(seed), "--secret-file", str(secret_file),
+                                    "--deadline", str(slot_deadline_s), "--first-deadline", str(first_slot_deadline_s)],
+                           env=env)
+        link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
+                                         "--insecure", "--disable-runtime-dependency-installation",
+                                         "--port", str(link_port), "--database", str(out / "superlink.db")],
+                           env=env, cwd=out)
+        wait_for_port(grid_port, 120, grid, "grid service")
+        wait_for_port(link_port, 120, link, "flower-superlink")
+        for k, port in enumerate(node_ports):
+            node_config = (f'partition-id={k} num-partitions={evs} grid-address="127.0.0.1:{grid_port}" '
+                           f'grid-token="{ev_token(secret, f"ev-{k}")}"')
+            group.start(f"supernode-{k}", [shutil.which("flower-supernode", path=env["PATH"]) or "flower-supernode",
+                                           "--insecure", "--superlink", f"127.0.0.1:{link_port}",
+                                           "--port", str(port), "--node-config", node_config], env=env, cwd=out)
+        if callable(on_started):
+            on_started(group)
+        run_config = run_config_arg({
+            "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
+            "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
+            "num-evs": evs, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
+            "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
+            "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
+        })
+        flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
+        cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]
+        with (out / "logs" / "flwr-run.log").open("w") as log:
+            result = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
+                                    check=False)
+        return result.returncode

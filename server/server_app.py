@@ -1,0 +1,142 @@
+"""Flower ServerApp: FedAvg (common.fedavg, the engine's function) over actor and critics.
+
+Algorithm 2, one round: wait for every EV's SuperNode, send the global actor and critics (fedsac;
+the other algorithms train independently and send none), collect each EV's weights and
+per-episode rewards, average, write a checkpoint and the round's metrics. A reply that is an
+error, or that never comes (a vanished EV), is left out of the average: the round goes on.
+
+The initial global model is EV 0's initial weights: the local engine starts every EV of a fedsac
+run from the same, so both paths begin at one point (docs/modeling-choices.md).
+With `grid-spawn`, the ServerApp starts the grid service for the run (the Simulation Engine's
+`flwr run .`) and stops it at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from flwr.app import Array, ArrayRecord, ConfigRecord, Context, Message, RecordDict
+from flwr.serverapp import Grid, ServerApp
+
+from common.fedavg import fedavg
+from common.run_config import FlowerRunConfig
+
+log = logging.getLogger("fedv2g.server")
+app = ServerApp()
+
+
+def initial_global(cfg: FlowerRunConfig) -> dict[str, np.ndarray]:
+    from client.client_app import agent_for
+
+    return agent_for(cfg, 0).federated_arrays()
+
+
+def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: list[dict]) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"global-round-{rnd:03d}.npz"
+    np.savez(path, **(arrays or {}))
+    (out / f"round-{rnd:03d}.json").write_text(json.dumps({"round": rnd, "replies": rows}, indent=1))
+    return path
+
+
+def last_round(out: Path) -> tuple[int, dict[str, np.ndarray] | None]:
+    done = sorted(out.glob("global-round-*.npz"))
+    if not done:
+        return -1, None
+    with np.load(done[-1]) as data:
+        arrays = {k: data[k] for k in data.files} or None
+    return int(done[-1].stem.rsplit("-", 1)[1]), arrays
+
+
+@contextlib.contextmanager
+def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
+    """`fedv2g grid serve` for this run, when asked for; stopped whatever happens."""
+    if not cfg.grid_spawn:
+        yield
+        return
+    host, port = cfg.grid_address.rsplit(":", 1)
+    cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", port,
+           "--evs", str(cfg.num_evs), "--seed", str(cfg.seed), "--deadline", str(cfg.slot_deadline_s),
+           "--first-deadline", str(cfg.first_slot_deadline_s)]
+    if cfg.grid_secret_file:
+        cmd += ["--secret-file", cfg.grid_secret_file]
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(10)
+
+
+def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        nodes = sorted(grid.get_node_ids())
+        if len(nodes) >= n or time.monotonic() > deadline:
+            if len(nodes) < n:
+                log.warning("only %d of %d SuperNodes connected after %.0f s; going on", len(nodes), n, timeout_s)
+            return nodes
+        time.sleep(0.5)
+
+
+@app.main()
+def main(grid: Grid, context: Context) -> None:
+    from client.training import algo_spec
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    cfg = FlowerRunConfig.from_flower(context.run_config)
+    federated = algo_spec(cfg.algo).federated
+    out = Path(cfg.out_dir)
+    start, global_arrays = last_round(out) if cfg.resume else (-1, None)
+    if global_arrays is None and federated:
+        global_arrays = initial_global(cfg)
+    with spawned_grid(cfg):
+        for rnd in range(start + 1, cfg.num_server_rounds):
+            nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s)
+            content = RecordDict({"config": ConfigRecord({"round": rnd, "episodes": cfg.episodes_per_round,
+                                                           "first-episode": rnd * cfg.episodes_per_round})})
+            if federated and global_arrays is not None:
+                content["global"] = ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in global_arrays.items()})
+            messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
+            t0 = time.perf_counter()
+            replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
+            good = [m for m in replies if m.has_content()]
+            for m in replies:
+                if not m.has_content():
+                    log.warning("round %d: node %s replied with an error: %s", rnd, m.metadata.src_node_id,
+                                m.error.reason if m.has_error() else "no content")
+            # Average in EV order, as the local engine averages along its agent axis.
+            good.sort(key=lambda m: int(m.content.metric_records["metrics"]["ev"]))
+            rows = [{k: v for k, v in m.content.metric_records["metrics"].items()} for m in good]
+            if federated and good:
+                uploads = [{k: a.numpy() for k, a in m.content.array_records["arrays"].items()} for m in good]
+                global_arrays = fedavg(uploads)
+            save_round(out, rnd, global_arrays, rows)
+            mean = float(np.mean([r["mean-sum"] for r in rows])) if rows else float("nan")
+            log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f", rnd, len(good),
+                     len(nodes), time.perf_counter() - t0, mean)
+            _append_metrics(out / "metrics.csv", rnd, rows)
+
+
+def _append_metrics(path: Path, rnd: int, rows: list[dict]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(["round", "ev", "episode_in_round", "sum", "power", "anxiety", "grid"])
+        for r in rows:
+            for j, s in enumerate(r["sum"]):
+                writer.writerow([rnd, r["ev"], j, s, r["power"][j], r["anxiety"][j], r["grid"][j]])
