@@ -8,7 +8,7 @@ import sys
 
 # Each module defines register(subparsers); imported lazily per module so that `fedv2g grid ...`
 # does not pay for importing torch.
-COMMAND_MODULES: tuple[str, ...] = ("grid", "data", "train")
+COMMAND_MODULES: tuple[str, ...] = ("grid", "data", "train", "launch")
 
 
 def build_parser() -> argparse.ArgumentParser:

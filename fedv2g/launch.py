@@ -152,7 +152,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
                                            "--insecure", "--superlink", f"127.0.0.1:{link_port}",
                                            "--port", str(port), "--node-config", node_config], env=env, cwd=out)
         if callable(on_started):
-            on_started(group)
+            on_started(group, {"grid": f"127.0.0.1:{grid_port}", "superlink": f"127.0.0.1:{link_port}"})
         run_config = run_config_arg({
             "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
             "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
