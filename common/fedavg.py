@@ -65,9 +65,7 @@ def fedavg(
     return out
 
 
-def fedavg_agent_axis(
-    named_arrays: Mapping[str, np.ndarray], weights: Sequence[float] | None = None
-) -> NamedArrays:
+def fedavg_agent_axis(named_arrays: Mapping[str, np.ndarray], weights: Sequence[float] | None = None) -> NamedArrays:
     """FedAvg over the leading agent axis of a batched agent, broadcast back to every agent.
 
     Splits each (N, ...) array into N one-agent clients of shape (1, ...) -- what N = 1 Flower clients

@@ -35,6 +35,20 @@ class FlowerRunConfig(BaseModel):
     out_dir: str = Field("runs/flower", description="server: checkpoints and metrics")
     state_dir: str = Field("runs/flower/ev-state", description="client: where each EV keeps its local state")
     resume: bool = Field(False, description="server: continue from out-dir's last checkpoint")
+    price_source: str = Field("auto", pattern="^(auto|isone|synthetic)$",
+                              description="EVs and grid: real ISO-NE files, the synthetic year, or auto")
+    price_dir: str = Field("", description="EVs and grid: folder of ISO-NE price files; empty: the default search")
+
+    def price_overrides(self) -> dict[str, Any]:
+        """PriceConfig fields that make every process of the run read the same prices.
+
+        Flower runs a ClientApp from its own copy of the app, so a path found relative to the source
+        tree would differ between processes; the launcher resolves the folder once and passes it.
+        """
+        out: dict[str, Any] = {"source": self.price_source}
+        if self.price_dir:
+            out["data_dir"] = self.price_dir
+        return out
 
     @classmethod
     def from_flower(cls, run_config: Mapping[str, Any]) -> FlowerRunConfig:

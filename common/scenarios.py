@@ -18,6 +18,9 @@ import numpy as np
 
 from common.prices import DaySplit
 
+# The train/test split leaves room after every usable weekday for the longest scenario (the 5-day
+# trip), so that one split serves every scenario, in the environments and on the grid alike.
+SPLIT_EPISODE_DAYS = 5
 WORLD_STREAM = 0x5EED_0F_3A  # stream id of the world generator (price day, stations), apart from every EV index
 
 

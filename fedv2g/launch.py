@@ -95,6 +95,15 @@ def stopped_on_exit(group: ProcessGroup) -> Iterator[ProcessGroup]:
         signal.signal(signal.SIGTERM, previous)
 
 
+def resolve_prices() -> tuple[str, str]:
+    """(price source, folder) as this process finds them, for every process of the run to use."""
+    from common.ev_config import PriceConfig
+    from common.prices import load_prices
+
+    report = load_prices(PriceConfig()).report
+    return ("synthetic", "") if report.synthetic else ("isone", str(Path(report.source).resolve()))
+
+
 def flower_env(flwr_home: Path) -> dict[str, str]:
     venv_bin = str(Path(sys.executable).parent)
     return {**os.environ, "FLWR_HOME": str(flwr_home), "PATH": f"{venv_bin}:{os.environ.get('PATH', '')}",
@@ -132,12 +141,15 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
     secret_file.write_bytes(secret)
     secret_file.chmod(0o600)
     env = flower_env(flwr_home)
+    price_source, price_dir = resolve_prices()
+    price_args = ["--price-source", price_source] + (["--price-dir", price_dir] if price_dir else [])
     group = ProcessGroup(out / "logs")
     with stopped_on_exit(group):
         fedv2g = [sys.executable, "-m", "fedv2g"]
         grid = group.start("grid", [*fedv2g, "grid", "serve", "--port", str(grid_port), "--evs", str(evs),
                                     "--seed", str(seed), "--secret-file", str(secret_file),
-                                    "--deadline", str(slot_deadline_s), "--first-deadline", str(first_slot_deadline_s)],
+                                    "--deadline", str(slot_deadline_s), "--first-deadline", str(first_slot_deadline_s),
+                                    *price_args],
                            env=env)
         link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
                                          "--insecure", "--disable-runtime-dependency-installation",
@@ -159,6 +171,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
             "num-evs": evs, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
             "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
             "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
+            "price-source": price_source, "price-dir": price_dir,
         })
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]

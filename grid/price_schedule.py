@@ -15,7 +15,7 @@ import numpy as np
 
 from common.ev_config import PriceConfig
 from common.prices import load_prices, split_weekdays
-from common.scenarios import OneDay, Scenario, episode_seed, resolve, world_rng
+from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, episode_seed, resolve, world_rng
 
 
 @dataclass
@@ -28,7 +28,7 @@ class PriceSchedule:
 
     def __post_init__(self) -> None:
         self.prices = load_prices(self.config)
-        self.split = split_weekdays(self.prices, self.config, self.scenario.n_days)
+        self.split = split_weekdays(self.prices, self.config, SPLIT_EPISODE_DAYS)
         self.source = "synthetic" if self.prices.report.synthetic else "isone"
         self._days: dict[int, tuple[dt.date, int]] = {}
 

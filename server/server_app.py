@@ -71,6 +71,7 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
            "--first-deadline", str(cfg.first_slot_deadline_s)]
     if cfg.grid_secret_file:
         cmd += ["--secret-file", cfg.grid_secret_file]
+    cmd += ["--price-source", cfg.price_source] + (["--price-dir", cfg.price_dir] if cfg.price_dir else [])
     proc = subprocess.Popen(cmd, start_new_session=True)
     try:
         yield

@@ -35,7 +35,7 @@ from common import ev_model as em
 from common.drivers import assign_buses, kind_of_ev, sample_sessions, slot_tables
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
-from common.scenarios import OneDay, Scenario, resolve, world_rng
+from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
 
 OBS_DIM_EXTRA = 5  # t_d, t_x, SoC, SoC^x, SoC^d
 REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
@@ -65,7 +65,7 @@ class FleetEnv:
         self.scenario: Scenario = scenario or OneDay()
         self.prices = prices if prices is not None else load_prices(cfg.prices)
         self.price_source = "synthetic" if self.prices.report.synthetic else "isone"
-        self.split = split_weekdays(self.prices, cfg.prices, episode_days=5)
+        self.split = split_weekdays(self.prices, cfg.prices, episode_days=SPLIT_EPISODE_DAYS)
         n_fleet = cfg.fleet.n_evs
         self.ev_indices = np.arange(n_fleet) if ev_indices is None else np.asarray(ev_indices, dtype=np.int64)
         if self.ev_indices.size == 0 or self.ev_indices.min() < 0 or self.ev_indices.max() >= n_fleet:

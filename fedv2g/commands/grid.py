@@ -58,6 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--seed", type=int, default=0, help="run seed: picks each episode's price day")
     serve.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
     serve.add_argument("--config", type=Path, default=None, help="EV world config (JSON) for the price settings")
+    serve.add_argument("--price-source", choices=("auto", "isone", "synthetic"), default=None,
+                       help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
+    serve.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
     serve.add_argument("--secret-file", type=Path, default=None,
                        help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id); none: open")
     serve.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
@@ -168,6 +171,11 @@ def run_serve(args: argparse.Namespace) -> int:
         )
         world_cfg = (EVWorldConfig.model_validate_json(args.config.read_text()) if args.config
                      else EVWorldConfig())
+        price_fields = {**({"source": args.price_source} if args.price_source else {}),
+                        **({"data_dir": args.price_dir} if args.price_dir else {})}
+        if price_fields:
+            prices_cfg = world_cfg.prices.model_validate({**world_cfg.prices.model_dump(), **price_fields})
+            world_cfg = world_cfg.model_copy(update={"prices": prices_cfg})
         n_days = -(-args.slots // 24)
         prices = PriceSchedule(world_cfg.prices, args.seed, OneDay(args.split, n_days=n_days))
         secret = read_secret(args.secret_file)

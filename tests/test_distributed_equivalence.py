@@ -1,0 +1,50 @@
+"""Same config and seeds through the distributed path and the local engine: the same per-episode rewards.
+
+3 EVs, 1 round of 3 episodes, learning from the second episode on (so weights change in between).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from common.ev_config import EVWorldConfig
+from fedv2g.engine import LocalEngine, TrainConfig
+from fedv2g.launch import launch_local
+
+EVS, EPISODES = 3, 3
+LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
+BATCH = 16
+
+
+def local_rewards(tmp_path) -> np.ndarray:
+    base = EVWorldConfig()
+    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
+    cfg = TrainConfig(algo="fedsac", seed=0, rounds=1, episodes_per_round=EPISODES, loop=LOOP,
+                      agent={"batch_size": BATCH}, world=world)
+    LocalEngine(cfg, tmp_path / "local", progress=False).train()
+    with (tmp_path / "local" / "metrics.csv").open() as f:
+        return np.array([float(r["sum"]) for r in csv.DictReader(f)])
+
+
+def distributed_rewards(tmp_path) -> np.ndarray:
+    out = tmp_path / "dist"
+    rc = launch_local(EVS, 1, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
+                      learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
+                      timeout_s=600)
+    assert rc == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
+    replies = json.loads((out / "server" / "round-000.json").read_text())["replies"]
+    assert sorted(r["ev"] for r in replies) == list(range(EVS))
+    return np.mean([r["sum"] for r in replies], axis=0)  # mean over EVs, per episode
+
+
+def test_distributed_equals_local(tmp_path):
+    local = local_rewards(tmp_path)
+    dist = distributed_rewards(tmp_path)
+    assert local.shape == dist.shape == (EPISODES,)
+    np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
+    # and the episodes differ from one another (the check is not between constants)
+    assert len(set(np.round(local, 6))) == EPISODES
