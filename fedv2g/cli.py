@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# Before torch is imported: OpenMP threads that spin while waiting steal the cores from every other
+# process of a run (grid, other EVs); measured 85x slower small updates on a loaded 2-core machine.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Each module defines register(subparsers); imported lazily per module so that `fedv2g grid ...`
 # does not pay for importing torch.

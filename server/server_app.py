@@ -31,9 +31,11 @@ from flwr.serverapp import Grid, ServerApp
 
 from common.fedavg import fedavg
 from common.run_config import FlowerRunConfig
+from server.sim_patch import widen_simulation_thread_pool
 
 log = logging.getLogger("fedv2g.server")
 app = ServerApp()
+widen_simulation_thread_pool()  # no effect outside the Simulation Engine's process
 
 
 def initial_global(cfg: FlowerRunConfig) -> dict[str, np.ndarray]:
@@ -72,7 +74,10 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
     if cfg.grid_secret_file:
         cmd += ["--secret-file", cfg.grid_secret_file]
     cmd += ["--price-source", cfg.price_source] + (["--price-dir", cfg.price_dir] if cfg.price_dir else [])
-    proc = subprocess.Popen(cmd, start_new_session=True)
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_file = (out / "grid.log").open("a")
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
     try:
         yield
     finally:
@@ -80,6 +85,7 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
             os.killpg(proc.pid, signal.SIGTERM)
         with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(10)
+        log_file.close()
 
 
 def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:

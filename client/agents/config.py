@@ -33,7 +33,10 @@ class _AgentConfigBase(BaseModel):
     )
     gamma: float = Field(0.99, ge=0.0, le=1.0, description="Discount factor gamma (paper: 0.99).")
     tau: float = Field(
-        0.005, gt=0.0, le=1.0, description="Soft target update rate tau: target <- tau*online + (1-tau)*target."
+        0.005,
+        gt=0.0,
+        le=1.0,
+        description="Soft target update rate tau: target <- tau*online + (1-tau)*target.",
     )
     actor_lr: float = Field(1e-4, gt=0.0, description="Actor Adam learning rate delta_pi (paper: 1e-4).")
     critic_lr: float = Field(3e-4, gt=0.0, description="Critic Adam learning rate delta_Q (paper: 3e-4).")
@@ -43,9 +46,7 @@ class _AgentConfigBase(BaseModel):
     @model_validator(mode="after")
     def _bounds_ordered(self) -> _AgentConfigBase:
         if not self.action_low < self.action_high:
-            raise ValueError(
-                f"action_low ({self.action_low}) must be less than action_high ({self.action_high})"
-            )
+            raise ValueError(f"action_low ({self.action_low}) must be less than action_high ({self.action_high})")
         return self
 
 
@@ -64,9 +65,7 @@ class SACConfig(_AgentConfigBase):
     @model_validator(mode="after")
     def _log_std_ordered(self) -> SACConfig:
         if not self.log_std_min < self.log_std_max:
-            raise ValueError(
-                f"log_std_min ({self.log_std_min}) must be less than log_std_max ({self.log_std_max})"
-            )
+            raise ValueError(f"log_std_min ({self.log_std_min}) must be less than log_std_max ({self.log_std_max})")
         return self
 
     @property

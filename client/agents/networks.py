@@ -56,9 +56,7 @@ class BatchedMLP(nn.Module):
     def __init__(self, in_features: int, hidden: Sequence[int], generators: Sequence[torch.Generator]) -> None:
         super().__init__()
         sizes = [in_features, *hidden]
-        self.layers = nn.ModuleList(
-            BatchedLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:], strict=True)
-        )
+        self.layers = nn.ModuleList(BatchedLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers:
@@ -105,8 +103,12 @@ class GaussianActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """obs (N, B, obs_dim) -> (mu, log_std), each (N, B, act_dim), log_std clamped for stability."""
         h = self.trunk(obs)
-        log_std = self.log_std(h).clamp(self.log_std_min, self.log_std_max)
-        return self.mu(h), log_std
+        # The two parallel heads as one product (weights side by side): one pass over h instead of
+        # two, forward and backward; the result is the same as applying each head alone.
+        w = torch.cat([self.mu.weight, self.log_std.weight], dim=-1)
+        b = torch.cat([self.mu.bias, self.log_std.bias], dim=-1)
+        mu, log_std = torch.baddbmm(b, h, w).split(self.mu.out_features, dim=-1)
+        return mu, log_std.clamp(self.log_std_min, self.log_std_max)
 
 
 class DeterministicActor(nn.Module):

@@ -69,7 +69,10 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         dones: np.ndarray,
     ) -> None:
-        """Store one transition per agent: obs/next_obs (N, obs_dim), actions (N, act_dim), rewards/dones (N,)."""
+        """Store one transition per agent.
+
+        obs/next_obs (N, obs_dim), actions (N, act_dim), rewards/dones (N,).
+        """
         n, o, a = self.n_agents, self.obs_dim, self.act_dim
         expected = {"obs": (n, o), "actions": (n, a), "rewards": (n,), "next_obs": (n, o), "dones": (n,)}
         values = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs, "dones": dones}
@@ -101,7 +104,7 @@ class ReplayBuffer:
         return Batch(*(take(getattr(self, f)) for f in _FIELDS))
 
     def state_dict(self) -> dict[str, Any]:
-        """Stored transitions (only the filled part), pointer and RNG states; torch.load(weights_only)-safe."""
+        """Stored transitions (filled part only), pointer, RNG states; safe for torch.load(weights_only)."""
         state: dict[str, Any] = {f: torch.from_numpy(getattr(self, f)[:, : self.size].copy()) for f in _FIELDS}
         state.update(
             capacity=self.capacity,

@@ -28,10 +28,9 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from client.agents.base import BatchedAgent, per_agent_noise, soft_update, squash_to_bounds
+from client.agents.base import BatchedAgent, ChunkParams, per_agent_noise, soft_update, squash_to_bounds
 from client.agents.config import SACConfig
 from client.agents.networks import Critic, GaussianActor
 from client.agents.replay import Batch
@@ -56,7 +55,7 @@ def reparameterised_sample(mu: torch.Tensor, log_std: torch.Tensor, eps: torch.T
 
 def tanh_log_det(u: torch.Tensor, scale: float) -> torch.Tensor:
     """log |da/du| of a = c + scale * tanh(u), summed over the action dimension -> (N, B)."""
-    return (math.log(scale) + 2.0 * (_LOG_2 - u - F.softplus(-2.0 * u))).sum(-1)
+    return (math.log(scale) + 2.0 * (_LOG_2 - u - nn.functional.softplus(-2.0 * u))).sum(-1)
 
 
 def soft_q_target(
@@ -110,6 +109,8 @@ class SACAgent(BatchedAgent):
 
     FEDERATED = ("actor", "critic1", "critic2")
     TARGETS = (("critic1", "critic1_target"), ("critic2", "critic2_target"))
+    CRITICS = ("critic1", "critic2")
+    TARGET_CRITICS = ("critic1_target", "critic2_target")
 
     def __init__(
         self,
@@ -117,8 +118,9 @@ class SACAgent(BatchedAgent):
         agent_ids: Sequence[int] | int,
         seed: int,
         device: torch.device | str = "cpu",
+        chunk_size: int | None = None,
     ) -> None:
-        super().__init__(config, agent_ids, seed, device)
+        super().__init__(config, agent_ids, seed, device, chunk_size)
         self.config: SACConfig = config
         c, g = config, self.init_generators
         self.low, self.high = c.action_low, c.action_high
@@ -127,18 +129,24 @@ class SACAgent(BatchedAgent):
         critic1 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g)
         critic2 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g)
         self.nets.update(
-            actor=actor,
-            critic1=critic1,
-            critic2=critic2,
-            critic1_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
-            critic2_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
-            temperature=Temperature(self.n_agents, c.init_alpha),
+            dict(
+                actor=actor,
+                critic1=critic1,
+                critic2=critic2,
+                critic1_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
+                critic2_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
+                temperature=Temperature(self.n_agents, c.init_alpha),
+            )
         )
         self.nets.to(self.device)
         for online, target in self.TARGETS:
             self.nets[target].load_state_dict(self.nets[online].state_dict())
             self.nets[target].requires_grad_(False)
-        self.actor, self.critic1, self.critic2 = self.nets["actor"], self.nets["critic1"], self.nets["critic2"]
+        self.actor, self.critic1, self.critic2 = (
+            self.nets["actor"],
+            self.nets["critic1"],
+            self.nets["critic2"],
+        )
         self.critic1_target, self.critic2_target = self.nets["critic1_target"], self.nets["critic2_target"]
         self.temperature: Temperature = self.nets["temperature"]  # type: ignore[assignment]
         self.target_entropy = c.resolved_target_entropy
@@ -149,9 +157,15 @@ class SACAgent(BatchedAgent):
         }
 
     # ---------------------------------------------------------------- policy
-    def sample_action(self, obs: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Squashed reparameterised action and its log-prob: obs (N, B, obs_dim) -> a (N, B, act), logp (N, B)."""
-        mu, log_std = self.actor(obs)
+    def sample_action(
+        self, obs: torch.Tensor, eps: torch.Tensor, params: ChunkParams | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Squashed reparameterised action and its log-prob.
+
+        obs (n, B, obs_dim), eps (n, B, act_dim) -> a (n, B, act_dim) in [low, high], log pi (n, B);
+        ``params`` (a chunk's views) replaces the actor's weights, for a chunk of n agents.
+        """
+        mu, log_std = self.actor(obs) if params is None else self.call("actor", params, obs)
         u = reparameterised_sample(mu, log_std, eps)
         log_prob = gaussian_log_prob(u, mu, log_std) - tanh_log_det(u, self.scale)
         return squash_to_bounds(torch.tanh(u), self.low, self.high), log_prob
@@ -170,7 +184,10 @@ class SACAgent(BatchedAgent):
 
     # ---------------------------------------------------------------- learning
     def update(self, batch: Batch) -> dict[str, np.ndarray]:
-        """One gradient step of Algorithm 1 (lines 19-28) for every agent: critics, actor, alpha, targets."""
+        """One gradient step of Algorithm 1 (lines 19-28) for every agent: critics, actor, alpha, targets.
+
+        Each phase runs chunk by chunk along the agent axis (see ``base``), then steps all agents at once.
+        """
         c = self.config
         n, b = batch.obs.shape[:2]
         if n != self.n_agents:
@@ -178,35 +195,42 @@ class SACAgent(BatchedAgent):
         eps_next = per_agent_noise(self.update_generators, (b, c.act_dim), self.device)
         eps = per_agent_noise(self.update_generators, (b, c.act_dim), self.device)
         alpha = self.temperature.alpha().detach()
+        q_loss = torch.empty(n, device=self.device)
+        pi_loss = torch.empty(n, device=self.device)
+        log_prob = torch.empty(n, b, device=self.device)
+        obs, act, next_obs = batch.obs, batch.actions, batch.next_obs
 
         # Critics, Eq. (24), against the target value computed with the target critics.
-        with torch.no_grad():
-            next_a, next_log_prob = self.sample_action(batch.next_obs, eps_next)
-            target = soft_q_target(
-                batch.rewards,
-                batch.dones,
-                self.critic1_target(batch.next_obs, next_a),
-                self.critic2_target(batch.next_obs, next_a),
-                next_log_prob,
-                alpha,
-                c.gamma,
-            )
-        q_loss = critic_loss(self.critic1(batch.obs, batch.actions), self.critic2(batch.obs, batch.actions), target)
-        self.optimizers["critic"].zero_grad(set_to_none=True)
-        q_loss.sum().backward()
+        for sl in self.chunks():
+            p = self.chunk_params(sl, ("actor", *self.CRITICS, *self.TARGET_CRITICS))
+            with torch.no_grad():
+                next_a, next_log_prob = self.sample_action(next_obs[sl], eps_next[sl], p)
+                target = soft_q_target(
+                    batch.rewards[sl],
+                    batch.dones[sl],
+                    self.call("critic1_target", p, next_obs[sl], next_a),
+                    self.call("critic2_target", p, next_obs[sl], next_a),
+                    next_log_prob,
+                    alpha[sl],
+                    c.gamma,
+                )
+            q1, q2 = self.call("critic1", p, obs[sl], act[sl]), self.call("critic2", p, obs[sl], act[sl])
+            loss = critic_loss(q1, q2, target)
+            self.store_grads(loss.sum(), p, self.CRITICS, sl)
+            q_loss[sl] = loss.detach()
         self.optimizers["critic"].step()
 
-        # Actor, Eqs. (22) and (25). Critic weights are frozen here so backward skips their weight
-        # gradients (about a third of the critic backward); the gradient still flows through a.
-        a, log_prob = self.sample_action(batch.obs, eps)
-        self.critic1.requires_grad_(False)
-        self.critic2.requires_grad_(False)
-        pi_loss = actor_loss(log_prob, self.critic1(batch.obs, a), self.critic2(batch.obs, a), alpha)
-        self.optimizers["actor"].zero_grad(set_to_none=True)
-        pi_loss.sum().backward()
+        # Actor, Eqs. (22) and (25), with the updated critics. Their weights enter as constants so the
+        # backward skips their weight gradients; the gradient still flows through the action a.
+        for sl in self.chunks():
+            p = self.chunk_params(sl, ("actor", *self.CRITICS))
+            frozen = {net: {k: v.detach() for k, v in p[net].items()} for net in self.CRITICS}
+            a, lp = self.sample_action(obs[sl], eps[sl], p)
+            q1, q2 = self.call("critic1", frozen, obs[sl], a), self.call("critic2", frozen, obs[sl], a)
+            loss = actor_loss(lp, q1, q2, alpha[sl])
+            self.store_grads(loss.sum(), p, ("actor",), sl)
+            pi_loss[sl], log_prob[sl] = loss.detach(), lp.detach()
         self.optimizers["actor"].step()
-        self.critic1.requires_grad_(True)
-        self.critic2.requires_grad_(True)
 
         # Temperature, Eq. (23), with the log-probs of the actor step.
         a_loss = temperature_loss(self.temperature.log_alpha, log_prob, self.target_entropy)
@@ -218,9 +242,9 @@ class SACAgent(BatchedAgent):
         soft_update(self.critic2_target, self.critic2, c.tau)
         self.n_updates += 1
         return {
-            "critic_loss": q_loss.detach().cpu().numpy(),
-            "actor_loss": pi_loss.detach().cpu().numpy(),
+            "critic_loss": q_loss.cpu().numpy(),
+            "actor_loss": pi_loss.cpu().numpy(),
             "alpha_loss": a_loss.detach().cpu().numpy(),
             "alpha": alpha.cpu().numpy(),
-            "entropy": (-log_prob.detach().mean(-1)).cpu().numpy(),
+            "entropy": (-log_prob.mean(-1)).cpu().numpy(),
         }

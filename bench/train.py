@@ -1,0 +1,191 @@
+"""Bench: one batched SAC update of N agents against N updates of Stable-Baselines3's SAC.
+
+Both use the paper's networks (actor 4 x 128 with mu / log sigma heads, twin critics 3 x 128 on [s, a]),
+batch 512 per agent, replay sampling included, on the same threads, measured in the same run:
+warm-up, then the median of ``--reps`` interleaved repetitions. Also reports the achieved GFLOP/s of our
+update (matmul FLOPs of forward + backward, counted by torch's FlopCounterMode on one update) against
+this machine's float32 matmul rate (torch.mm of two square matrices).
+
+    python bench/train.py [--agents 30] [--batch 512] [--reps 7] [--threads 2] [--device cpu]
+
+Last output line: one JSON object (update_30_ms, sb3_30_ms, speedup_vs_sb3, gflops, matmul_gflops, ...).
+"""
+
+from __future__ import annotations
+
+import os
+
+# Passive OpenMP waiting: on 2 cores shared with other processes, spinning OpenMP threads make every
+# op wait for a descheduled partner (measured: a small update 10 ms passive vs ~850 ms active under
+# load). Set before torch loads OpenMP; applies to ours and SB3 alike.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
+
+from client.agents import SACAgent, SACConfig  # noqa: E402
+
+OBS_DIM, LOW, HIGH = 53, -0.2, 1.0
+FILL = 2_000  # transitions in each replay buffer before timing (>= batch)
+
+
+class _DummyEV(gym.Env):
+    """Only the EV spaces: SB3 needs an env to build its SAC; it is never stepped while timing."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+    action_space = gym.spaces.Box(np.array([LOW], np.float32), np.array([HIGH], np.float32))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.zeros(OBS_DIM, np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return np.zeros(OBS_DIM, np.float32), 0.0, False, False, {}
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _timed(fn: Callable[[], object], device: torch.device) -> float:
+    return _timed_both(fn, device)[0]
+
+
+def _timed_both(fn: Callable[[], object], device: torch.device) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds of all threads); CPU time is the less load-sensitive of the two
+    on a shared machine, since it does not count time spent descheduled."""
+    _sync(device)
+    t0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    _sync(device)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def build_ours(n_agents: int, batch: int, device: torch.device, rng: np.random.Generator) -> SACAgent:
+    agent = SACAgent(SACConfig(batch_size=batch), n_agents, seed=0, device=device)
+    for _ in range(FILL):
+        obs = rng.standard_normal((n_agents, OBS_DIM), dtype=np.float32)
+        act = rng.uniform(LOW, HIGH, (n_agents, 1)).astype(np.float32)
+        rew = rng.standard_normal(n_agents, dtype=np.float32)
+        agent.replay.add(obs, act, rew, obs[::-1].copy(), np.zeros(n_agents, np.float32))
+    return agent
+
+
+def build_sb3(batch: int, device: torch.device, rng: np.random.Generator):  # noqa: ANN201 (SB3 type)
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import configure
+
+    model = SAC(
+        "MlpPolicy",
+        _DummyEV(),
+        learning_rate=3e-4,
+        buffer_size=10_000,
+        batch_size=batch,
+        learning_starts=0,
+        gamma=0.99,
+        tau=0.005,
+        policy_kwargs={"net_arch": {"pi": [128] * 4, "qf": [128] * 3}},
+        device=device,
+        seed=0,
+    )
+    model._logger = configure(None, [])
+    for _ in range(FILL):
+        obs = rng.standard_normal((1, OBS_DIM), dtype=np.float32)
+        act = rng.uniform(LOW, HIGH, (1, 1)).astype(np.float32)
+        rew = rng.standard_normal(1, dtype=np.float32)
+        model.replay_buffer.add(obs, obs[:, ::-1].copy(), act, rew, np.zeros(1), [{}])
+    return model
+
+
+def matmul_gflops(device: torch.device, size: int = 2048, reps: int = 7) -> float:
+    """Measured float32 torch.mm rate of two size x size matrices (median of reps)."""
+    a = torch.randn(size, size, device=device)
+    b = torch.randn(size, size, device=device)
+    for _ in range(2):
+        a @ b
+    times = [_timed(lambda: a @ b, device) for _ in range(reps)]
+    return 2.0 * size**3 / statistics.median(times) / 1e9
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--agents", type=int, default=30)
+    p.add_argument("--batch", type=int, default=512)
+    p.add_argument("--reps", type=int, default=7)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (this machine: 2 cores)")
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    rng = np.random.default_rng(0)
+
+    ours = build_ours(args.agents, args.batch, device, rng)
+    sb3 = build_sb3(args.batch, device, rng)
+
+    def ours_step() -> None:
+        ours.update(ours.sample_batch())
+
+    def sb3_steps() -> None:
+        sb3.train(gradient_steps=args.agents, batch_size=args.batch)
+
+    for _ in range(args.warmup):
+        ours_step()
+        sb3_steps()
+    t_ours, t_sb3, c_ours, c_sb3 = [], [], [], []
+    for _ in range(args.reps):  # interleaved, so load changes hit both alike
+        wall, cpu = _timed_both(ours_step, device)
+        t_ours.append(wall)
+        c_ours.append(cpu)
+        wall, cpu = _timed_both(sb3_steps, device)
+        t_sb3.append(wall)
+        c_sb3.append(cpu)
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        ours_step()
+    flops = counter.get_total_flops()
+    ours_s, sb3_s = statistics.median(t_ours), statistics.median(t_sb3)
+    mm = matmul_gflops(device)
+    result = {
+        "update_30_ms": round(ours_s * 1e3, 2),
+        "sb3_30_ms": round(sb3_s * 1e3, 2),
+        "speedup_vs_sb3": round(sb3_s / ours_s, 3),
+        "gflops": round(flops / ours_s / 1e9, 1),
+        "matmul_gflops": round(mm, 1),
+        "update_30_cpu_ms": round(statistics.median(c_ours) * 1e3, 1),
+        "sb3_30_cpu_ms": round(statistics.median(c_sb3) * 1e3, 1),
+        "cpu_time_speedup_vs_sb3": round(statistics.median(c_sb3) / statistics.median(c_ours), 3),
+        "fraction_of_matmul_peak": round(flops / ours_s / 1e9 / mm, 3),
+        "update_gflop": round(flops / 1e9, 3),
+        "agents": args.agents,
+        "batch": args.batch,
+        "reps": args.reps,
+        "threads": torch.get_num_threads(),
+        "device": str(device),
+        "ours_ms_all": [round(t * 1e3, 1) for t in t_ours],
+        "sb3_ms_all": [round(t * 1e3, 1) for t in t_sb3],
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "torch": torch.__version__,
+        "machine": platform.processor() or platform.machine(),
+    }
+    print(f"ours: one update of {args.agents} agents: {result['update_30_ms']} ms (median of {args.reps})")
+    print(f"SB3:  {args.agents} updates: {result['sb3_30_ms']} ms -> speedup {result['speedup_vs_sb3']}x")
+    print(f"ours: {result['update_gflop']} GFLOP/update, {result['gflops']} GFLOP/s; mm peak {result['matmul_gflops']}")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,64 @@
+"""`flwr run .` on Flower's Simulation Engine: every EV's ClientApp runs at once (server.sim_patch).
+
+8 EVs: more than the 6 ClientApps that Flower 1.42's default thread pool runs at once on 2 cores,
+so without the patch the grid's first slot would wait for EVs that have not started, and count
+them idle. The ServerApp spawns the grid service for the run (grid-spawn = true in pyproject).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from service_helpers import free_port
+
+from fedv2g.launch import REPO, flower_env, resolve_prices, run_config_arg, wait_for_port
+
+EVS = 8
+
+
+def test_simulation_runs_all_clientapps_at_once(tmp_path):
+    port, grid_port = free_port(), free_port()
+    home = tmp_path / "flwr-home"
+    home.mkdir()
+    (home / "config.toml").write_text(
+        f'[superlink]\ndefault = "sim"\n\n[superlink.sim]\naddress = "127.0.0.1:{port}"\ninsecure = true\n\n'
+        f"[superlink.sim.options]\nnum-supernodes = {EVS}\n\n"
+        "[superlink.sim.options.backend.client-resources]\nnum-cpus = 1\n\n"
+        f"[superlink.sim.options.backend.init-args]\nnum-cpus = {EVS}\n"
+    )
+    env = flower_env(home)
+    bin_dir = Path(sys.executable).parent
+    link_log = (tmp_path / "superlink.log").open("w")
+    link = subprocess.Popen([str(bin_dir / "flower-superlink"), "--simulation", "--insecure",
+                             "--disable-runtime-dependency-installation", "--port", str(port)],
+                            env=env, cwd=tmp_path, stdout=link_log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for_port(port, 60, link, "flower-superlink --simulation")
+        source, folder = resolve_prices()
+        run_config = run_config_arg({
+            "num-server-rounds": 1, "episodes-per-round": 1, "num-evs": EVS, "learning-starts": 24,
+            "batch-size": 16, "gradient-steps": 1, "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}",
+            "first-slot-deadline-s": 240.0, "out-dir": str(tmp_path / "server"),
+            "state-dir": str(tmp_path / "state"), "price-source": source, "price-dir": folder,
+        })
+        flwr = shutil.which("flwr", path=env["PATH"])
+        assert flwr is not None
+        run = subprocess.run([flwr, "run", str(REPO), "sim", "--run-config", run_config, "--stream"], env=env,
+                             capture_output=True, text=True, timeout=420, check=False)
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+        grid_log = (tmp_path / "server" / "grid.log").read_text()
+        assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
+        assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all 8 stepped together, none waited out
+        assert (tmp_path / "server" / "global-round-000.npz").exists()
+    finally:
+        os.killpg(link.pid, signal.SIGTERM)
+        try:
+            link.wait(15)
+        except subprocess.TimeoutExpired:
+            os.killpg(link.pid, signal.SIGKILL)
+        link_log.close()
