@@ -9,7 +9,6 @@ import csv
 import json
 
 import numpy as np
-import pytest
 
 from common.ev_config import EVWorldConfig
 from fedv2g.engine import LocalEngine, TrainConfig
