@@ -1,0 +1,120 @@
+"""The local engine: resume equals uninterrupted, determinism, checkpoints, and clear errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+
+from common.ev_config import EVWorldConfig
+from fedv2g.engine import LocalEngine, TrainConfig, agent_from_checkpoint, build_config, load_checkpoint
+
+SMALL = {"loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}, "agent": {"batch_size": 16}}
+
+
+def small_config(**kw) -> TrainConfig:
+    base = EVWorldConfig()
+    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": 4})})
+    return TrainConfig(**{"algo": "fedsac", "seed": 3, "rounds": 3, "episodes_per_round": 2, "world": world,
+                          **SMALL, **kw})
+
+
+def rows(path):
+    with (path / "metrics.csv").open() as f:
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    LocalEngine(small_config(), out, progress=False).train()
+    return out
+
+
+def test_resume_ends_where_uninterrupted_ends(uninterrupted, tmp_path):
+    out = tmp_path / "resumed"
+    LocalEngine(small_config(rounds=2), out, progress=False).train()  # stopped after round 1
+    engine = LocalEngine(small_config(), out, progress=False)
+    assert engine.resume() == 2
+    engine.train()
+    assert rows(out) == rows(uninterrupted)
+    a = load_checkpoint(out / "checkpoints" / "round-002.pt")["agent"]["nets"]
+    b = load_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")["agent"]["nets"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_same_seed_same_run_other_seed_other_run(uninterrupted, tmp_path):
+    LocalEngine(small_config(), tmp_path / "again", progress=False).train()
+    assert rows(tmp_path / "again") == rows(uninterrupted)
+    LocalEngine(small_config(seed=4), tmp_path / "other", progress=False).train()
+    assert rows(tmp_path / "other") != rows(uninterrupted)
+
+
+def test_fedavg_leaves_every_ev_with_the_global_model(uninterrupted):
+    agent, _ = agent_from_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")
+    for name, arr in agent.federated_arrays().items():
+        assert np.array_equal(arr, np.repeat(arr[:1], len(arr), axis=0)), name
+    # temperatures stay local
+    alphas = agent.state_dict()["nets"]
+    assert any("log_alpha" in k for k in alphas)
+
+
+def test_sac_marl_is_not_averaged(tmp_path):
+    LocalEngine(small_config(algo="sac-marl", rounds=1), tmp_path, progress=False).train()
+    agent, _ = agent_from_checkpoint(tmp_path / "checkpoints" / "round-000.pt")
+    actor = agent.federated_arrays()
+    name = next(iter(actor))
+    assert not np.array_equal(actor[name][0], actor[name][1])
+
+
+def test_resume_refuses_another_configuration(uninterrupted):
+    engine = LocalEngine(small_config(seed=9), uninterrupted, progress=False)
+    with pytest.raises(ValueError, match="written by another configuration"):
+        engine.resume()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [({"algo": "ppo"}, "algo"), ({"rounds": 0}, "rounds"), ({"episodes_per_round": -1}, "episodes_per_round"),
+     ({"device": "tpu"}, "device"), ({"loop": {"learning_starts": 0}}, "learning_starts")],
+)
+def test_bad_config_names_the_field(kwargs, field):
+    with pytest.raises(ValidationError, match=field):
+        TrainConfig(**kwargs)
+
+
+def test_unknown_profile():
+    with pytest.raises(ValueError, match="unknown profile 'huge'; choose one of quick, paper"):
+        build_config("huge")
+
+
+def test_checkpoint_of_another_network_shape_is_refused(uninterrupted, tmp_path):
+    from client.agents import CheckpointMismatchError
+
+    state = load_checkpoint(uninterrupted / "checkpoints" / "round-000.pt")
+    state["train_config"]["agent"] = {**state["train_config"]["agent"], "actor_hidden": [64, 64, 64, 64]}
+    bad = tmp_path / "bad.pt"
+    torch.save(state, bad)
+    with pytest.raises(CheckpointMismatchError, match="actor"):
+        agent_from_checkpoint(bad)
+
+
+def test_cli_errors_are_clear(tmp_path):
+    def fedv2g(*args):
+        return subprocess.run([sys.executable, "-m", "fedv2g", *args], capture_output=True, text=True, timeout=120)
+
+    out = fedv2g("train", "--algo", "a2c", "--out", str(tmp_path / "x"), "--no-progress")
+    assert out.returncode == 2 and "unknown algorithm 'a2c'" in out.stderr
+    out = fedv2g("train", "--profile", "huge", "--out", str(tmp_path / "x"))
+    assert out.returncode == 2 and "unknown profile 'huge'" in out.stderr
+    (tmp_path / "cfg.json").write_text(json.dumps({"rounds": -2}))
+    out = fedv2g("train", "--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "x"))
+    assert out.returncode == 2 and "rounds" in out.stderr and "greater than or equal to 1" in out.stderr
+    out = fedv2g("evaluate", "--checkpoint", str(tmp_path / "missing.pt"))
+    assert out.returncode == 2 and "does not exist" in out.stderr
