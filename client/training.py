@@ -117,27 +117,36 @@ def run_episode(
     if exploring:
         cfg = agent.config
         random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
-    comps = {k: np.zeros(n) for k in ("r_sum", "r_power", "r_anxiety", "r_grid", "learn")}
-    g, v_min = np.empty(slots), np.inf
+    # Per slot: (obs, action, reward without the grid part, reward's grid part, next obs, terminated).
+    steps: list[tuple[np.ndarray, ...]] = []
+    g, v_min = np.empty(slots), np.full(slots, np.inf)
+    comps = {k: np.zeros(n) for k in ("r_power", "r_anxiety")}
     for t in range(slots):
         a = random_a[t][:, None] if exploring else agent.act(obs, deterministic=deterministic)
-        next_obs, r, terminated, _, info = env.step(a[:, 0])
-        r_learn = r if grid_reward else r - w.lambda_g * info["r_grid"]
-        if learn:
-            # The action the policy chose: what the battery could not take (SoC bounds, driving) is
-            # part of the environment's response to it, as a clipped action is in SB3.
-            agent.replay.add(obs, a.astype(np.float32), r_learn.astype(np.float32), next_obs,
-                             terminated.astype(np.float32))
-        comps["r_sum"] += r
-        comps["r_power"] += w.lambda_p * info["r_power"]
-        comps["r_anxiety"] += w.lambda_a * info["r_anxiety"]
-        comps["r_grid"] += w.lambda_g * info["r_grid"]
-        comps["learn"] += r_learn
-        g[t] = info["g_mw"]
-        v_min = min(v_min, float(info["v_min_pu"]))
+        next_obs, _, terminated, _, info = env.step(a[:, 0])
+        r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
+        comps["r_power"] += r_power
+        comps["r_anxiety"] += r_anxiety
+        # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
+        steps.append((obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
+        g[t], v_min[t] = info["g_mw"], info["v_min_pu"]
         if on_slot is not None:
             on_slot(t, info)
         obs = next_obs
+    if env.episode_batching:
+        # One grid call for the whole episode; the rewards are complete before any gradient step.
+        settled = env.settle_grid()
+        g, v_min = settled["g_mw"], settled["v_min_pu"]
+        steps = [(o, a, r, settled["r_sum_grid"][t], o2, d) for t, (o, a, r, _, o2, d) in enumerate(steps)]
+    comps["r_grid"] = np.sum([s[3] for s in steps], axis=0)
+    comps["r_sum"] = np.sum([s[2] + s[3] for s in steps], axis=0)
+    comps["learn"] = comps["r_sum"] if grid_reward else comps["r_sum"] - comps["r_grid"]
+    if learn:
+        for o, a, r_rest, r_grid, o2, d in steps:
+            # The action the policy chose: what the battery could not take (SoC bounds, driving) is
+            # part of the environment's response to it, as a clipped action is in SB3.
+            r_learn = r_rest + r_grid if grid_reward else r_rest
+            agent.replay.add(o, a.astype(np.float32), r_learn.astype(np.float32), o2, d.astype(np.float32))
     if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
         for _ in range(loop.gradient_steps_per_episode):
             agent.update(agent.sample_batch())
@@ -146,5 +155,5 @@ def run_episode(
         sum=float(comps["r_sum"].mean()), power=float(comps["r_power"].mean()),
         anxiety=float(comps["r_anxiety"].mean()), grid=float(comps["r_grid"].mean()),
         learn=float(comps["learn"].mean()), g_mean_mw=float(g.mean()), g_std_mw=float(g.std()),
-        v_min_pu=v_min, per_ev_sum=comps["r_sum"].copy(),
+        v_min_pu=float(np.min(v_min)), per_ev_sum=comps["r_sum"].copy(),
     )

@@ -43,6 +43,8 @@ class TrainConfig(BaseModel):
     agent: dict[str, Any] = Field(default_factory=dict, description="overrides of the agent's config fields")
     world: EVWorldConfig = Field(default_factory=EVWorldConfig, description="the EV world (prices, drivers, ...)")
     sync_targets: bool = Field(False, description="fedsac: also copy the averaged critics into the target critics")
+    episode_batching: bool = Field(
+        False, description="solve an episode's slots in one grid call (same rewards: g_t is not in the state)")
     eval_days: int = Field(100, ge=1, le=1000, description="held-out weekdays for the final evaluation")
     device: str = Field("cpu", description="torch device: cpu or cuda")
     torch_threads: int = Field(0, ge=0, le=256, description="torch CPU threads (0: torch's default)")
@@ -97,7 +99,7 @@ class LocalEngine:
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
         self.spec = algo_spec(config.algo)
-        self.env = FleetEnv(config.world)
+        self.env = FleetEnv(config.world, episode_batching=config.episode_batching)
         self.agent: BatchedAgent = make_agent(config.agent_config(), list(self.env.ev_indices), config.seed,
                                               config.device)
         self.next_round = 0

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from client.envs.grid_link import GridLink, InProcessGridLink
+from client.envs.grid_link import GridLink, GridReply, InProcessGridLink
 from common import ev_model as em
 from common.drivers import assign_buses, kind_of_ev, sample_sessions, slot_tables
 from common.ev_config import EVWorldConfig
@@ -59,7 +59,7 @@ class FleetEnv:
 
     def __init__(self, config: EVWorldConfig | None = None, grid: GridLink | None = None,
                  scenario: Scenario | None = None, ev_indices: list[int] | None = None,
-                 prices: DailyPrices | None = None) -> None:
+                 prices: DailyPrices | None = None, episode_batching: bool = False) -> None:
         self.config = cfg = config or EVWorldConfig()
         self.grid = grid if grid is not None else InProcessGridLink(cfg.fleet.case)
         self.scenario: Scenario = scenario or OneDay()
@@ -82,6 +82,12 @@ class FleetEnv:
         self._episode = -1
         self._t = -1
         self.n_slots = 0
+        # Episode batching: g_t is not in the state, so an episode's actions do not depend on the other
+        # EVs; the grid is asked once, after the last slot, for every slot (settle_grid()).
+        self.episode_batching = episode_batching
+        if episode_batching and not hasattr(self.grid, "exchange_episode"):
+            raise ValueError(f"episode_batching needs a grid link with exchange_episode(); {type(self.grid).__name__} "
+                             "has none")
 
     # ------------------------------------------------------------------ episode setup
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> NDArray[np.float32]:
@@ -133,6 +139,8 @@ class FleetEnv:
         obs[:, :, H + 3] = np.where((tt >= tx[col]) & (tt < td[col]), sx, 0.0)
         obs[:, :, H + 4] = b1[col]
         self._obs = obs
+        self._pending_power = np.zeros((L, self.n))
+        self._pending_rate = np.zeros((L, self.n))
         self.sessions = sess
         self.n_slots = L
         self._t = 0
@@ -160,7 +168,11 @@ class FleetEnv:
         a = np.where(plugged, em.cut_rate_to_soc_bounds(soc, a_ok * b.slot_hours), 0.0) / b.slot_hours
         p = em.ev_power_mw(a, b.capacity_mwh, b.eta_c, b.eta_d)
         em.check_power_limits(p, *self.p_limits_mw)
-        reply = self.grid.exchange(self._episode, t, self._bus[t], p)
+        if self.episode_batching:
+            self._pending_power[t], self._pending_rate[t] = p, a
+            reply = GridReply(float("nan"), np.full(self.n, np.nan))  # settled after the episode
+        else:
+            reply = self.grid.exchange(self._episode, t, self._bus[t], p)
         use = b.driving_consumption_per_h * b.slot_hours
         driving_soc = np.maximum(soc - use, 0.0)
         shortfall = np.where(plugged, 0.0, np.maximum(use - soc, 0.0))  # trip energy the battery lacked
@@ -173,7 +185,7 @@ class FleetEnv:
         r_ta = em.time_anxiety_reward(tau, self._tx[t], td, self._sx_end[t], soc_next)
         r_ra = em.range_anxiety_reward(tau, td, self._b1[t], soc_next)
         r_a = em.anxiety_reward(r_ta, r_ra, w.kappa_ta, w.kappa_ra)
-        r_g = em.grid_reward(reply.g_mw, reply.g_i_mw, a)
+        r_g = np.zeros(self.n) if self.episode_batching else em.grid_reward(reply.g_mw, reply.g_i_mw, a)
         r = em.sum_reward(r_p, r_a, r_g, w.lambda_p, w.lambda_a, w.lambda_g)
         self._soc = soc_next
         self._t = tau
@@ -190,6 +202,24 @@ class FleetEnv:
         terminated = np.zeros(self.n, dtype=bool)
         truncated = np.full(self.n, done)
         return self._observe(tau), r, terminated, truncated, infos
+
+    def settle_grid(self) -> dict[str, NDArray[np.float64]]:
+        """Episode batching: every slot's g_t, g_i,t and grid reward (16), from one grid call.
+
+        Returns (L,) `g_mw` and (L, n) `g_i_mw`, `r_grid` and `r_sum_grid` (= lambda_g * r_grid, the
+        part of eq. (17) that step() left out), identical to what per-slot stepping gives.
+        """
+        if not self.episode_batching:
+            raise RuntimeError("settle_grid() is for episode_batching environments")
+        if self._t != self.n_slots:
+            raise RuntimeError(f"settle_grid() after the episode's last slot; now at slot {self._t} of {self.n_slots}")
+        replies = self.grid.exchange_episode(self._episode, self._bus, self._pending_power)  # type: ignore[attr-defined]
+        g = np.array([r.g_mw for r in replies], dtype=np.float64)
+        g_i = np.stack([np.asarray(r.g_i_mw, dtype=np.float64) for r in replies])
+        r_g = em.grid_reward(g[:, None], g_i, self._pending_rate)
+        return {"g_mw": g, "g_i_mw": g_i, "r_grid": r_g, "r_sum_grid": self.config.reward.lambda_g * r_g,
+                "v_min_pu": np.array([r.v_min_pu for r in replies]),
+                "v_max_pu": np.array([r.v_max_pu for r in replies])}
 
     @property
     def slot(self) -> int:

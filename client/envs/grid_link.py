@@ -68,3 +68,10 @@ class InProcessGridLink:
                  ev_power_mw: NDArray[np.float64]) -> GridReply:
         res = self._pc.evaluate(ev_bus_ids, ev_power_mw)
         return GridReply(float(res.g_mw), res.g_i_mw, float(res.v_min_pu), float(res.v_max_pu))
+
+    def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
+                         ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
+        """Every slot of an episode at once: (L, n) buses and powers -> L replies, one batched solve."""
+        res = self._pc.evaluate(ev_bus_ids, ev_power_mw)
+        return [GridReply(float(res.g_mw[t]), res.g_i_mw[t], float(res.v_min_pu[t]), float(res.v_max_pu[t]))
+                for t in range(len(res.g_mw))]
