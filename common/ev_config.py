@@ -30,6 +30,12 @@ class BatteryConfig(_Frozen):
     a_max: float = Field(
         1.0, gt=0.0, le=1.0, description="Highest charging rate (most G2V), in SoC per hour (a_bar^G2V)."
     )
+    min_rate: float = Field(
+        0.05, ge=0.0, lt=0.2,
+        description="Smallest |a| a charging pile delivers, in SoC per hour; a smaller request is idle (a = 0, "
+        "the third case of eq. (16)). 0.05 of 30 kWh is 1.5 kW, about a J1772 pile's 6 A minimum at 240 V; "
+        "0 takes the paper literally, where a continuous policy is never exactly idle.",
+    )
     slot_hours: float = Field(1.0, gt=0.0, le=1.0, description="Length of one control slot in hours.")
     driving_consumption_per_h: float = Field(
         0.05, ge=0.0, le=1.0, description="SoC consumed per hour of driving (paper §IV.C: 5 %/h)."

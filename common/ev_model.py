@@ -36,6 +36,12 @@ def validate_actions(a: ArrayLike, a_min: float, a_max: float, policy: str = "cl
     return np.minimum(np.maximum(a, a_min), a_max)  # np.clip is slower on small arrays
 
 
+def apply_min_rate(a: ArrayLike, min_rate: float) -> FloatArray:
+    """A request below the pile's minimum rate is idle: |a| < min_rate -> a = 0 (docs/modeling-choices.md)."""
+    a = np.asarray(a, dtype=np.float64)
+    return np.where(np.abs(a) < min_rate, 0.0, a)
+
+
 def cut_rate_to_soc_bounds(soc: ArrayLike, a: ArrayLike) -> FloatArray:
     """The part of a rate that would push SoC out of [0, 1] is cut off (neither paid for nor delivered).
 

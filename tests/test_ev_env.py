@@ -96,7 +96,9 @@ def test_rewards_are_the_equations_of_the_slot(fleet):
         plugged = env._plugged[t]
         a_req = rng.uniform(-0.3, 1.2, 30)
         _, r, _, _, info = env.step(a_req)
-        a = np.where(plugged, np.clip(np.clip(a_req, -0.2, 1.0), -soc, 1 - soc), 0.0)
+        a_ok = np.clip(a_req, -0.2, 1.0)
+        a_ok = np.where(np.abs(a_ok) < CFG.battery.min_rate, 0.0, a_ok)  # below the pile's minimum: idle
+        a = np.where(plugged, np.clip(a_ok, -soc, 1 - soc), 0.0)
         np.testing.assert_array_equal(info["a_applied"], a)
         np.testing.assert_array_equal(info["a_requested"], a_req)
         want_soc = np.where(plugged, soc + a, np.maximum(soc - 0.05, 0.0))
@@ -219,3 +221,27 @@ def test_real_prices_label(grid):
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(30))
     assert info["price_source"] == ("synthetic" if env.prices.report.synthetic else "isone")
+
+
+def test_request_below_the_piles_minimum_is_idle():
+    from common.ev_config import BatteryConfig, EVWorldConfig
+
+    env = FleetEnv(CFG)
+    env.reset(seed=4)
+    t = next(t for t in range(24) if env._plugged[t].sum() >= 2 and (env._soc[env._plugged[t]] < 0.9).all()
+             or t == 23)
+    for _ in range(t):
+        env.step(np.zeros(30))
+    k = np.flatnonzero(env._plugged[t] & (env._soc < 0.9))[:2]
+    a_req = np.zeros(30)
+    a_req[k] = [0.049, -0.049]
+    _, _, _, _, info = env.step(a_req)
+    assert np.all(info["a_applied"][k] == 0.0) and np.all(info["r_grid"][k] == 0.0)
+    assert np.all(info["power_mw"][k] == 0.0)
+    literal = EVWorldConfig(battery=BatteryConfig(min_rate=0.0))
+    env0 = FleetEnv(literal)
+    env0.reset(seed=4)
+    for _ in range(t):
+        env0.step(np.zeros(30))
+    _, _, _, _, info0 = env0.step(a_req)
+    assert np.all(info0["a_applied"][k] == [0.049, -0.049])

@@ -162,7 +162,7 @@ class FleetEnv:
         a_req = np.asarray(actions, dtype=np.float64).reshape(-1)
         if a_req.size != self.n:
             raise ValueError(f"actions has {a_req.size} values for {self.n} EVs")
-        a_ok = em.validate_actions(a_req, b.a_min, b.a_max, b.out_of_range_action)
+        a_ok = em.apply_min_rate(em.validate_actions(a_req, b.a_min, b.a_max, b.out_of_range_action), b.min_rate)
         plugged = self._plugged[t]
         soc = self._soc
         a = np.where(plugged, em.cut_rate_to_soc_bounds(soc, a_ok * b.slot_hours), 0.0) / b.slot_hours
