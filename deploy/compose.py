@@ -1,0 +1,190 @@
+"""Write docker-compose.yml for a fleet of N EVs: `python deploy/compose.py --evs N [--out docker-compose.yml]`.
+
+Services (one image, deploy/Dockerfile):
+  credentials   one-shot: makes the grid's secret (kept in its volume) and writes each EV's token into
+                that EV's own volume, so an EV container never sees the secret or another EV's token;
+  grid          `fedv2g grid serve`, the world clock;
+  superlink     `flower-superlink`; it also runs the ServerApp, whose checkpoints land in ./runs/compose;
+  supernode-K   one `flower-supernode` per EV, its node config built from its volume's token;
+  run           submits the run (`flwr run /app fedv2g --run-config ... --stream`) and exits when it ends.
+
+Run-config values come from environment variables at `docker compose up` time (FEDV2G_ROUNDS, ...);
+their defaults are pyproject.toml's `[tool.flwr.app.config]`, so regenerate this file when those change.
+Standard library only, so that any python3 on the host can run it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import tomllib
+from pathlib import Path
+from typing import TypeAlias
+
+REPO = Path(__file__).resolve().parents[1]
+IMAGE = "fedv2g:local"
+APP = "/app"  # the repository inside the image
+DATA = "/var/lib/fedv2g"  # every other path a container uses lives below this
+GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
+# The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
+# CSV files; with none there, price-source "auto" falls back to the synthetic year (all alike).
+PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./runs/prices}}:{DATA}/prices:ro"
+OUT_MOUNT = f"./runs/compose:{DATA}/out"
+MAX_EVS = 1000
+
+# Run-config key -> environment variable that overrides it at `docker compose up` time.
+ENV_KEYS = {
+    "num-server-rounds": "FEDV2G_ROUNDS", "episodes-per-round": "FEDV2G_EPISODES", "algo": "FEDV2G_ALGO",
+    "seed": "FEDV2G_SEED", "gradient-steps": "FEDV2G_GRADIENT_STEPS", "learning-starts": "FEDV2G_LEARNING_STARTS",
+    "batch-size": "FEDV2G_BATCH_SIZE", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
+    "first-slot-deadline-s": "FEDV2G_FIRST_SLOT_DEADLINE_S", "resume": "FEDV2G_RESUME",
+    "price-source": "FEDV2G_PRICE_SOURCE",
+}
+
+Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
+
+
+def run_defaults() -> dict[str, object]:
+    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
+    return {key: config[key] for key in ENV_KEYS}
+
+
+def _toml(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return json.dumps(value)  # str -> "..." (TOML basic string), numbers as they are
+
+
+def _env(key: str, defaults: dict[str, object]) -> str:
+    """`${VAR:-default}`: the run-config value, overridable at `docker compose up` time."""
+    value = defaults[key]
+    return f"${{{ENV_KEYS[key]}:-{value if isinstance(value, str) else _toml(value)}}}"
+
+
+def _var(key: str, defaults: dict[str, object]) -> str:
+    """`_env`, quoted as a TOML string when the value is one (for --run-config)."""
+    return f'"{_env(key, defaults)}"' if isinstance(defaults[key], str) else _env(key, defaults)
+
+
+def run_config(evs: int, defaults: dict[str, object]) -> str:
+    fixed = {"num-evs": evs, "grid-address": f"grid:{GRID_PORT}", "grid-spawn": False,
+             "out-dir": f"{DATA}/out", "state-dir": f"{DATA}/ev/state", "price-dir": f"{DATA}/prices"}
+    parts = [f"{k}={_var(k, defaults)}" for k in ENV_KEYS] + [f"{k}={_toml(v)}" for k, v in fixed.items()]
+    return " ".join(parts)
+
+
+def services(evs: int) -> dict[str, Yaml]:
+    d = run_defaults()
+    completed = {"credentials": {"condition": "service_completed_successfully"}}
+    grid: Yaml = {
+        "image": IMAGE, "pull_policy": "never",
+        "command": ["fedv2g", "grid", "serve", "--host", "0.0.0.0", "--port", str(GRID_PORT), "--evs", str(evs),
+                    "--solver", "${FEDV2G_SOLVER:-sweep}", "--seed", _env("seed", d),
+                    "--deadline", _env("slot-deadline-s", d), "--first-deadline", _env("first-slot-deadline-s", d),
+                    "--price-source", _env("price-source", d), "--price-dir", f"{DATA}/prices",
+                    "--secret-file", f"{DATA}/grid/grid.secret"],
+        "volumes": [f"grid-secret:{DATA}/grid:ro", PRICES_MOUNT],
+        "expose": [str(GRID_PORT)],
+        "depends_on": completed,
+    }
+    out: dict[str, Yaml] = {
+        "credentials": {
+            "build": {"context": ".", "dockerfile": "deploy/Dockerfile"}, "image": IMAGE,
+            "command": ["bash", f"{APP}/deploy/entrypoint-credentials.sh", f"{DATA}/grid/grid.secret",
+                        f"{DATA}/evs", str(evs)],
+            "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)],
+        },
+        "grid": grid,
+        "superlink": {
+            "image": IMAGE, "pull_policy": "never",
+            "command": ["flower-superlink", "--insecure", "--disable-runtime-dependency-installation",
+                        "--host", "0.0.0.0", "--port", str(LINK_PORT)],
+            "environment": {"FLWR_HOME": f"{DATA}/flwr"},
+            "volumes": [OUT_MOUNT],
+            "expose": [str(LINK_PORT)],
+        },
+    }
+    for k in range(evs):
+        out[f"supernode-{k}"] = {
+            "image": IMAGE, "pull_policy": "never",
+            # The ClientAppIo API stays on the container's loopback (flower-supernode's default host):
+            # it hands the ClientApp this EV's node config, grid token included.
+            "command": ["bash", f"{APP}/deploy/entrypoint-supernode.sh", "flower-supernode", "--insecure",
+                        "--superlink", f"superlink:{LINK_PORT}", "--port", str(NODE_PORT)],
+            "environment": {
+                "FEDV2G_PARTITION_ID": str(k), "FEDV2G_NUM_PARTITIONS": str(evs),
+                "FEDV2G_GRID_ADDRESS": f"grid:{GRID_PORT}", "FEDV2G_GRID_TOKEN_FILE": f"{DATA}/ev/grid-token",
+                "FLWR_HOME": f"{DATA}/flwr",
+            },
+            "volumes": [f"ev-{k}:{DATA}/ev", PRICES_MOUNT],
+            "depends_on": {**completed, "grid": {"condition": "service_started"},
+                           "superlink": {"condition": "service_started"}},
+        }
+    out["run"] = {
+        "image": IMAGE, "pull_policy": "never",
+        "command": ["bash", f"{APP}/deploy/entrypoint-run.sh", "flwr", "run", APP, "fedv2g",
+                    "--run-config", run_config(evs, d), "--stream"],
+        "environment": {"FEDV2G_SUPERLINK": f"superlink:{LINK_PORT}", "FLWR_HOME": f"{DATA}/flwr"},
+        "depends_on": {"superlink": {"condition": "service_started"}},
+    }
+    return out
+
+
+def compose(evs: int) -> str:
+    if not 1 <= evs <= MAX_EVS:
+        raise ValueError(f"--evs must be between 1 and {MAX_EVS}, got {evs}")
+    doc: dict[str, Yaml] = {"services": services(evs),
+                            "volumes": {name: {} for name in ["grid-secret"] + [f"ev-{k}" for k in range(evs)]}}
+    header = (f"# Written by `python deploy/compose.py --evs {evs}`: edit that script, not this file.\n"
+              "# docker compose up   (run-config overrides: FEDV2G_ROUNDS=5 FEDV2G_EPISODES=4 docker compose up)\n")
+    return header + "\n".join(_yaml(doc, 0)) + "\n"
+
+
+_PLAIN = re.compile(r"(--?)?[A-Za-z_/.][\w./:-]*")
+LINE = 120  # longer lists are written one item a line
+_YAML_WORDS = {"true", "false", "yes", "no", "on", "off", "null", "y", "n"}
+
+
+def _scalar(s: str, flow: bool = False) -> str:
+    plain = _PLAIN.fullmatch(s) and s.lower() not in _YAML_WORDS and not (flow and ":" in s)
+    return s if plain else json.dumps(s)  # a JSON string is a YAML double-quoted scalar
+
+
+def _yaml(node: Yaml, indent: int) -> list[str]:
+    pad = " " * indent
+    if isinstance(node, list):
+        return [f"{pad}- {_scalar(item)}" for item in node]
+    assert isinstance(node, dict)
+    lines = []
+    for key, value in node.items():
+        flow = f"{pad}{key}: [{', '.join(_scalar(v, flow=True) for v in value)}]" if isinstance(value, list) else ""
+        if isinstance(value, str):
+            lines.append(f"{pad}{key}: {_scalar(value)}")
+        elif not value:
+            lines.append(f"{pad}{key}: {{}}")
+        elif flow and len(flow) <= LINE:
+            lines.append(flow)
+        else:
+            lines.append(f"{pad}{key}:")
+            lines += _yaml(value, indent + 2)
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--evs", type=int, default=30, help="EVs, one SuperNode each (default 30)")
+    parser.add_argument("--out", type=Path, default=REPO / "docker-compose.yml", help="compose file to write")
+    args = parser.parse_args(argv)
+    try:
+        text = compose(args.evs)
+    except ValueError as exc:
+        parser.error(str(exc))
+    args.out.write_text(text)
+    print(f"wrote {args.out} for {args.evs} EVs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,919 @@
+# Written by `python deploy/compose.py --evs 30`: edit that script, not this file.
+# docker compose up   (run-config overrides: FEDV2G_ROUNDS=5 FEDV2G_EPISODES=4 docker compose up)
+services:
+  credentials:
+    build:
+      context: .
+      dockerfile: deploy/Dockerfile
+    image: fedv2g:local
+    command: [bash, /app/deploy/entrypoint-credentials.sh, /var/lib/fedv2g/grid/grid.secret, /var/lib/fedv2g/evs, "30"]
+    volumes:
+      - grid-secret:/var/lib/fedv2g/grid
+      - ev-0:/var/lib/fedv2g/evs/ev-0
+      - ev-1:/var/lib/fedv2g/evs/ev-1
+      - ev-2:/var/lib/fedv2g/evs/ev-2
+      - ev-3:/var/lib/fedv2g/evs/ev-3
+      - ev-4:/var/lib/fedv2g/evs/ev-4
+      - ev-5:/var/lib/fedv2g/evs/ev-5
+      - ev-6:/var/lib/fedv2g/evs/ev-6
+      - ev-7:/var/lib/fedv2g/evs/ev-7
+      - ev-8:/var/lib/fedv2g/evs/ev-8
+      - ev-9:/var/lib/fedv2g/evs/ev-9
+      - ev-10:/var/lib/fedv2g/evs/ev-10
+      - ev-11:/var/lib/fedv2g/evs/ev-11
+      - ev-12:/var/lib/fedv2g/evs/ev-12
+      - ev-13:/var/lib/fedv2g/evs/ev-13
+      - ev-14:/var/lib/fedv2g/evs/ev-14
+      - ev-15:/var/lib/fedv2g/evs/ev-15
+      - ev-16:/var/lib/fedv2g/evs/ev-16
+      - ev-17:/var/lib/fedv2g/evs/ev-17
+      - ev-18:/var/lib/fedv2g/evs/ev-18
+      - ev-19:/var/lib/fedv2g/evs/ev-19
+      - ev-20:/var/lib/fedv2g/evs/ev-20
+      - ev-21:/var/lib/fedv2g/evs/ev-21
+      - ev-22:/var/lib/fedv2g/evs/ev-22
+      - ev-23:/var/lib/fedv2g/evs/ev-23
+      - ev-24:/var/lib/fedv2g/evs/ev-24
+      - ev-25:/var/lib/fedv2g/evs/ev-25
+      - ev-26:/var/lib/fedv2g/evs/ev-26
+      - ev-27:/var/lib/fedv2g/evs/ev-27
+      - ev-28:/var/lib/fedv2g/evs/ev-28
+      - ev-29:/var/lib/fedv2g/evs/ev-29
+  grid:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - fedv2g
+      - grid
+      - serve
+      - --host
+      - "0.0.0.0"
+      - --port
+      - "50151"
+      - --evs
+      - "30"
+      - --solver
+      - "${FEDV2G_SOLVER:-sweep}"
+      - --seed
+      - "${FEDV2G_SEED:-0}"
+      - --deadline
+      - "${FEDV2G_SLOT_DEADLINE_S:-5.0}"
+      - --first-deadline
+      - "${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0}"
+      - --price-source
+      - "${FEDV2G_PRICE_SOURCE:-auto}"
+      - --price-dir
+      - /var/lib/fedv2g/prices
+      - --secret-file
+      - /var/lib/fedv2g/grid/grid.secret
+    volumes: ["grid-secret:/var/lib/fedv2g/grid:ro", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    expose: ["50151"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+  superlink:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - flower-superlink
+      - --insecure
+      - --disable-runtime-dependency-installation
+      - --host
+      - "0.0.0.0"
+      - --port
+      - "9091"
+    environment:
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["./runs/compose:/var/lib/fedv2g/out"]
+    expose: ["9091"]
+  supernode-0:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "0"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-0:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-1:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "1"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-1:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-2:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "2"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-2:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-3:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "3"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-3:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-4:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "4"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-4:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-5:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "5"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-5:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-6:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "6"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-6:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-7:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "7"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-7:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-8:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "8"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-8:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-9:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "9"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-9:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-10:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "10"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-10:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-11:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "11"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-11:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-12:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "12"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-12:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-13:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "13"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-13:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-14:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "14"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-14:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-15:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "15"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-15:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-16:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "16"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-16:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-17:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "17"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-17:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-18:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "18"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-18:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-19:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "19"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-19:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-20:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "20"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-20:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-21:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "21"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-21:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-22:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "22"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-22:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-23:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "23"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-23:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-24:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "24"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-24:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-25:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "25"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-25:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-26:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "26"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-26:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-27:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "27"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-27:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-28:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "28"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-28:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  supernode-29:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-supernode.sh
+      - flower-supernode
+      - --insecure
+      - --superlink
+      - superlink:9091
+      - --port
+      - "9094"
+    environment:
+      FEDV2G_PARTITION_ID: "29"
+      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_GRID_ADDRESS: grid:50151
+      FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ev-29:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+      grid:
+        condition: service_started
+      superlink:
+        condition: service_started
+  run:
+    image: fedv2g:local
+    pull_policy: never
+    command:
+      - bash
+      - /app/deploy/entrypoint-run.sh
+      - flwr
+      - run
+      - /app
+      - fedv2g
+      - --run-config
+      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - --stream
+    environment:
+      FEDV2G_SUPERLINK: superlink:9091
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    depends_on:
+      superlink:
+        condition: service_started
+volumes:
+  grid-secret: {}
+  ev-0: {}
+  ev-1: {}
+  ev-2: {}
+  ev-3: {}
+  ev-4: {}
+  ev-5: {}
+  ev-6: {}
+  ev-7: {}
+  ev-8: {}
+  ev-9: {}
+  ev-10: {}
+  ev-11: {}
+  ev-12: {}
+  ev-13: {}
+  ev-14: {}
+  ev-15: {}
+  ev-16: {}
+  ev-17: {}
+  ev-18: {}
+  ev-19: {}
+  ev-20: {}
+  ev-21: {}
+  ev-22: {}
+  ev-23: {}
+  ev-24: {}
+  ev-25: {}
+  ev-26: {}
+  ev-27: {}
+  ev-28: {}
+  ev-29: {}
