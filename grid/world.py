@@ -40,7 +40,7 @@ class GridServiceConfig(BaseModel):
     slots_per_episode: int = Field(24, ge=1, le=24 * 31, description="hourly slots per episode (24: one day)")
     slot_deadline_s: float = Field(5.0, gt=0, le=3600, description="how long a slot waits for missing EVs")
     first_slot_deadline_s: float = Field(
-        120.0, gt=0, le=3600,
+        180.0, gt=0, le=3600,
         description="deadline of an episode's first slot, which also waits for all n_evs to join: "
         "clients may still be starting (importing torch)",
     )

@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--evs", type=int, default=30, help="EVs of each episode")
     serve.add_argument("--slots", type=int, default=24, help="slots per episode (24: one day; 120: a 5-day trip)")
     serve.add_argument("--deadline", type=float, default=5.0, help="seconds a slot waits for missing EVs")
-    serve.add_argument("--first-deadline", type=float, default=120.0,
+    serve.add_argument("--first-deadline", type=float, default=180.0,
                        help="seconds an episode's first slot waits (clients may still be starting)")
     serve.add_argument("--seed", type=int, default=0, help="run seed: picks each episode's price day")
     serve.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
