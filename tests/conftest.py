@@ -26,6 +26,17 @@ def networks():
     return {name: load_case(name) for name in ("case74ds", "case33bw", "case69")}
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Small agent updates are fastest on one thread, and 2 OpenMP threads on 2 shared cores can stall."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def requires_isone() -> pytest.MarkDecorator:
     return pytest.mark.skipif(
         not ISONE_DIR.is_dir(),

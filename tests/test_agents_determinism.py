@@ -8,14 +8,7 @@ import torch
 
 from client.agents import DDPGConfig, SACConfig, TD3Config, make_agent
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These small updates are fastest on one thread, and 2 OpenMP threads on 2 shared cores can stall."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 CONFIGS = [SACConfig(batch_size=32), DDPGConfig(batch_size=32), TD3Config(batch_size=32)]

@@ -9,14 +9,7 @@ import torch
 from client.agents import SACAgent, SACConfig, TD3Config, make_agent
 from common.fedavg import fedavg, fedavg_agent_axis
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These small updates are fastest on one thread, and 2 OpenMP threads on 2 shared cores can stall."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_uniform_mean_is_the_papers_average() -> None:

@@ -12,14 +12,7 @@ from client.agents import DDPGConfig, SACAgent, SACConfig, TD3Config, make_agent
 from client.agents.base import squash_to_bounds
 from client.agents.sac import gaussian_log_prob, reparameterised_sample, tanh_log_det
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """These small updates are fastest on one thread, and 2 OpenMP threads on 2 shared cores can stall."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 LOW, HIGH = -0.2, 1.0
