@@ -12,6 +12,7 @@ import contextlib
 import logging
 import signal
 import statistics
+import struct
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,11 @@ from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
 
 log = logging.getLogger("fedv2g.grid")
 SERVICE = "fedv2g.grid.v1.Grid"
+_G_I_TAG = bytes([(pb.Broadcast.DESCRIPTOR.fields_by_name["g_i_mw"].number << 3) | 1])  # field 4, 64-bit
+_DOUBLE = struct.Struct("<d")
+# HTTP/2 BDP probing pings the peer after data frames to size the flow-control window: with one
+# small message per EV per slot it only adds ping round trips (wake-ups on both sides).
+CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0)]
 
 
 class _Undecodable:
@@ -58,17 +64,31 @@ class GridServicer:
     def __init__(self, world: GridWorld, prices: PriceSchedule):
         self.world = world
         self.prices = prices
+        self._shared_for: list[SlotResult] | None = None
+        self._shared_bytes: list[bytes] = []
 
-    def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[pb.Broadcast]:
-        out = []
-        for r in results:
-            price, date = self.prices(r.episode, r.slot)
-            out.append(pb.Broadcast(
-                episode=r.episode, slot=r.slot, g_mw=r.g_mw, g_i_mw=r.g_i_mw.get(ev_id, 0.0), price=price,
-                counted=r.counted, idle=r.idle, v_min_pu=r.v_min_pu, v_max_pu=r.v_max_pu, feasible=r.feasible,
-                price_date=date,
-            ))
-        return out
+    def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[bytes]:
+        """This EV's serialized broadcasts of `results`.
+
+        Every EV of a slot gets the same broadcast but for its own g_i,t, so the shared part is
+        encoded once per slot (`_shared`) and each EV's copy is those bytes plus its g_i_mw field:
+        protobuf parsers accept fields in any order. This keeps the fan-out to one small bytes
+        concatenation per EV instead of building and serializing a message with every EV's name.
+        """
+        return [shared + _G_I_TAG + _DOUBLE.pack(r.g_i_mw.get(ev_id, 0.0))
+                for r, shared in zip(results, self._shared(results), strict=True)]
+
+    def _shared(self, results: list[SlotResult]) -> list[bytes]:
+        if results is not self._shared_for:  # the world hands every listener the same list
+            out = []
+            for r in results:
+                price, date = self.prices(r.episode, r.slot)
+                out.append(pb.Broadcast(
+                    episode=r.episode, slot=r.slot, g_mw=r.g_mw, price=price, counted=r.counted, idle=r.idle,
+                    v_min_pu=r.v_min_pu, v_max_pu=r.v_max_pu, feasible=r.feasible, price_date=date,
+                ).SerializeToString())
+            self._shared_for, self._shared_bytes = results, out
+        return self._shared_bytes
 
     async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
         await _check_decoded(request, context)
@@ -97,7 +117,7 @@ class GridServicer:
 
     async def _stream(
         self, ev_id: str, queue: asyncio.Queue[Any], context: grpc.aio.ServicerContext
-    ) -> AsyncIterator[pb.Broadcast]:
+    ) -> AsyncIterator[bytes]:
         self.world.listen(ev_id, lambda results: queue.put_nowait(self._broadcasts(ev_id, results)))
         try:
             while True:
@@ -177,7 +197,9 @@ class GridServicer:
 
 
 def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
-    ser = lambda m: m.SerializeToString()  # noqa: E731
+    def ser(m: Any) -> bytes:
+        return m if isinstance(m, bytes) else m.SerializeToString()  # broadcasts come pre-encoded
+
     handlers = {
         "Join": grpc.unary_unary_rpc_method_handler(servicer.Join, _safe(pb.JoinRequest), ser),
         "Submit": grpc.unary_unary_rpc_method_handler(servicer.Submit, _safe(pb.Submission), ser),
@@ -210,7 +232,7 @@ async def serve(
 ) -> None:
     """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
     world = GridWorld(load_case(config.case), config, secret)
-    server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
+    server = grpc.aio.server(options=[("grpc.so_reuseport", 0), *CHANNEL_OPTIONS])
     server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices)),))
     address = f"{host}:{port}"
     if tls is None:

@@ -19,6 +19,11 @@ from client.envs.grid_link import GridReply
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 
+# No HTTP/2 BDP pings (one small message per slot needs no window sizing; each ping is a wake-up on
+# both sides) and no retry layer (it buffers every message of a stream in case of a replay; a
+# failed slot is reported, never replayed).
+CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0), ("grpc.enable_retries", 0)]
+
 
 class GridServiceError(RuntimeError):
     """The grid service refused a request or went away; the message carries its gRPC status."""
@@ -45,11 +50,11 @@ class RemoteGridLink:
         timeout_s: float = 600.0,
     ) -> None:
         if root_certificates is None:
-            self._channel = grpc.insecure_channel(target)
+            self._channel = grpc.insecure_channel(target, options=CHANNEL_OPTIONS)
         else:
             key, cert = client_cert if client_cert else (None, None)
             creds = grpc.ssl_channel_credentials(root_certificates, key, cert)
-            self._channel = grpc.secure_channel(target, creds)
+            self._channel = grpc.secure_channel(target, creds, options=CHANNEL_OPTIONS)
         self._stub = pb_grpc.GridStub(self._channel)
         self.ev_id, self.token, self.timeout_s = ev_id, token, timeout_s
         try:
@@ -110,6 +115,11 @@ class RemoteGridLink:
 
     def close(self) -> None:
         self._outbox.put(None)
+        if self._responses is not None:
+            # End the stream before the channel: a stream left to the interpreter's exit can
+            # deadlock grpc's threads (seen: a finished client process that never exited).
+            self._responses.cancel()  # type: ignore[attr-defined]
+            self._responses = None
         self._channel.close()
 
     def __enter__(self) -> RemoteGridLink:

@@ -1,0 +1,162 @@
+"""One EV client process of bench.distributed: FleetEnv(ev_indices=[k]) over a RemoteGridLink.
+
+Started by bench.distributed, not by hand. Its credential comes in the environment variable
+FEDV2G_GRID_TOKEN (the launcher hands each EV only its own token, as a deployment does). It runs
+`--episodes` episodes of client.training.run_episode without learning, the policy being SAC's
+deterministic action (the squashed mean of a freshly initialised actor, make_agent(SAC, [k], seed)),
+evaluated in numpy from the actor's weights (`--policy sac-numpy`, default) or by torch (`sac-torch`),
+and writes one JSON file: per episode its start and end, per slot the time its submission was
+handed to the link and the time the slot's broadcast came back (time.perf_counter_ns, which is
+CLOCK_MONOTONIC on Linux, so the parent can compare the stamps of all processes).
+
+    python -m bench.distributed_ev --target 127.0.0.1:P --ev K --n-evs 30 --episodes E --out FILE
+"""
+
+from __future__ import annotations
+
+import os
+
+# One thread per EV process: 30 processes share 2 cores; set before numpy / torch load their pools.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from client.agents import SACConfig, make_agent  # noqa: E402
+from client.envs.fleet_env import FleetEnv  # noqa: E402
+from client.envs.grid_link import GridReply  # noqa: E402
+from client.envs.remote_grid import RemoteGridLink  # noqa: E402
+from client.training import LoopConfig, run_episode  # noqa: E402
+from common.drivers import assign_buses  # noqa: E402
+from common.ev_config import EVWorldConfig  # noqa: E402
+from grid.network import load_case  # noqa: E402
+
+
+def world_config(n_evs: int) -> EVWorldConfig:
+    base = EVWorldConfig()
+    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": n_evs})})
+
+
+def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
+    """EV k's home and office buses, as FleetEnv assigns them (what it may submit at)."""
+    stations = load_case(world.fleet.case).station_bus_ids
+    home, office = assign_buses(stations, world.fleet)
+    return [int(stations[home[k]]), int(stations[office[k]])]
+
+
+class TimedLink:
+    """The link with a stopwatch: when each submission left and its slot's broadcast came back."""
+
+    def __init__(self, link: RemoteGridLink):
+        self.link = link
+        self.send_ns: list[int] = []
+        self.recv_ns: list[int] = []
+        self.idle: list[int] = []  # EVs the grid counted idle in each slot (0 on a healthy run)
+
+    @property
+    def station_bus_ids(self) -> np.ndarray:
+        return self.link.station_bus_ids
+
+    def begin_episode(self, episode: int, n_slots: int):
+        return self.link.begin_episode(episode, n_slots)
+
+    def exchange(self, episode: int, slot: int, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> GridReply:
+        t0 = time.perf_counter_ns()
+        reply = self.link.exchange(episode, slot, ev_bus_ids, ev_power_mw)
+        self.recv_ns.append(time.perf_counter_ns())
+        self.send_ns.append(t0)
+        assert self.link.last is not None
+        self.idle.append(len(self.link.last.idle))
+        return reply
+
+
+class NumpyActor:
+    """SAC's deterministic action c + s tanh(mu(obs)) of one agent, with its weights copied to numpy.
+
+    The same function as agent.act(obs, deterministic=True) (checked on the first call, float32
+    rounding apart), without torch's per-op dispatch: with 30 processes taking turns on 2 cores,
+    each process runs cache-cold, and the torch forward measured ~0.7 ms CPU per slot there
+    against ~0.1 ms alone.
+    """
+
+    def __init__(self, agent) -> None:
+        actor = agent.actor
+        self.layers = [(lay.weight.detach()[0].numpy().copy(), lay.bias.detach()[0].numpy().copy())
+                       for lay in actor.trunk.layers]
+        self.mu = (actor.mu.weight.detach()[0].numpy().copy(), actor.mu.bias.detach()[0].numpy().copy())
+        self.low, self.high = float(agent.low), float(agent.high)
+        self._torch_act = agent.act
+        self._checked = False
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        if not deterministic:
+            raise ValueError("the bench's numpy actor gives the deterministic action only")
+        h = np.asarray(obs, dtype=np.float32)
+        for w, b in self.layers:
+            h = np.maximum(h @ w + b, 0.0)
+        mu = h @ self.mu[0] + self.mu[1]
+        c, s = (self.high + self.low) / 2.0, (self.high - self.low) / 2.0
+        a = np.clip(c + s * np.tanh(mu), self.low, self.high).astype(np.float32)
+        if not self._checked:
+            ref = self._torch_act(obs, deterministic=True)
+            if not np.allclose(a, ref, atol=1e-5):
+                raise AssertionError(f"numpy actor {a} differs from the torch actor {ref}")
+            self._checked = True
+        return a
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--target", required=True)
+    p.add_argument("--ev", type=int, required=True)
+    p.add_argument("--n-evs", type=int, required=True)
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--policy", choices=("sac-numpy", "sac-torch"), default="sac-numpy",
+                   help="the SAC actor's deterministic action evaluated in numpy (same weights) or torch")
+    p.add_argument("--nice", type=int, default=0, help="raise this process's niceness by this much")
+    args = p.parse_args(argv)
+    if args.nice:
+        os.nice(args.nice)
+    torch.set_num_threads(1)
+    world = world_config(args.n_evs)
+    k = args.ev
+    agent = make_agent(SACConfig(), [k], args.seed)
+    if args.policy == "sac-numpy":
+        agent.act = NumpyActor(agent).act  # type: ignore[method-assign]
+    token = os.environ.get("FEDV2G_GRID_TOKEN", "")
+    loop = LoopConfig()
+    episodes = []
+    with RemoteGridLink(args.target, f"ev-{k}", ev_buses(world, k), token, timeout_s=600.0) as remote:
+        link = TimedLink(remote)
+        env = FleetEnv(world, grid=link, ev_indices=[k])  # type: ignore[arg-type]
+        for e in range(args.episodes):
+            first = len(link.send_ns)
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            cpu0 = ru.ru_utime + ru.ru_stime
+            start = time.perf_counter_ns()
+            m = run_episode(env, agent, args.seed, e, grid_reward=True, learn=False, loop=loop, deterministic=True)
+            end = time.perf_counter_ns()
+            ru = resource.getrusage(resource.RUSAGE_SELF)
+            episodes.append({
+                "episode": e, "start_ns": start, "end_ns": end, "cpu_s": ru.ru_utime + ru.ru_stime - cpu0,
+                "date": m.date, "sum": m.sum,
+                "send_ns": link.send_ns[first:], "recv_ns": link.recv_ns[first:], "idle": link.idle[first:],
+            })
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"ev": k, "episodes": episodes}))
+    tmp.replace(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
