@@ -78,9 +78,10 @@ def train(msg: Message, context: Context) -> Message:
     loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts)
     sums, grid_r, power, anxiety = [], [], [], []
     with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token) as link:
-        env = FleetEnv(world, grid=link, ev_indices=[k])
+        env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
         for e in range(first, first + episodes):
             m = run_episode(env, agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True, loop=loop)
+            check_same_prices(env, link.episode_prices)
             sums.append(m.sum)
             power.append(m.power)
             anxiety.append(m.anxiety)
@@ -95,6 +96,15 @@ def train(msg: Message, context: Context) -> Message:
                                  "anxiety": anxiety, "grid": grid_r, "mean-sum": float(np.mean(sums))}),
     })
     return Message(content=content, reply_to=msg)
+
+
+def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:
+    """The EV's environment must run on the prices the grid broadcasts (same files, same day)."""
+    start = env.prices.day_index(env.start_date) * 24
+    mine = env.prices.flat()[start : start + env.n_slots]
+    if grid_prices is None or grid_prices.shape != mine.shape or not np.allclose(mine, grid_prices, atol=1e-9):
+        raise ValueError(f"EV prices ({env.price_source}, {env.prices.report.source}) differ from the grid's for "
+                         f"{env.start_date}: give the grid and every EV the same price-source and price-dir")
 
 
 def _array(a: np.ndarray):

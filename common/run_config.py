@@ -35,6 +35,7 @@ class FlowerRunConfig(BaseModel):
     out_dir: str = Field("runs/flower", description="server: checkpoints and metrics")
     state_dir: str = Field("runs/flower/ev-state", description="client: where each EV keeps its local state")
     resume: bool = Field(False, description="server: continue from out-dir's last checkpoint")
+    episode_batching: bool = Field(False, description="EVs submit an episode's slots together (same rewards)")
     price_source: str = Field("auto", pattern="^(auto|isone|synthetic)$",
                               description="EVs and grid: real ISO-NE files, the synthetic year, or auto")
     price_dir: str = Field("", description="EVs and grid: folder of ISO-NE price files; empty: the default search")

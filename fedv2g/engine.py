@@ -169,6 +169,7 @@ class LocalEngine:
                     m = run_episode(self.env, self.agent, cfg.seed, episode, grid_reward=spec.grid_reward,
                                     learn=True, loop=cfg.loop)
                     writer.writerow({"round": rnd, **m.row(), "seconds": round(time.perf_counter() - t0, 4)})
+                    writer_file.flush()  # so that a user can follow a long run
                     if board is not None:
                         for key in ("sum", "power", "anxiety", "grid"):
                             board.add_scalar(f"reward/{key}", getattr(m, key), episode)
@@ -179,7 +180,6 @@ class LocalEngine:
                     # Algorithm 2, lines 7-11: average over the EVs, broadcast back to every EV.
                     self.agent.set_federated_arrays(fedavg_agent_axis(self.agent.federated_arrays()),
                                                     sync_targets=cfg.sync_targets)
-                writer_file.flush()
                 self.save(rnd)
         finally:
             bar.close()

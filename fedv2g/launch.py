@@ -125,7 +125,7 @@ def run_config_arg(values: dict[str, object]) -> str:
 def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int = 0, algo: str = "fedsac",
                  gradient_steps: int = 6, learning_starts: int = 512, batch_size: int = 512,
                  slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
-                 timeout_s: float = 3600.0, on_started: object = None) -> int:
+                 timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False) -> int:
     """Run a distributed training on loopback; returns `flwr run`'s exit code."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -171,7 +171,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
             "num-evs": evs, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
             "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
             "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
-            "price-source": price_source, "price-dir": price_dir,
+            "price-source": price_source, "price-dir": price_dir, "episode-batching": episode_batching,
         })
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]

@@ -9,6 +9,7 @@ import csv
 import json
 
 import numpy as np
+import pytest
 
 from common.ev_config import EVWorldConfig
 from fedv2g.engine import LocalEngine, TrainConfig
@@ -29,20 +30,21 @@ def local_rewards(tmp_path) -> np.ndarray:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])
 
 
-def distributed_rewards(tmp_path) -> np.ndarray:
-    out = tmp_path / "dist"
+def distributed_rewards(tmp_path, episode_batching: bool = False) -> np.ndarray:
+    out = tmp_path / ("dist-batched" if episode_batching else "dist")
     rc = launch_local(EVS, 1, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
                       learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
-                      timeout_s=600)
+                      timeout_s=600, episode_batching=episode_batching)
     assert rc == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
     replies = json.loads((out / "server" / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS))
     return np.mean([r["sum"] for r in replies], axis=0)  # mean over EVs, per episode
 
 
-def test_distributed_equals_local(tmp_path):
+@pytest.mark.parametrize("episode_batching", [False, True], ids=["per-slot", "episode-batching"])
+def test_distributed_equals_local(tmp_path, episode_batching):
     local = local_rewards(tmp_path)
-    dist = distributed_rewards(tmp_path)
+    dist = distributed_rewards(tmp_path, episode_batching)
     assert local.shape == dist.shape == (EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     # and the episodes differ from one another (the check is not between constants)

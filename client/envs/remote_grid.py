@@ -68,6 +68,7 @@ class RemoteGridLink:
         self._outbox: queue.Queue[Any] = queue.Queue()
         self._responses: Iterator[Any] | None = None
         self.last: pb.Broadcast | None = None
+        self.episode_prices: np.ndarray | None = None
 
     @property
     def station_bus_ids(self) -> NDArray[np.int64]:
@@ -90,6 +91,7 @@ class RemoteGridLink:
             info = self._stub.Episode(pb.EpisodeRequest(episode=episode), timeout=self.timeout_s)
         except grpc.RpcError as exc:
             raise GridServiceError(f"grid service has no episode {episode}: {_status(exc)}") from None
+        self.episode_prices = np.asarray(info.price, dtype=float)  # $/MWh of each slot, as the grid has them
         return dt.date.fromisoformat(info.first_date)
 
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
@@ -98,20 +100,39 @@ class RemoteGridLink:
         if len(ev_bus_ids) != 1:
             raise GridServiceError(f"a remote grid link carries one EV, got {len(ev_bus_ids)}")
         action = pb.SlotAction(slot=slot, bus_id=int(ev_bus_ids[0]), power_mw=float(ev_power_mw[0]))
-        self._outbox.put(pb.Submission(ev_id=self.ev_id, token=self.token, episode=episode, actions=[action]))
+        return self._send(episode, [action])[0]
+
+    def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
+                         ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
+        """Episode batching: every slot's power in one submission; the grid solves them in one batch."""
+        bus, power = np.asarray(ev_bus_ids).reshape(-1), np.asarray(ev_power_mw, dtype=float).reshape(-1)
+        if len(bus) != len(power):
+            raise GridServiceError(f"{len(bus)} buses for {len(power)} slots")
+        actions = [pb.SlotAction(slot=t, bus_id=int(b), power_mw=float(p))
+                   for t, (b, p) in enumerate(zip(bus, power, strict=True))]
+        return self._send(episode, actions)
+
+    def _send(self, episode: int, actions: list[Any]) -> list[GridReply]:
+        """Submit actions on the session stream and read one broadcast per action's slot, in order."""
+        self._outbox.put(pb.Submission(ev_id=self.ev_id, token=self.token, episode=episode, actions=actions))
         if self._responses is None:
             self._responses = self._stub.Session(self._requests())
-        try:
-            reply = next(self._responses)
-        except StopIteration:
-            raise GridServiceError("the grid service closed this EV's session") from None
-        except grpc.RpcError as exc:
-            self._responses = None
-            raise GridServiceError(f"grid service refused slot {slot} of episode {episode}: {_status(exc)}") from None
-        if (reply.episode, reply.slot) != (episode, slot):
-            raise GridServiceError(f"expected the broadcast of {episode}/{slot}, got {reply.episode}/{reply.slot}")
-        self.last = reply
-        return GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu)
+        replies = []
+        for action in actions:
+            try:
+                reply = next(self._responses)
+            except StopIteration:
+                raise GridServiceError("the grid service closed this EV's session") from None
+            except grpc.RpcError as exc:
+                self._responses = None
+                raise GridServiceError(
+                    f"grid service refused slot {action.slot} of episode {episode}: {_status(exc)}") from None
+            if (reply.episode, reply.slot) != (episode, action.slot):
+                raise GridServiceError(
+                    f"expected the broadcast of {episode}/{action.slot}, got {reply.episode}/{reply.slot}")
+            self.last = reply
+            replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu))
+        return replies
 
     def close(self) -> None:
         self._outbox.put(None)

@@ -22,6 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gradient-steps", type=int, default=6)
     p.add_argument("--learning-starts", type=int, default=512)
     p.add_argument("--batch-size", type=int, default=512)
+    p.add_argument("--episode-batching", action="store_true",
+                   help="each EV submits an episode's slots together; the grid solves them in one batch")
     p.add_argument("--out", type=Path, default=Path("runs/launch"))
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before the run is abandoned")
     p.set_defaults(func=run_launch)
@@ -37,7 +39,8 @@ def run_launch(args: argparse.Namespace) -> int:
     try:
         rc = launch_local(args.evs, args.rounds, args.episodes, args.out, seed=args.seed, algo=args.algo,
                           gradient_steps=args.gradient_steps, learning_starts=args.learning_starts,
-                          batch_size=args.batch_size, timeout_s=args.timeout)
+                          batch_size=args.batch_size, timeout_s=args.timeout,
+                          episode_batching=args.episode_batching)
     except KeyboardInterrupt:
         print("fedv2g launch: interrupted; every process it started is stopped", file=sys.stderr)
         return 130
