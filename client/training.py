@@ -61,6 +61,12 @@ class LoopConfig(BaseModel):
     gradient_steps_per_episode: int = Field(
         24, ge=0, le=10_000, description="gradient steps after each episode (Algorithm 1, lines 19-28)"
     )
+    day_end: Literal["truncate", "terminate"] = Field(
+        "truncate",
+        description="how the learner treats an episode's end at midnight: 'truncate' bootstraps from the next "
+        "state (the EV's life goes on), 'terminate' ends the return there (a one-day task, values bounded "
+        "by one day of rewards)",
+    )
     learning_starts: int = Field(
         512, ge=1, le=1_000_000,
         description="transitions per EV before learning starts; until then actions are uniform random "
@@ -142,6 +148,9 @@ def run_episode(
     comps["r_sum"] = np.sum([s[2] + s[3] for s in steps], axis=0)
     comps["learn"] = comps["r_sum"] if grid_reward else comps["r_sum"] - comps["r_grid"]
     if learn:
+        if loop.day_end == "terminate":
+            last = steps[-1]
+            steps[-1] = (*last[:5], np.ones_like(last[5]))
         for o, a, r_rest, r_grid, o2, d in steps:
             # The action the policy chose: what the battery could not take (SoC bounds, driving) is
             # part of the environment's response to it, as a clipped action is in SB3.
