@@ -42,7 +42,6 @@ import contextlib  # noqa: E402
 import json  # noqa: E402
 import secrets  # noqa: E402
 import signal  # noqa: E402
-import socket  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -52,6 +51,10 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from fedv2g.launch import free_ports  # noqa: E402
+from grid.service import serve_command  # noqa: E402
+from grid.world import GridServiceConfig  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = {"unary_barrier_p50_ms": 23.0, "unary_barrier_p99_ms": 41.0}  # issue 5: 30 processes, no solve
 TARGET = {"slot_p50_ms": 10.0, "slot_p99_ms": 30.0}
@@ -59,12 +62,6 @@ TARGET = {"slot_p50_ms": 10.0, "slot_p99_ms": 30.0}
 
 def say(msg: str) -> None:
     print(f"[bench.distributed] {msg}", file=sys.stderr, flush=True)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
@@ -127,7 +124,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     secret_file = tmp / "grid.secret"
     secret_file.write_bytes(secret)
     secret_file.chmod(0o600)
-    port = free_port()
+    port = free_ports(1)[0]
     target = f"127.0.0.1:{port}"
     episodes = args.warmup + args.episodes
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(
@@ -137,9 +134,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     try:
         grid_log = tmp / "grid.log"
         logs.append(open(grid_log, "w"))  # noqa: SIM115 - closed in finally
-        grid_cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--port", str(port), "--evs", str(args.evs),
-                    "--solver", args.solver, "--seed", str(args.seed), "--secret-file", str(secret_file),
-                    "--deadline", str(args.deadline), "--first-deadline", "600"]
+        grid_cfg = GridServiceConfig(n_evs=args.evs, solver=args.solver, world_seed=args.seed,
+                                     slot_deadline_s=args.deadline, first_slot_deadline_s=600)
+        grid_cmd = serve_command(grid_cfg, port=port, secret_file=secret_file)
         grid = subprocess.Popen(grid_cmd, cwd=ROOT, env=env, stdout=logs[-1], stderr=subprocess.STDOUT,
                                 start_new_session=True)
         procs.append(grid)

@@ -33,8 +33,8 @@ app = ClientApp()
 def world_for(cfg: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
     """The EV world of a run: the fleet size comes from the run (one SuperNode per EV)."""
     base = base or EVWorldConfig()
-    prices = base.prices.model_validate({**base.prices.model_dump(), **cfg.price_overrides()})
-    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": cfg.num_evs}), "prices": prices})
+    world = base.with_prices(**cfg.price_overrides())
+    return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": cfg.num_evs})})
 
 
 def ev_buses(world: EVWorldConfig, k: int) -> list[int]:

@@ -192,3 +192,8 @@ class EVWorldConfig(_Frozen):
     prices: PriceConfig = Field(default_factory=PriceConfig, description="Prices and station noise.")
     drivers: DriverConfig = Field(default_factory=DriverConfig, description="Driver habits.")
     fleet: FleetConfig = Field(default_factory=FleetConfig, description="Fleet size, case and seed.")
+
+    def with_prices(self, **fields: object) -> EVWorldConfig:
+        """A copy with some price settings replaced, validated as PriceConfig validates them."""
+        prices = PriceConfig.model_validate({**self.prices.model_dump(), **fields})
+        return self.model_copy(update={"prices": prices})

@@ -20,7 +20,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grid.world import ev_token
+from grid.service import serve_command
+from grid.world import GridServiceConfig, ev_token
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -142,15 +143,12 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
     secret_file.chmod(0o600)
     env = flower_env(flwr_home)
     price_source, price_dir = resolve_prices()
-    price_args = ["--price-source", price_source] + (["--price-dir", price_dir] if price_dir else [])
     group = ProcessGroup(out / "logs")
     with stopped_on_exit(group):
-        fedv2g = [sys.executable, "-m", "fedv2g"]
-        grid = group.start("grid", [*fedv2g, "grid", "serve", "--port", str(grid_port), "--evs", str(evs),
-                                    "--seed", str(seed), "--secret-file", str(secret_file),
-                                    "--deadline", str(slot_deadline_s), "--first-deadline", str(first_slot_deadline_s),
-                                    *price_args],
-                           env=env)
+        grid_cfg = GridServiceConfig(n_evs=evs, world_seed=seed, slot_deadline_s=slot_deadline_s,
+                                     first_slot_deadline_s=first_slot_deadline_s)
+        grid = group.start("grid", serve_command(grid_cfg, port=grid_port, secret_file=secret_file,
+                                                 price_source=price_source, price_dir=price_dir or None), env=env)
         link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
                                          "--insecure", "--disable-runtime-dependency-installation",
                                          "--port", str(link_port), "--database", str(out / "superlink.db")],

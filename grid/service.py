@@ -211,6 +211,25 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
     return grpc.method_handlers_generic_handler(SERVICE, handlers)
 
 
+def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",
+                  secret_file: str | Path | None = None, price_source: str | None = None,
+                  price_dir: str | Path | None = None) -> list[str]:
+    """The `fedv2g grid serve` command line for `config`: how a launcher starts this service."""
+    import sys
+
+    cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", str(port),
+           "--case", config.case, "--solver", config.solver, "--evs", str(config.n_evs),
+           "--slots", str(config.slots_per_episode), "--deadline", str(config.slot_deadline_s),
+           "--first-deadline", str(config.first_slot_deadline_s), "--seed", str(config.world_seed)]
+    if secret_file:
+        cmd += ["--secret-file", str(secret_file)]
+    if price_source:
+        cmd += ["--price-source", price_source]
+    if price_dir:
+        cmd += ["--price-dir", str(price_dir)]
+    return cmd
+
+
 def read_secret(path: str | Path | None) -> bytes | None:
     if path is None:
         return None

@@ -20,7 +20,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -67,13 +66,14 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
     if not cfg.grid_spawn:
         yield
         return
+    from grid.service import serve_command
+    from grid.world import GridServiceConfig
+
     host, port = cfg.grid_address.rsplit(":", 1)
-    cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", port,
-           "--evs", str(cfg.num_evs), "--seed", str(cfg.seed), "--deadline", str(cfg.slot_deadline_s),
-           "--first-deadline", str(cfg.first_slot_deadline_s)]
-    if cfg.grid_secret_file:
-        cmd += ["--secret-file", cfg.grid_secret_file]
-    cmd += ["--price-source", cfg.price_source] + (["--price-dir", cfg.price_dir] if cfg.price_dir else [])
+    grid_cfg = GridServiceConfig(n_evs=cfg.num_evs, world_seed=cfg.seed, slot_deadline_s=cfg.slot_deadline_s,
+                                 first_slot_deadline_s=cfg.first_slot_deadline_s)
+    cmd = serve_command(grid_cfg, host=host, port=int(port), secret_file=cfg.grid_secret_file or None,
+                        price_source=cfg.price_source, price_dir=cfg.price_dir or None)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_file = (out / "grid.log").open("a")

@@ -173,9 +173,7 @@ def run_serve(args: argparse.Namespace) -> int:
                      else EVWorldConfig())
         price_fields = {**({"source": args.price_source} if args.price_source else {}),
                         **({"data_dir": args.price_dir} if args.price_dir else {})}
-        if price_fields:
-            prices_cfg = world_cfg.prices.model_validate({**world_cfg.prices.model_dump(), **price_fields})
-            world_cfg = world_cfg.model_copy(update={"prices": prices_cfg})
+        world_cfg = world_cfg.with_prices(**price_fields)
         n_days = -(-args.slots // 24)
         prices = PriceSchedule(world_cfg.prices, args.seed, OneDay(args.split, n_days=n_days))
         secret = read_secret(args.secret_file)
