@@ -255,6 +255,12 @@ class BatchedAgent:
         """The arrays FedAvg averages (Algorithm 2: actor phi and critics theta^k), each (N, ...), float32."""
         return {k: p.detach().cpu().numpy().copy() for k, p in self._federated_params().items()}
 
+    def copy_online_to_targets(self) -> None:
+        """Each target network becomes a copy of its online network; targets never take gradients."""
+        for online, target in self.TARGETS:
+            self.nets[target].load_state_dict(self.nets[online].state_dict())
+            self.nets[target].requires_grad_(False)
+
     @torch.no_grad()
     def set_federated_arrays(self, arrays: Mapping[str, np.ndarray], sync_targets: bool = False) -> None:
         """Overwrite the federated weights (Algorithm 2's broadcast). Temperature, optimizer state and
@@ -265,5 +271,4 @@ class BatchedAgent:
         for k, p in params.items():
             p.copy_(torch.as_tensor(np.asarray(arrays[k]), dtype=p.dtype, device=p.device))
         if sync_targets:
-            for online, target in self.TARGETS:
-                self.nets[target].load_state_dict(self.nets[online].state_dict())
+            self.copy_online_to_targets()

@@ -49,9 +49,7 @@ class DDPGAgent(BatchedAgent):
             )
         )
         self.nets.to(self.device)
-        for online, target in self.TARGETS:
-            self.nets[target].load_state_dict(self.nets[online].state_dict())
-            self.nets[target].requires_grad_(False)
+        self.copy_online_to_targets()
         self.actor, self.critic = self.nets["actor"], self.nets["critic"]
         self.actor_target, self.critic_target = self.nets["actor_target"], self.nets["critic_target"]
         self.optimizers = {

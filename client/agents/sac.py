@@ -139,9 +139,7 @@ class SACAgent(BatchedAgent):
             )
         )
         self.nets.to(self.device)
-        for online, target in self.TARGETS:
-            self.nets[target].load_state_dict(self.nets[online].state_dict())
-            self.nets[target].requires_grad_(False)
+        self.copy_online_to_targets()
         self.actor, self.critic1, self.critic2 = (
             self.nets["actor"],
             self.nets["critic1"],

@@ -50,9 +50,7 @@ class TD3Agent(BatchedAgent):
             )
         )
         self.nets.to(self.device)
-        for online, target in self.TARGETS:
-            self.nets[target].load_state_dict(self.nets[online].state_dict())
-            self.nets[target].requires_grad_(False)
+        self.copy_online_to_targets()
         n = self.nets
         self.actor, self.critic1, self.critic2 = n["actor"], n["critic1"], n["critic2"]
         self.actor_target, self.critic1_target, self.critic2_target = (
