@@ -53,13 +53,14 @@ def run(tmp_path_factory):
                 except grpc.RpcError:
                     time.sleep(0.5)
                     continue
-                # Round 1 runs episodes 2 and 3: kill EV 2's ClientApp in the middle of episode 2.
-                if health.episode == 2 and health.slot >= 3:
+                # Round 1 runs episodes 2 and 3: kill EV 2's ClientApp as soon as one of them is under way.
+                if health.episode in (2, 3) and 0 <= health.slot < 23:
                     for pid, cmd in _group_processes(supernode.pid):
                         if "clientapp" in cmd and pid != supernode.pid:
                             os.kill(pid, signal.SIGKILL)
-                            killed.update(pid=pid, slot=health.slot, cmd=cmd)
-                    return
+                            killed.update(pid=pid, episode=health.episode, slot=health.slot, cmd=cmd)
+                    if killed:
+                        return
                 time.sleep(0.05)
 
         threading.Thread(target=watch, daemon=True).start()
@@ -92,8 +93,14 @@ def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
     lines = {int(line.split("episode ")[1].split(":")[0]): line for line in grid_log.splitlines()
              if "fedv2g.grid episode " in line}
     assert {0, 1, 2, 3} <= set(lines), grid_log[-2000:]
-    idle_2 = int(lines[2].split(" s, ")[1].split(" idle")[0])
-    assert idle_2 >= 24 - int(run["killed"]["slot"]) - 1
+
+    def idle(episode: int) -> int:
+        return int(lines[episode].split(" s, ")[1].split(" idle")[0])
+
+    episode, slot = int(run["killed"]["episode"]), int(run["killed"]["slot"])
+    assert idle(episode) >= 24 - slot - 1  # counted idle for the rest of the episode it died in
+    if episode == 2:
+        assert idle(3) == 24  # and not waited for in the next one
     server_log = (out / "logs" / "flwr-run.log").read_text()
     assert "round 1: 2/3 EVs replied" in server_log
     assert run["seconds"] < 400
