@@ -13,7 +13,6 @@ process, draws exactly what the uninterrupted local run draws.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -24,8 +23,6 @@ from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config
 from client.envs.fleet_env import FleetEnv
 from common.scenarios import episode_seed
 
-Algo = Literal["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"]
-ALGOS: tuple[str, ...] = ("sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac")
 _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams
 
 
@@ -45,6 +42,9 @@ ALGO_SPECS: dict[str, AlgoSpec] = {
     "td3-marl": AlgoSpec(TD3Config, grid_reward=True, federated=False),
     "fedsac": AlgoSpec(SACConfig, grid_reward=True, federated=True),
 }
+
+
+ALGOS: tuple[str, ...] = tuple(ALGO_SPECS)
 
 
 def algo_spec(algo: str) -> AlgoSpec:
@@ -113,7 +113,6 @@ def run_episode(
     loop: LoopConfig,
     deterministic: bool = False,
     options: dict | None = None,
-    on_slot: Callable[[int, dict], None] | None = None,
 ) -> EpisodeMetrics:
     """Run one episode (and, when `learn`, store its transitions and take its gradient steps)."""
     w = env.config.reward
@@ -136,8 +135,6 @@ def run_episode(
         # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
         steps.append((obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
         g[t], v_min[t] = info["g_mw"], info["v_min_pu"]
-        if on_slot is not None:
-            on_slot(t, info)
         obs = next_obs
     if env.episode_batching:
         # One grid call for the whole episode; the rewards are complete before any gradient step.

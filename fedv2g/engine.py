@@ -13,7 +13,7 @@ import csv
 import json
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -75,7 +75,6 @@ PROFILES: dict[str, dict[str, Any]] = {
     "paper": {"rounds": 6, "episodes_per_round": 5000, "loop": {"gradient_steps_per_episode": 24,
                                                                "learning_starts": 512}},
 }
-Profile = Literal["quick", "paper"]
 
 
 def build_config(profile: str = "quick", overrides: dict[str, Any] | None = None) -> TrainConfig:
@@ -223,8 +222,3 @@ def _tensorboard(out: Path) -> Any:
         return None
     return SummaryWriter(str(out / "tensorboard"))
 
-
-def seed_everything(seed: int) -> None:
-    """Libraries' global generators, for code outside ours; our own draws are all explicitly seeded."""
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)

@@ -93,7 +93,6 @@ class SlotResult:
 class _Slot:
     submissions: dict[str, tuple[int, float]] = field(default_factory=dict)  # ev -> (bus, MW)
     opened_at: float | None = None
-    closed: asyncio.Event = field(default_factory=asyncio.Event)
 
 
 @dataclass
@@ -124,7 +123,6 @@ class GridWorld:
         self._listeners: dict[str, Listener] = {}
         self._deadline_task: asyncio.Task[None] | None = None
         self.solve_ms: list[float] = []
-        self.episode_log: list[str] = []
         self._episode_started = 0.0
         self._episode_idle = 0
         self._first_deadline_passed = False
@@ -351,7 +349,5 @@ class GridWorld:
             listener(results)
         if self.slot >= self.config.slots_per_episode:
             took = time.perf_counter() - self._episode_started
-            line = (f"episode {self.episode}: {len(members)} EVs, {self.slot} slots in {took:.2f} s, "
-                    f"{self._episode_idle} idle EV-slots")
-            self.episode_log.append(line)
-            log.info(line)  # one line per episode, not per slot
+            log.info("episode %d: %d EVs, %d slots in %.2f s, %d idle EV-slots",  # one line per episode
+                     self.episode, len(members), self.slot, took, self._episode_idle)
