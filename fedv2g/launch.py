@@ -19,6 +19,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from grid.service import serve_command
 from grid.world import GridServiceConfig, ev_token
@@ -55,11 +56,13 @@ class ProcessGroup:
 
     log_dir: Path
     procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
+    logs: list[IO[str]] = field(default_factory=list)
 
     def start(self, name: str, cmd: Sequence[str], env: dict[str, str] | None = None,
               cwd: Path | None = None) -> subprocess.Popen:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - the process owns it until stop()
+        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed by stop()
+        self.logs.append(log)
         proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
                                 start_new_session=True)
         self.procs.append((name, proc))
@@ -78,6 +81,9 @@ class ProcessGroup:
                     os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
         self.procs.clear()
+        for log in self.logs:
+            log.close()
+        self.logs.clear()
 
 
 @contextlib.contextmanager

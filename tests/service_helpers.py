@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -13,10 +12,10 @@ from pathlib import Path
 
 import grpc
 
+from fedv2g.launch import ProcessGroup, free_ports
+
 
 def free_port() -> int:
-    from fedv2g.launch import free_ports
-
     return free_ports(1)[0]
 
 
@@ -32,9 +31,8 @@ def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None) -> Ite
         path = tmp_path / "grid.secret"
         path.write_bytes(secret)
         cmd += ["--secret-file", str(path)]
-    log = open(tmp_path / f"grid-{port}.log", "w")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    group = ProcessGroup(tmp_path)
+    proc = group.start(f"grid-{port}", cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     target = f"127.0.0.1:{port}"
     try:
         with grpc.insecure_channel(target) as channel:
@@ -52,10 +50,4 @@ def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None) -> Ite
                     time.sleep(0.2)
         yield target, proc
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-        log.close()
+        group.stop()

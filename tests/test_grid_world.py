@@ -19,11 +19,14 @@ def make_world(net74, **overrides) -> GridWorld:
     return GridWorld(net74, cfg, SECRET)
 
 
-def joined(world: GridWorld, n: int) -> list[tuple[str, str]]:
+def joined(world: GridWorld, n: int, connected: bool = False) -> list[tuple[str, str]]:
+    """Join EVs ev-0..ev-{n-1}; `connected`: each also has an open stream (a listener that drops broadcasts)."""
     evs = []
     for i in range(n):
         ev = f"ev-{i}"
         world.join(ev, [2 + 2 * i, 40], ev_token(SECRET, ev))
+        if connected:
+            world.listen(ev, lambda r: None)
         evs.append((ev, ev_token(SECRET, ev)))
     return evs
 
@@ -57,11 +60,9 @@ def test_slot_closes_when_all_submitted_and_broadcasts_g(net74):
 def test_deadline_counts_missing_ev_idle_and_stops_waiting_for_it(net74):
     async def scenario():
         world = make_world(net74)
-        evs = joined(world, 3)
+        evs = joined(world, 3, connected=True)
         results = []
         world.listen("ev-0", results.extend)
-        world.listen("ev-1", lambda r: None)
-        world.listen("ev-2", lambda r: None)
         for e, tok in evs[:2]:
             world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.02)])
         assert world.slot == 0  # waiting for ev-2
@@ -83,9 +84,7 @@ def test_deadline_counts_missing_ev_idle_and_stops_waiting_for_it(net74):
 def test_disconnected_ev_is_not_waited_for(net74):
     async def scenario():
         world = make_world(net74)
-        evs = joined(world, 3)
-        for e, _ in evs:
-            world.listen(e, lambda r: None)
+        evs = joined(world, 3, connected=True)
         world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
         world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.01)])
         world.listen("ev-2", None)  # its stream closed: killed client
@@ -97,11 +96,9 @@ def test_disconnected_ev_is_not_waited_for(net74):
 def test_episode_batch_equals_slot_by_slot(net74):
     async def scenario(batched: bool):
         world = make_world(net74)
-        evs = joined(world, 3)
+        evs = joined(world, 3, connected=True)
         out = []
         world.listen("ev-0", out.extend)
-        world.listen("ev-1", lambda r: None)
-        world.listen("ev-2", lambda r: None)
         rng = np.random.default_rng(5)
         plan = rng.uniform(-0.005, 0.03, (4, 3))
         if batched:
@@ -150,9 +147,7 @@ def test_refusals(net74, call, code, text):
 def test_duplicate_and_stale(net74):
     async def scenario():
         world = make_world(net74)
-        evs = joined(world, 3)
-        for e, _ in evs:
-            world.listen(e, lambda r: None)
+        evs = joined(world, 3, connected=True)
         world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
         with pytest.raises(WorldError, match="already submitted slot 0") as err:
             world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])

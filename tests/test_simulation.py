@@ -7,16 +7,14 @@ them idle. The ServerApp spawns the grid service for the run (grid-spawn = true 
 
 from __future__ import annotations
 
-import os
 import shutil
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 from service_helpers import free_port
 
-from fedv2g.launch import REPO, flower_env, resolve_prices, run_config_arg, wait_for_port
+from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, run_config_arg, wait_for_port
 
 EVS = 8
 
@@ -33,10 +31,10 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
     )
     env = flower_env(home)
     bin_dir = Path(sys.executable).parent
-    link_log = (tmp_path / "superlink.log").open("w")
-    link = subprocess.Popen([str(bin_dir / "flower-superlink"), "--simulation", "--insecure",
-                             "--disable-runtime-dependency-installation", "--port", str(port)],
-                            env=env, cwd=tmp_path, stdout=link_log, stderr=subprocess.STDOUT, start_new_session=True)
+    group = ProcessGroup(tmp_path)
+    link = group.start("superlink", [str(bin_dir / "flower-superlink"), "--simulation", "--insecure",
+                                     "--disable-runtime-dependency-installation", "--port", str(port)],
+                       env=env, cwd=tmp_path)
     try:
         wait_for_port(port, 60, link, "flower-superlink --simulation")
         source, folder = resolve_prices()
@@ -56,9 +54,4 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
         assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all 8 stepped together, none waited out
         assert (tmp_path / "server" / "global-round-000.npz").exists()
     finally:
-        os.killpg(link.pid, signal.SIGTERM)
-        try:
-            link.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(link.pid, signal.SIGKILL)
-        link_log.close()
+        group.stop()
