@@ -16,7 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "a checkpoint per round, then the held-out evaluation.",
     )
     train.add_argument("--algo", default=None, help="sac, sac-marl, ddpg-marl, td3-marl or fedsac (default: fedsac)")
-    train.add_argument("--profile", default="quick", help="quick (about 10 min on 2 cores) or paper (6 x 5000)")
+    train.add_argument("--profile", default="quick", help="quick (about 3 min on 2 cores) or paper (6 x 5000)")
     train.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields to override")
     train.add_argument("--seed", type=int, default=None)
     train.add_argument("--rounds", type=int, default=None)
