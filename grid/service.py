@@ -103,8 +103,10 @@ class GridServicer:
             world_seed=cfg.world_seed,
         )
 
-    def _submit(self, request: Any) -> int:
+    def _submit(self, request: Any, *, session_of: str | None = None) -> int:
         actions = [(a.slot, a.bus_id, a.power_mw) for a in request.actions]
+        if session_of is not None:  # a session stream, authenticated by its first submission
+            return self.world.submit(session_of, "", request.episode, actions, authenticated=True)
         return self.world.submit(request.ev_id, request.token, request.episode, actions)
 
     async def Submit(self, request: Any, context: grpc.aio.ServicerContext) -> pb.SubmitReply:  # noqa: N802
@@ -155,11 +157,16 @@ class GridServicer:
                 while True:
                     if isinstance(request, _Undecodable):
                         raise WorldError("INVALID_ARGUMENT", request.error)
-                    if request.ev_id != first.ev_id:
+                    # The stream is bound to the EV its first submission authenticated; a later
+                    # one may leave id and credential out, but must not name another EV or key.
+                    if request.ev_id not in ("", first.ev_id):
                         raise WorldError(
                             "PERMISSION_DENIED", f"a session of EV {first.ev_id!r} cannot act for {request.ev_id!r}"
                         )
-                    self._submit(request)
+                    if request.token not in ("", first.token):
+                        raise WorldError("PERMISSION_DENIED",
+                                         f"a session of EV {first.ev_id!r} changed its credential mid-stream")
+                    self._submit(request, session_of=first.ev_id)
                     request = await anext(aiter(request_iterator), None)
                     if request is None:
                         return

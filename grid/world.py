@@ -166,10 +166,14 @@ class GridWorld:
             self._maybe_close()
 
     # ------------------------------------------------------------------ submissions
-    def _ev(self, ev_id: str, token: str) -> _EV:
+    def _known_ev(self, ev_id: str) -> _EV:
         ev = self.evs.get(ev_id)
         if ev is None:
             raise WorldError("NOT_FOUND", f"unknown EV {ev_id!r}: call Join first")
+        return ev
+
+    def _ev(self, ev_id: str, token: str) -> _EV:
+        ev = self._known_ev(ev_id)
         self.authenticate(ev_id, token)
         return ev
 
@@ -216,9 +220,14 @@ class GridWorld:
         self._episode_idle = 0
         self._first_deadline_passed = False
 
-    def submit(self, ev_id: str, token: str, episode: int, actions: list[tuple[int, int, float]]) -> int:
-        """Accept one slot's action (per-slot mode) or all slots of an episode (episode batching)."""
-        ev = self._ev(ev_id, token)
+    def submit(self, ev_id: str, token: str, episode: int, actions: list[tuple[int, int, float]], *,
+               authenticated: bool = False) -> int:
+        """Accept one slot's action (per-slot mode) or all slots of an episode (episode batching).
+
+        `authenticated`: the caller already checked `token` for `ev_id` (a session stream checks it
+        once, on its first message), so only the EV's existence is checked here.
+        """
+        ev = self._ev(ev_id, token) if not authenticated else self._known_ev(ev_id)
         if not actions:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
         for slot, bus, power in actions:
