@@ -186,6 +186,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     first_slot: list[float] = []  # slot 0 waits for every EV's reset (Episode RPC, new price table)
     later_slots: list[float] = []
     ev_cpu: list[float] = []  # CPU ms of all EV processes together per slot
+    ev_csw: list[float] = []  # context switches of one EV process (all its threads) per slot
     for e in range(args.warmup, episodes):
         eps = [r["episodes"][e] for r in results]
         ep_ms.append((max(x["end_ns"] for x in eps) - min(x["start_ns"] for x in eps)) / 1e6)
@@ -200,6 +201,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
             client_rt.extend((r - t) / 1e6 for r, t in zip(recvs, sends, strict=True))
             idle += max(x["idle"][s] for x in eps)
         ev_cpu.append(sum(x["cpu_s"] for x in eps) * 1e3 / len(eps[0]["send_ns"]))
+        ev_csw.append(statistics.fmean(x["context_switches"] for x in eps) / len(eps[0]["send_ns"]))
     return {
         "slot_p50_ms": pct(slot_rt, 50), "slot_p99_ms": pct(slot_rt, 99), "slot_max_ms": max(slot_rt),
         "slot0_p50_ms": pct(first_slot, 50), "slot_p99_ms_without_slot0": pct(later_slots, 99),
@@ -207,6 +209,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         "barrier_p50_ms": pct(barrier, 50), "barrier_p99_ms": pct(barrier, 99),
         "last_submit_to_first_reply_p50_ms": pct(first_reply, 50), "fanout_p50_ms": pct(fanout, 50),
         "grid_solve_ms_p50": float(health.solve_ms_p50), "evs_cpu_ms_per_slot": statistics.median(ev_cpu),
+        "ev_context_switches_per_slot": statistics.median(ev_csw),
         "grid_cpu_ms_per_slot": grid_cpu_ms / len(slot_rt), "slots_measured": len(slot_rt),
         "idle_ev_slots": idle, "episode_ms_distributed": statistics.median(ep_ms),
         "episode_sums": [statistics.fmean(r["episodes"][e]["sum"] for r in results) for e in range(episodes)],

@@ -142,13 +142,14 @@ def main(argv: list[str] | None = None) -> int:
         for e in range(args.episodes):
             first = len(link.send_ns)
             ru = resource.getrusage(resource.RUSAGE_SELF)
-            cpu0 = ru.ru_utime + ru.ru_stime
+            cpu0, csw0 = ru.ru_utime + ru.ru_stime, ru.ru_nvcsw + ru.ru_nivcsw
             start = time.perf_counter_ns()
             m = run_episode(env, agent, args.seed, e, grid_reward=True, learn=False, loop=loop, deterministic=True)
             end = time.perf_counter_ns()
             ru = resource.getrusage(resource.RUSAGE_SELF)
             episodes.append({
                 "episode": e, "start_ns": start, "end_ns": end, "cpu_s": ru.ru_utime + ru.ru_stime - cpu0,
+                "context_switches": ru.ru_nvcsw + ru.ru_nivcsw - csw0,  # all threads: wake-ups and preemptions
                 "date": m.date, "sum": m.sum,
                 "send_ns": link.send_ns[first:], "recv_ns": link.recv_ns[first:], "idle": link.idle[first:],
             })
