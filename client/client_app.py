@@ -48,7 +48,10 @@ def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
 
 def agent_for(cfg: FlowerRunConfig, k: int):
     spec = algo_spec(cfg.algo)
-    agent_cfg = parse_agent_config({"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size})
+    fields: dict[str, object] = {"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size}
+    if "init_alpha" in spec.agent.model_fields:  # SAC; DDPG and TD3 have no temperature
+        fields["init_alpha"] = cfg.init_alpha
+    agent_cfg = parse_agent_config(fields)
     return make_agent(agent_cfg, [k], cfg.seed)
 
 

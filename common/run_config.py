@@ -24,6 +24,8 @@ class FlowerRunConfig(BaseModel):
     gradient_steps: int = Field(6, ge=0, description="gradient steps after each episode")
     learning_starts: int = Field(512, ge=1, description="transitions per EV before learning starts")
     batch_size: int = Field(512, ge=1, description="mini-batch per EV and update")
+    init_alpha: float = Field(1.0, gt=0.0, description="SAC's initial temperature (algorithms on SAC only); the "
+                              "local engine's quick profile uses 0.02, docs/modeling-choices.md says why")
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
     grid_address: str = Field("127.0.0.1:50151", description="host:port of the grid service")
     grid_spawn: bool = Field(False, description="the ServerApp starts the grid service itself (simulation)")

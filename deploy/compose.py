@@ -38,7 +38,7 @@ MAX_EVS = 1000
 ENV_KEYS = {
     "num-server-rounds": "FEDV2G_ROUNDS", "episodes-per-round": "FEDV2G_EPISODES", "algo": "FEDV2G_ALGO",
     "seed": "FEDV2G_SEED", "gradient-steps": "FEDV2G_GRADIENT_STEPS", "learning-starts": "FEDV2G_LEARNING_STARTS",
-    "batch-size": "FEDV2G_BATCH_SIZE", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
+    "batch-size": "FEDV2G_BATCH_SIZE", "init-alpha": "FEDV2G_INIT_ALPHA", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
     "first-slot-deadline-s": "FEDV2G_FIRST_SLOT_DEADLINE_S", "resume": "FEDV2G_RESUME",
     "price-source": "FEDV2G_PRICE_SOURCE",
 }
