@@ -33,6 +33,7 @@ import resource  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import AsyncIterator, Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -47,11 +48,6 @@ WARMUP_ROUNDS = 20
 
 def say(msg: str) -> None:
     print(f"[bench.transport_floor] {msg}", file=sys.stderr, flush=True)
-
-
-def pct(values: list[float], q: float) -> float:
-    s = sorted(values)
-    return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))]
 
 
 # ----------------------------------------------------------------------------- server
@@ -182,12 +178,11 @@ def main(argv: list[str] | None = None) -> int:
         asyncio.run(serve(args.port, args.clients, args.rounds, args.out))
         return 0
     if args.role == "client":
-        work = env_step(args.index, max(args.clients, 1)) if args.work == "env" else None
+        work = env_step(args.index, args.clients) if args.work == "env" else None
         asyncio.run(client(args.port, args.rounds, work, args.out))
         return 0
 
-    import tempfile
-
+    from bench.distributed import pct  # the same percentile as the distributed figures it bounds
     from fedv2g.launch import free_ports
 
     port = free_ports(1)[0]

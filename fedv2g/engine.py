@@ -72,7 +72,7 @@ PROFILES: dict[str, dict[str, Any]] = {
     # About 3 minutes on 2 CPU cores, evaluation included. About 600 updates leave the temperature
     # where it starts (alpha's Adam moves log alpha ~1e-4 per step), so the quick profile starts it
     # at 0.02 instead of SAC's 1: with alpha 1 the policy stays near-uniform and its mean charges on
-    # arrival (docs/modeling-choices.md, "The quick profile").
+    # arrival (docs/modeling-choices.md, "The quick profile's initial temperature").
     "quick": {"rounds": 3, "episodes_per_round": 40, "agent": {"init_alpha": 0.02},
               "loop": {"gradient_steps_per_episode": 6, "learning_starts": 512}},
     # The paper's budget: 6 rounds x 5000 episodes (§IV.B), one gradient step per slot.
