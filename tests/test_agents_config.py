@@ -69,7 +69,7 @@ def test_flower_run_config_carries_the_initial_temperature_to_sac_clients_only()
 
     sac = agent_for(FlowerRunConfig.from_flower({"init-alpha": 0.02, "num-evs": 3}), 0)
     assert sac.config.init_alpha == 0.02
-    assert float(sac.temperature.alpha()[0]) == pytest.approx(0.02)
+    assert float(sac.temperature.alpha().detach()[0]) == pytest.approx(0.02)
     td3 = agent_for(FlowerRunConfig.from_flower({"init-alpha": 0.02, "algo": "td3-marl", "num-evs": 3}), 0)
     assert td3.config.algo == "td3"
     with pytest.raises(ValueError, match="init-alpha"):
