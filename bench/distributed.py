@@ -8,6 +8,14 @@ learning. Policy: SAC's deterministic action (squashed mean) of a freshly initia
 make_agent(SACConfig(), [k], seed), one torch thread per process. So every slot includes each EV's
 policy and env step, the barrier, the grid's batched solve (sweep by default) and the broadcast.
 
+`--schedule planned` measures the other way an EV can meet the per-slot clock: it chooses its
+episode's actions first (FleetEnv(episode_batching=True); g_t is not in the state, so they are the
+actions per-slot stepping takes), then sends them slot by slot on the same per-slot barrier
+(RemoteGridLink(episode_wire="slots")): the grid's side is unchanged, the EV's policy and physics
+leave the slot's critical path. Its `evs_play_cpu_ms_per_slot` is the EVs' CPU in that slot-by-slot
+play alone. `slot_max_ms_by_index` gives the worst round trip of each slot of the episode (slot 0
+waits for every EV's reset; the last slot's broadcast races the early EVs' episode ends).
+
 Measured, after `--warmup` episodes (the first also waits for every process to start and join):
 * slot round trip (`slot_p50_ms`, `slot_p99_ms`): per slot, from the first EV's submission being
   sent to the last EV receiving the slot's broadcast (time.perf_counter_ns, CLOCK_MONOTONIC on
@@ -24,6 +32,7 @@ Measured, after `--warmup` episodes (the first also waits for every process to s
 Also the load average before and after, since the machine is shared.
 
     .venv/bin/python -m bench.distributed [--evs 30] [--episodes 10] [--warmup 1] [--solver sweep]
+                                          [--schedule per-slot|planned]
 
 Progress goes to stderr; the last line printed is one JSON object. Every process started is stopped
 on exit, error or Ctrl-C.
@@ -148,7 +157,8 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
             logs.append(open(ev_logs[k], "w"))  # noqa: SIM115 - closed in finally
             cmd = [sys.executable, "-m", "bench.distributed_ev", "--target", target, "--ev", str(k),
                    "--n-evs", str(args.evs), "--episodes", str(episodes), "--seed", str(args.seed),
-                   "--out", str(outs[k]), "--nice", str(args.ev_nice), "--policy", args.policy]
+                   "--out", str(outs[k]), "--nice", str(args.ev_nice), "--policy", args.policy,
+                   "--schedule", args.schedule]
             procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=logs[-1], stderr=subprocess.STDOUT,
                                           env={**env, "FEDV2G_GRID_TOKEN": ev_token(secret, f"ev-{k}")},
                                           start_new_session=True))
@@ -185,7 +195,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     slot_rt, client_rt, barrier, first_reply, fanout, ep_ms, idle = [], [], [], [], [], [], 0
     first_slot: list[float] = []  # slot 0 waits for every EV's reset (Episode RPC, new price table)
     later_slots: list[float] = []
+    by_index: dict[int, list[float]] = {}  # slot round trips by slot number within the episode
     ev_cpu: list[float] = []  # CPU ms of all EV processes together per slot
+    play_cpu: list[float] = []  # planned schedule: the same, of the slot-by-slot play alone
     ev_csw: list[float] = []  # context switches of one EV process (all its threads) per slot
     for e in range(args.warmup, episodes):
         eps = [r["episodes"][e] for r in results]
@@ -195,12 +207,15 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
             recvs = [x["recv_ns"][s] for x in eps]
             slot_rt.append((max(recvs) - min(sends)) / 1e6)
             (first_slot if s == 0 else later_slots).append(slot_rt[-1])
+            by_index.setdefault(s, []).append(slot_rt[-1])
             barrier.append((max(recvs) - max(sends)) / 1e6)
             first_reply.append((min(recvs) - max(sends)) / 1e6)
             fanout.append((max(recvs) - min(recvs)) / 1e6)
             client_rt.extend((r - t) / 1e6 for r, t in zip(recvs, sends, strict=True))
             idle += max(x["idle"][s] for x in eps)
         ev_cpu.append(sum(x["cpu_s"] for x in eps) * 1e3 / len(eps[0]["send_ns"]))
+        if eps[0].get("play_cpu_s") is not None:
+            play_cpu.append(sum(x["play_cpu_s"] for x in eps) * 1e3 / len(eps[0]["send_ns"]))
         ev_csw.append(statistics.fmean(x["context_switches"] for x in eps) / len(eps[0]["send_ns"]))
     return {
         "slot_p50_ms": pct(slot_rt, 50), "slot_p99_ms": pct(slot_rt, 99), "slot_max_ms": max(slot_rt),
@@ -210,8 +225,11 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         "last_submit_to_first_reply_p50_ms": pct(first_reply, 50), "fanout_p50_ms": pct(fanout, 50),
         "grid_solve_ms_p50": float(health.solve_ms_p50), "evs_cpu_ms_per_slot": statistics.median(ev_cpu),
         "ev_context_switches_per_slot": statistics.median(ev_csw),
+        "evs_play_cpu_ms_per_slot": statistics.median(play_cpu) if play_cpu else None,
         "grid_cpu_ms_per_slot": grid_cpu_ms / len(slot_rt), "slots_measured": len(slot_rt),
-        "idle_ev_slots": idle, "episode_ms_distributed": statistics.median(ep_ms),
+        "idle_ev_slots": idle,
+        "slot_max_ms_by_index": [round(max(by_index[i]), 1) for i in sorted(by_index)],
+        "episode_ms_distributed": statistics.median(ep_ms),
         "episode_sums": [statistics.fmean(r["episodes"][e]["sum"] for r in results) for e in range(episodes)],
     }
 
@@ -248,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="the grid's slot deadline, s: long, so that a loaded machine never counts an EV idle")
     p.add_argument("--policy", choices=("sac-numpy", "sac-torch"), default="sac-numpy",
                    help="EV policy: SAC's deterministic action in numpy (default) or in torch (same weights)")
+    p.add_argument("--schedule", choices=("per-slot", "planned"), default="per-slot",
+                   help="EV schedule: act then submit each slot, or choose the episode's actions first and "
+                   "submit them slot by slot")
     p.add_argument("--ev-nice", type=int, default=0,
                    help="niceness added to each EV process (the grid service stays at 0)")
     p.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
@@ -264,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()
     out = {
         "bench": "distributed", "evs": args.evs, "episodes": args.episodes, "warmup": args.warmup,
-        "solver": args.solver, "ev_nice": args.ev_nice,
+        "solver": args.solver, "ev_nice": args.ev_nice, "schedule": args.schedule,
         "policy": f"{args.policy}: SAC deterministic action of a fresh actor, 1 thread per process",
         **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in dist.items() if k != "episode_sums"},
         "episode_ms_local": round(local_ms, 3),

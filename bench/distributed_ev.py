@@ -5,9 +5,11 @@ FEDV2G_GRID_TOKEN (the launcher hands each EV only its own token, as a deploymen
 `--episodes` episodes of client.training.run_episode without learning, the policy being SAC's
 deterministic action (the squashed mean of a freshly initialised actor, make_agent(SAC, [k], seed)),
 evaluated in numpy from the actor's weights (`--policy sac-numpy`, default) or by torch (`sac-torch`),
-and writes one JSON file: per episode its start and end, per slot the time its submission was
-handed to the link and the time the slot's broadcast came back (time.perf_counter_ns, which is
-CLOCK_MONOTONIC on Linux, so the parent can compare the stamps of all processes).
+and writes one JSON file: per episode its start and end, per slot the time its submission was put
+on the stream and the time the slot's broadcast came back (the link's slot_log,
+time.perf_counter_ns, which is CLOCK_MONOTONIC on Linux, so the parent can compare the stamps of
+all processes). `--schedule planned`: the episode's actions are chosen first, then sent slot by
+slot on the grid's per-slot barrier (FleetEnv(episode_batching=True), episode_wire "slots").
 
     python -m bench.distributed_ev --target 127.0.0.1:P --ev K --n-evs 30 --episodes E --out FILE
 """
@@ -53,13 +55,13 @@ def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
 
 
 class TimedLink:
-    """The link with a stopwatch: when each submission left and its slot's broadcast came back."""
+    """The link with a stopwatch (its slot_log): when each slot's submission left and its broadcast
+    came back, and the CPU time of each episode's slot-by-slot play (planned schedule)."""
 
     def __init__(self, link: RemoteGridLink):
         self.link = link
-        self.send_ns: list[int] = []
-        self.recv_ns: list[int] = []
-        self.idle: list[int] = []  # EVs the grid counted idle in each slot (0 on a healthy run)
+        link.slot_log = []
+        self.play_cpu_s: list[float] = []
 
     @property
     def station_bus_ids(self) -> np.ndarray:
@@ -69,13 +71,13 @@ class TimedLink:
         return self.link.begin_episode(episode, n_slots)
 
     def exchange(self, episode: int, slot: int, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> GridReply:
-        t0 = time.perf_counter_ns()
-        reply = self.link.exchange(episode, slot, ev_bus_ids, ev_power_mw)
-        self.recv_ns.append(time.perf_counter_ns())
-        self.send_ns.append(t0)
-        assert self.link.last is not None
-        self.idle.append(len(self.link.last.idle))
-        return reply
+        return self.link.exchange(episode, slot, ev_bus_ids, ev_power_mw)
+
+    def exchange_episode(self, episode: int, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> list[GridReply]:
+        cpu0 = time.process_time()
+        replies = self.link.exchange_episode(episode, ev_bus_ids, ev_power_mw)
+        self.play_cpu_s.append(time.process_time() - cpu0)
+        return replies
 
 
 class NumpyActor:
@@ -123,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--policy", choices=("sac-numpy", "sac-torch"), default="sac-numpy",
                    help="the SAC actor's deterministic action evaluated in numpy (same weights) or torch")
+    p.add_argument("--schedule", choices=("per-slot", "planned"), default="per-slot",
+                   help="per-slot: act, then submit, slot by slot; planned: choose the episode's actions first "
+                   "(g_t is not in the state), then submit them slot by slot")
     p.add_argument("--nice", type=int, default=0, help="raise this process's niceness by this much")
     args = p.parse_args(argv)
     if args.nice:
@@ -136,11 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     token = os.environ.get("FEDV2G_GRID_TOKEN", "")
     loop = LoopConfig()
     episodes = []
-    with RemoteGridLink(args.target, f"ev-{k}", ev_buses(world, k), token, timeout_s=600.0) as remote:
+    with RemoteGridLink(args.target, f"ev-{k}", ev_buses(world, k), token, timeout_s=600.0,
+                        episode_wire="slots") as remote:
         link = TimedLink(remote)
-        env = FleetEnv(world, grid=link, ev_indices=[k])  # type: ignore[arg-type]
+        env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=args.schedule == "planned")  # type: ignore[arg-type]
         for e in range(args.episodes):
-            first = len(link.send_ns)
+            first = len(remote.slot_log or [])
             ru = resource.getrusage(resource.RUSAGE_SELF)
             cpu0, csw0 = ru.ru_utime + ru.ru_stime, ru.ru_nvcsw + ru.ru_nivcsw
             start = time.perf_counter_ns()
@@ -149,9 +155,11 @@ def main(argv: list[str] | None = None) -> int:
             ru = resource.getrusage(resource.RUSAGE_SELF)
             episodes.append({
                 "episode": e, "start_ns": start, "end_ns": end, "cpu_s": ru.ru_utime + ru.ru_stime - cpu0,
+                "play_cpu_s": link.play_cpu_s[-1] if link.play_cpu_s else None,
                 "context_switches": ru.ru_nvcsw + ru.ru_nivcsw - csw0,  # all threads: wake-ups and preemptions
                 "date": m.date, "sum": m.sum,
-                "send_ns": link.send_ns[first:], "recv_ns": link.recv_ns[first:], "idle": link.idle[first:],
+                **{key: [x[i] for x in (remote.slot_log or [])[first:]]
+                   for i, key in enumerate(("send_ns", "recv_ns", "idle"))},
             })
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps({"ev": k, "episodes": episodes}))

@@ -80,7 +80,7 @@ def train(msg: Message, context: Context) -> Message:
     token = str(context.node_config.get("grid-token", ""))
     loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts)
     sums, grid_r, power, anxiety = [], [], [], []
-    with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token) as link:
+    with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token, episode_wire=cfg.episode_wire) as link:
         env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
         for e in range(first, first + episodes):
             m = run_episode(env, agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True, loop=loop)

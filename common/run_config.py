@@ -6,9 +6,9 @@ Shared by the ServerApp and every ClientApp, so both read the same names with th
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
 class FlowerRunConfig(BaseModel):
@@ -37,10 +37,21 @@ class FlowerRunConfig(BaseModel):
     out_dir: str = Field("runs/flower", description="server: checkpoints and metrics")
     state_dir: str = Field("runs/flower/ev-state", description="client: where each EV keeps its local state")
     resume: bool = Field(False, description="server: continue from out-dir's last checkpoint")
-    episode_batching: bool = Field(False, description="EVs submit an episode's slots together (same rewards)")
+    episode_batching: bool = Field(False, description="EVs choose an episode's actions first (g_t is not in the "
+                                   "state; same rewards) and send them as episode-wire says")
+    episode_wire: Literal["batch", "slots"] = Field(
+        "batch", description="with episode-batching: 'batch', one submission per episode that the grid solves as "
+        "one batch; 'slots', one submission per slot on the grid's per-slot barrier (the clock ticks per slot)")
     price_source: str = Field("auto", pattern="^(auto|isone|synthetic)$",
                               description="EVs and grid: real ISO-NE files, the synthetic year, or auto")
     price_dir: str = Field("", description="EVs and grid: folder of ISO-NE price files; empty: the default search")
+
+    @model_validator(mode="after")
+    def _wire_needs_batching(self) -> FlowerRunConfig:
+        if self.episode_wire == "slots" and not self.episode_batching:
+            raise ValueError("episode-wire 'slots' sends an episode chosen in advance: "
+                             "it needs episode-batching = true")
+        return self
 
     def price_overrides(self) -> dict[str, Any]:
         """PriceConfig fields that make every process of the run read the same prices.

@@ -132,7 +132,8 @@ def run_config_arg(values: dict[str, object]) -> str:
 def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int = 0, algo: str = "fedsac",
                  gradient_steps: int = 6, learning_starts: int = 512, batch_size: int = 512,
                  slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
-                 timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False) -> int:
+                 timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False,
+                 episode_wire: str = "batch") -> int:
     """Run a distributed training on loopback; returns `flwr run`'s exit code."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -176,6 +177,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
             "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
             "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
             "price-source": price_source, "price-dir": price_dir, "episode-batching": episode_batching,
+            "episode-wire": episode_wire,
         })
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]

@@ -30,21 +30,22 @@ def local_rewards(tmp_path) -> np.ndarray:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])
 
 
-def distributed_rewards(tmp_path, episode_batching: bool = False) -> np.ndarray:
-    out = tmp_path / ("dist-batched" if episode_batching else "dist")
+def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: str = "batch") -> np.ndarray:
+    out = tmp_path / f"dist-{episode_batching}-{episode_wire}"
     rc = launch_local(EVS, 1, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
                       learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
-                      timeout_s=600, episode_batching=episode_batching)
+                      timeout_s=600, episode_batching=episode_batching, episode_wire=episode_wire)
     assert rc == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
     replies = json.loads((out / "server" / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS))
     return np.mean([r["sum"] for r in replies], axis=0)  # mean over EVs, per episode
 
 
-@pytest.mark.parametrize("episode_batching", [False, True], ids=["per-slot", "episode-batching"])
-def test_distributed_equals_local(tmp_path, episode_batching):
+@pytest.mark.parametrize(("episode_batching", "episode_wire"), [(False, "batch"), (True, "batch"), (True, "slots")],
+                         ids=["per-slot", "episode-batching", "planned-slot-by-slot"])
+def test_distributed_equals_local(tmp_path, episode_batching, episode_wire):
     local = local_rewards(tmp_path)
-    dist = distributed_rewards(tmp_path, episode_batching)
+    dist = distributed_rewards(tmp_path, episode_batching, episode_wire)
     assert local.shape == dist.shape == (EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     # and the episodes differ from one another (the check is not between constants)

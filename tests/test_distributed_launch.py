@@ -104,3 +104,13 @@ def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
     server_log = (out / "logs" / "flwr-run.log").read_text()
     assert "round 1: 2/3 EVs replied" in server_log
     assert run["seconds"] < 400
+
+
+def test_episode_wire_slots_needs_episode_batching() -> None:
+    from common.run_config import FlowerRunConfig
+
+    assert FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "slots"}).episode_wire == "slots"
+    with pytest.raises(ValueError, match="episode-wire 'slots'.*episode-batching"):
+        FlowerRunConfig.from_flower({"episode-wire": "slots"})
+    with pytest.raises(ValueError, match="episode-wire"):
+        FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "bulk"})

@@ -107,6 +107,53 @@ def test_two_evs_run_an_episode_over_streams(service):
         assert got["ev-e"][t].g_i_mw[0] == pytest.approx(float(direct.g_i_mw[1]), abs=1e-12)
 
 
+def test_planned_episode_on_the_slot_barrier_beside_a_per_slot_ev(service):
+    """episode_wire "slots": an episode chosen in advance goes to the grid slot by slot, each submission
+    after the previous slot's broadcast, and shares the per-slot barrier with an EV acting slot by slot."""
+    target, _ = service
+    rng = np.random.default_rng(1)
+    plan = {"ev-g": rng.uniform(0, 0.03, 24), "ev-h": rng.uniform(-0.005, 0.03, 24)}
+    got: dict[str, list] = {}
+    logs: dict[str, list] = {}
+    errors: list[BaseException] = []
+
+    def ev(name, bus, wire):
+        try:
+            with RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20, episode_wire=wire) as link:
+                link.slot_log = []
+                link.begin_episode(0, 24)
+                if wire == "slots":
+                    got[name] = link.exchange_episode(0, np.full(24, bus), plan[name])
+                else:
+                    got[name] = [link.exchange(0, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
+                logs[name] = link.slot_log
+        except BaseException as exc:  # noqa: BLE001 - surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=ev, args=a) for a in (("ev-g", 10, "slots"), ("ev-h", 20, "batch"))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(60)
+    assert not errors, errors
+    sent, received = np.array([x[0] for x in logs["ev-g"]]), np.array([x[1] for x in logs["ev-g"]])
+    assert len(sent) == 24 and np.all(sent[1:] >= received[:-1]), "a slot was sent before the previous broadcast"
+    assert [x[2] for x in logs["ev-g"]] == [0] * 24  # both EVs counted in every slot
+    from grid.network import load_case
+    from grid.power_change import PowerChange
+
+    pc = PowerChange(load_case("case74ds"))
+    for t in range(24):
+        direct = pc.evaluate(np.array([10, 20]), np.array([plan["ev-g"][t], plan["ev-h"][t]]))
+        assert got["ev-g"][t].g_mw == got["ev-h"][t].g_mw == pytest.approx(float(direct.g_mw), abs=1e-12)
+        assert got["ev-g"][t].g_i_mw[0] == pytest.approx(float(direct.g_i_mw[0]), abs=1e-12)
+
+
+def test_episode_wire_must_be_batch_or_slots():
+    with pytest.raises(ValueError, match="episode_wire"):
+        RemoteGridLink("127.0.0.1:1", "ev-x", [2], episode_wire="bulk")  # type: ignore[arg-type]
+
+
 def test_remote_link_reports_refusal(service):
     target, _ = service
     with pytest.raises(GridServiceError, match="PERMISSION_DENIED"):

@@ -2,14 +2,21 @@
 
 One bidirectional `Session` stream carries this EV's submissions and the grid's broadcasts, so a
 slot costs one message each way. The link is synchronous, as the environments are.
+
+An episode chosen in advance (FleetEnv(episode_batching=True): g_t is not in the state) reaches the
+grid one of two ways, `episode_wire`: "batch", one submission of every slot that the grid solves as
+one batch (one round trip per episode); or "slots", slot by slot on the grid's per-slot barrier,
+each submission waiting for its slot's broadcast (the world clock still ticks per slot, with the
+EV's policy and physics out of the slot's critical path).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import queue
+import time
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, Literal
 
 import grpc
 import numpy as np
@@ -48,7 +55,11 @@ class RemoteGridLink:
         root_certificates: bytes | None = None,
         client_cert: tuple[bytes, bytes] | None = None,
         timeout_s: float = 600.0,
+        episode_wire: Literal["batch", "slots"] = "batch",
     ) -> None:
+        if episode_wire not in ("batch", "slots"):
+            raise ValueError(f"episode_wire must be 'batch' or 'slots', got {episode_wire!r}")
+        self.episode_wire = episode_wire
         if root_certificates is None:
             self._channel = grpc.insecure_channel(target, options=CHANNEL_OPTIONS)
         else:
@@ -68,6 +79,9 @@ class RemoteGridLink:
         self._outbox: queue.Queue[Any] = queue.Queue()
         self._responses: Iterator[Any] | None = None
         self.last: pb.Broadcast | None = None
+        # When a list: per slot (submission sent, broadcast received) in time.perf_counter_ns, and
+        # how many EVs the grid counted idle (for benchmarks; None: not kept).
+        self.slot_log: list[tuple[int, int, int]] | None = None
         self.episode_prices: np.ndarray | None = None
 
     @property
@@ -104,16 +118,20 @@ class RemoteGridLink:
 
     def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
                          ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
-        """Episode batching: every slot's power in one submission; the grid solves them in one batch."""
+        """An episode's powers, chosen in advance: in one submission that the grid solves as one batch
+        (episode_wire "batch"), or one slot after another on the per-slot barrier ("slots")."""
         bus, power = np.asarray(ev_bus_ids).reshape(-1), np.asarray(ev_power_mw, dtype=float).reshape(-1)
         if len(bus) != len(power):
             raise GridServiceError(f"{len(bus)} buses for {len(power)} slots")
         actions = [pb.SlotAction(slot=t, bus_id=int(b), power_mw=float(p))
                    for t, (b, p) in enumerate(zip(bus, power, strict=True))]
-        return self._send(episode, actions)
+        if self.episode_wire == "batch":
+            return self._send(episode, actions)
+        return [reply for action in actions for reply in self._send(episode, [action])]
 
     def _send(self, episode: int, actions: list[Any]) -> list[GridReply]:
         """Submit actions on the session stream and read one broadcast per action's slot, in order."""
+        sent = time.perf_counter_ns()
         if self._responses is None:
             # A new session stream is authenticated by its first submission; later ones on the same
             # stream carry neither id nor credential, since the grid binds the stream to this EV.
@@ -135,6 +153,8 @@ class RemoteGridLink:
                 raise GridServiceError(
                     f"expected the broadcast of {episode}/{action.slot}, got {reply.episode}/{reply.slot}")
             self.last = reply
+            if self.slot_log is not None:
+                self.slot_log.append((sent, time.perf_counter_ns(), len(reply.idle)))
             replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu))
         return replies
 

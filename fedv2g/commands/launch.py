@@ -24,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=512)
     p.add_argument("--episode-batching", action="store_true",
                    help="each EV submits an episode's slots together; the grid solves them in one batch")
+    p.add_argument("--episode-wire", choices=("batch", "slots"), default="batch",
+                   help="with --episode-batching: one submission per episode solved as one batch (batch), or "
+                   "one per slot on the grid's per-slot barrier (slots)")
     p.add_argument("--out", type=Path, default=Path("runs/launch"))
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before the run is abandoned")
     p.set_defaults(func=run_launch)
@@ -35,12 +38,16 @@ def run_launch(args: argparse.Namespace) -> int:
     if args.evs < 1 or args.rounds < 1 or args.episodes < 1:
         print("fedv2g launch: error: --evs, --rounds and --episodes must be >= 1", file=sys.stderr)
         return 2
+    if args.episode_wire == "slots" and not args.episode_batching:
+        print("fedv2g launch: error: --episode-wire slots needs --episode-batching (an episode chosen in advance)",
+              file=sys.stderr)
+        return 2
     print(f"launching grid, superlink and {args.evs} supernodes; logs in {args.out / 'logs'}", file=sys.stderr)
     try:
         rc = launch_local(args.evs, args.rounds, args.episodes, args.out, seed=args.seed, algo=args.algo,
                           gradient_steps=args.gradient_steps, learning_starts=args.learning_starts,
                           batch_size=args.batch_size, timeout_s=args.timeout,
-                          episode_batching=args.episode_batching)
+                          episode_batching=args.episode_batching, episode_wire=args.episode_wire)
     except KeyboardInterrupt:
         print("fedv2g launch: interrupted; every process it started is stopped", file=sys.stderr)
         return 130
