@@ -16,7 +16,8 @@ leave the slot's critical path. Its `evs_play_cpu_ms_per_slot` is the EVs' CPU i
 play alone. `slot_max_ms_by_index` gives the worst round trip of each slot of the episode (slot 0
 waits for every EV's reset; the last slot's broadcast races the early EVs' episode ends).
 
-Measured, after `--warmup` episodes (the first also waits for every process to start and join):
+Measured, after `--warmup` episodes (the first also waits for every process to start and join) and
+before one unmeasured cool-down episode (so that no measured slot races the processes exiting):
 * slot round trip (`slot_p50_ms`, `slot_p99_ms`): per slot, from the first EV's submission being
   sent to the last EV receiving the slot's broadcast (time.perf_counter_ns, CLOCK_MONOTONIC on
   Linux, so stamps of different processes on one machine compare). It includes the spread of
@@ -135,7 +136,10 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     secret_file.chmod(0o600)
     port = free_ports(1)[0]
     target = f"127.0.0.1:{port}"
+    # One more episode after the measured ones: the last slot of a run's final episode races the
+    # 30 processes writing their results and exiting, which no running system does.
     episodes = args.warmup + args.episodes
+    run_episodes = episodes + 1
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     procs: list[subprocess.Popen] = []
@@ -156,7 +160,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         for k in range(args.evs):
             logs.append(open(ev_logs[k], "w"))  # noqa: SIM115 - closed in finally
             cmd = [sys.executable, "-m", "bench.distributed_ev", "--target", target, "--ev", str(k),
-                   "--n-evs", str(args.evs), "--episodes", str(episodes), "--seed", str(args.seed),
+                   "--n-evs", str(args.evs), "--episodes", str(run_episodes), "--seed", str(args.seed),
                    "--out", str(outs[k]), "--nice", str(args.ev_nice), "--policy", args.policy,
                    "--schedule", args.schedule]
             procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=logs[-1], stderr=subprocess.STDOUT,
@@ -165,9 +169,13 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         t_start = time.monotonic()
         evs = procs[1:]
         grid_cpu0: float | None = None
+        grid_cpu1: float | None = None
         while any(p.poll() is None for p in evs):
-            if grid_cpu0 is None and stub.Health(pb.HealthRequest(), timeout=5).episode >= args.warmup:
-                grid_cpu0 = process_cpu_s(grid.pid)  # the measured episodes start (within one slot)
+            grid_episode = stub.Health(pb.HealthRequest(), timeout=5).episode
+            if grid_cpu0 is None and grid_episode >= args.warmup:
+                grid_cpu0 = process_cpu_s(grid.pid)  # the measured episodes start (within a poll)
+            if grid_cpu1 is None and grid_episode >= episodes:
+                grid_cpu1 = process_cpu_s(grid.pid)  # and end
             for k, p in enumerate(evs):
                 if p.returncode not in (None, 0):
                     raise RuntimeError(f"EV {k} exited with {p.returncode}:\n{tail(ev_logs[k])}")
@@ -179,9 +187,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         for k, p in enumerate(evs):
             if p.returncode != 0:
                 raise RuntimeError(f"EV {k} exited with {p.returncode}:\n{tail(ev_logs[k])}")
-        say(f"{args.evs} EVs ran {episodes} episodes in {time.monotonic() - t_start:.1f} s (startup included)")
+        say(f"{args.evs} EVs ran {run_episodes} episodes in {time.monotonic() - t_start:.1f} s (startup included)")
         health = stub.Health(pb.HealthRequest(), timeout=5)
-        grid_cpu_ms = (process_cpu_s(grid.pid) - (grid_cpu0 or 0.0)) * 1e3
+        grid_cpu_ms = ((grid_cpu1 or process_cpu_s(grid.pid)) - (grid_cpu0 or 0.0)) * 1e3
         channel.close()
         results = [json.loads(o.read_text()) for o in outs]
     finally:
@@ -228,6 +236,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         "evs_play_cpu_ms_per_slot": statistics.median(play_cpu) if play_cpu else None,
         "grid_cpu_ms_per_slot": grid_cpu_ms / len(slot_rt), "slots_measured": len(slot_rt),
         "idle_ev_slots": idle,
+        # within the episode: neither the first slot (every EV's reset) nor the last (the early EVs'
+        # episode ends and next resets run while the late ones still wait for its broadcast)
+        "slot_p99_ms_inner": pct([x for i in sorted(by_index)[1:-1] for x in by_index[i]], 99),
         "slot_max_ms_by_index": [round(max(by_index[i]), 1) for i in sorted(by_index)],
         "episode_ms_distributed": statistics.median(ep_ms),
         "episode_sums": [statistics.fmean(r["episodes"][e]["sum"] for r in results) for e in range(episodes)],
