@@ -877,7 +877,7 @@ services:
       - /app
       - fedv2g
       - --run-config
-      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
       - --stream
     environment:
       FEDV2G_SUPERLINK: superlink:9091

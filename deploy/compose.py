@@ -40,7 +40,8 @@ ENV_KEYS = {
     "seed": "FEDV2G_SEED", "gradient-steps": "FEDV2G_GRADIENT_STEPS", "learning-starts": "FEDV2G_LEARNING_STARTS",
     "batch-size": "FEDV2G_BATCH_SIZE", "init-alpha": "FEDV2G_INIT_ALPHA", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
     "first-slot-deadline-s": "FEDV2G_FIRST_SLOT_DEADLINE_S", "resume": "FEDV2G_RESUME",
-    "price-source": "FEDV2G_PRICE_SOURCE",
+    "price-source": "FEDV2G_PRICE_SOURCE", "episode-batching": "FEDV2G_EPISODE_BATCHING",
+    "episode-wire": "FEDV2G_EPISODE_WIRE",
 }
 
 Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
