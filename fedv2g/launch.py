@@ -134,7 +134,20 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
                  slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
                  timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False,
                  episode_wire: str = "batch") -> int:
-    """Run a distributed training on loopback; returns `flwr run`'s exit code."""
+    """Run a distributed training on loopback; returns `flwr run`'s exit code.
+
+    The run config is checked (FlowerRunConfig, as the ServerApp and ClientApps read it) before any
+    process starts, so a bad value is a ValueError naming it, not a failed run.
+    """
+    from common.run_config import FlowerRunConfig
+
+    settings: dict[str, object] = {
+        "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
+        "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
+        "num-evs": evs, "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
+        "episode-batching": episode_batching, "episode-wire": episode_wire,
+    }
+    FlowerRunConfig.from_flower(settings)
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     grid_port, link_port, *node_ports = free_ports(2 + evs)
@@ -171,13 +184,9 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
         if callable(on_started):
             on_started(group, {"grid": f"127.0.0.1:{grid_port}", "superlink": f"127.0.0.1:{link_port}"})
         run_config = run_config_arg({
-            "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
-            "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
-            "num-evs": evs, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
-            "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
+            **settings, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
             "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
-            "price-source": price_source, "price-dir": price_dir, "episode-batching": episode_batching,
-            "episode-wire": episode_wire,
+            "price-source": price_source, "price-dir": price_dir,
         })
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]

@@ -114,3 +114,14 @@ def test_episode_wire_slots_needs_episode_batching() -> None:
         FlowerRunConfig.from_flower({"episode-wire": "slots"})
     with pytest.raises(ValueError, match="episode-wire"):
         FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "bulk"})
+
+
+def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None:
+    from fedv2g.launch import launch_local
+
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match="episode-wire 'slots'.*episode-batching"):
+        launch_local(3, 1, 1, out, episode_wire="slots")
+    with pytest.raises(ValueError, match="batch-size"):
+        launch_local(3, 1, 1, out, batch_size=0)
+    assert not out.exists()

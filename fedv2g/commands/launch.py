@@ -38,10 +38,6 @@ def run_launch(args: argparse.Namespace) -> int:
     if args.evs < 1 or args.rounds < 1 or args.episodes < 1:
         print("fedv2g launch: error: --evs, --rounds and --episodes must be >= 1", file=sys.stderr)
         return 2
-    if args.episode_wire == "slots" and not args.episode_batching:
-        print("fedv2g launch: error: --episode-wire slots needs --episode-batching (an episode chosen in advance)",
-              file=sys.stderr)
-        return 2
     print(f"launching grid, superlink and {args.evs} supernodes; logs in {args.out / 'logs'}", file=sys.stderr)
     try:
         rc = launch_local(args.evs, args.rounds, args.episodes, args.out, seed=args.seed, algo=args.algo,
@@ -51,7 +47,7 @@ def run_launch(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("fedv2g launch: interrupted; every process it started is stopped", file=sys.stderr)
         return 130
-    except (RuntimeError, TimeoutError, OSError) as exc:
+    except (ValueError, RuntimeError, TimeoutError, OSError) as exc:  # ValueError: the run config
         print(f"fedv2g launch: error: {exc}", file=sys.stderr)
         return 2
     print(f"run finished (flwr run exit code {rc}); server checkpoints in {args.out / 'server'}", file=sys.stderr)
