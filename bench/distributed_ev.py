@@ -60,7 +60,8 @@ class TimedLink:
 
     def __init__(self, link: RemoteGridLink):
         self.link = link
-        link.slot_log = []
+        self.slot_log: list[tuple[int, int, int]] = []
+        link.slot_log = self.slot_log
         self.play_cpu_s: list[float] = []
 
     @property
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         link = TimedLink(remote)
         env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=args.schedule == "planned")  # type: ignore[arg-type]
         for e in range(args.episodes):
-            first = len(remote.slot_log or [])
+            first = len(link.slot_log)
             ru = resource.getrusage(resource.RUSAGE_SELF)
             cpu0, csw0 = ru.ru_utime + ru.ru_stime, ru.ru_nvcsw + ru.ru_nivcsw
             start = time.perf_counter_ns()
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                 "play_cpu_s": link.play_cpu_s[-1] if link.play_cpu_s else None,
                 "context_switches": ru.ru_nvcsw + ru.ru_nivcsw - csw0,  # all threads: wake-ups and preemptions
                 "date": m.date, "sum": m.sum,
-                **{key: [x[i] for x in (remote.slot_log or [])[first:]]
+                **{key: [x[i] for x in link.slot_log[first:]]
                    for i, key in enumerate(("send_ns", "recv_ns", "idle"))},
             })
     tmp = args.out.with_suffix(".tmp")

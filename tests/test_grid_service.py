@@ -74,29 +74,39 @@ def test_bad_requests_get_clear_statuses(service):
     assert proc.poll() is None
 
 
-def test_two_evs_run_an_episode_over_streams(service):
-    target, _ = service
-    rng = np.random.default_rng(0)
-    plan = {"ev-d": rng.uniform(0, 0.03, 24), "ev-e": rng.uniform(-0.005, 0.03, 24)}
-    got: dict[str, list] = {}
+def run_evs_at_once(ev, calls) -> None:
+    """ev(*args) for each args of `calls`, each in its own thread (the slot barrier needs them all at
+    once); re-raises what any of them raised."""
     errors: list[BaseException] = []
 
-    def ev(name, bus):
+    def guarded(*args):
         try:
-            link = RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20)
-            episode = 0
-            link.begin_episode(episode, 24)
-            got[name] = [link.exchange(episode, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
-            link.close()
+            ev(*args)
         except BaseException as exc:  # noqa: BLE001 - surfaced below
             errors.append(exc)
 
-    threads = [threading.Thread(target=ev, args=a) for a in (("ev-d", 10), ("ev-e", 20))]
+    threads = [threading.Thread(target=guarded, args=a) for a in calls]
     for th in threads:
         th.start()
     for th in threads:
         th.join(60)
     assert not errors, errors
+
+
+def test_two_evs_run_an_episode_over_streams(service):
+    target, _ = service
+    rng = np.random.default_rng(0)
+    plan = {"ev-d": rng.uniform(0, 0.03, 24), "ev-e": rng.uniform(-0.005, 0.03, 24)}
+    got: dict[str, list] = {}
+
+    def ev(name, bus):
+        link = RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20)
+        episode = 0
+        link.begin_episode(episode, 24)
+        got[name] = [link.exchange(episode, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
+        link.close()
+
+    run_evs_at_once(ev, [("ev-d", 10), ("ev-e", 20)])
     from grid.network import load_case
     from grid.power_change import PowerChange
 
@@ -115,27 +125,18 @@ def test_planned_episode_on_the_slot_barrier_beside_a_per_slot_ev(service):
     plan = {"ev-g": rng.uniform(0, 0.03, 24), "ev-h": rng.uniform(-0.005, 0.03, 24)}
     got: dict[str, list] = {}
     logs: dict[str, list] = {}
-    errors: list[BaseException] = []
 
     def ev(name, bus, wire):
-        try:
-            with RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20, episode_wire=wire) as link:
-                link.slot_log = []
-                link.begin_episode(0, 24)
-                if wire == "slots":
-                    got[name] = link.exchange_episode(0, np.full(24, bus), plan[name])
-                else:
-                    got[name] = [link.exchange(0, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
-                logs[name] = link.slot_log
-        except BaseException as exc:  # noqa: BLE001 - surfaced below
-            errors.append(exc)
+        with RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20, episode_wire=wire) as link:
+            link.slot_log = []
+            link.begin_episode(0, 24)
+            if wire == "slots":
+                got[name] = link.exchange_episode(0, np.full(24, bus), plan[name])
+            else:
+                got[name] = [link.exchange(0, t, np.array([bus]), plan[name][t:t + 1]) for t in range(24)]
+            logs[name] = link.slot_log
 
-    threads = [threading.Thread(target=ev, args=a) for a in (("ev-g", 10, "slots"), ("ev-h", 20, "batch"))]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join(60)
-    assert not errors, errors
+    run_evs_at_once(ev, [("ev-g", 10, "slots"), ("ev-h", 20, "batch")])
     sent, received = np.array([x[0] for x in logs["ev-g"]]), np.array([x[1] for x in logs["ev-g"]])
     assert len(sent) == 24 and np.all(sent[1:] >= received[:-1]), "a slot was sent before the previous broadcast"
     assert [x[2] for x in logs["ev-g"]] == [0] * 24  # both EVs counted in every slot
