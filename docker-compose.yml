@@ -104,6 +104,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-0:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -130,6 +131,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-1:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -156,6 +158,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-2:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -182,6 +185,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-3:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -208,6 +212,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-4:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -234,6 +239,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-5:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -260,6 +266,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-6:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -286,6 +293,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-7:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -312,6 +320,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-8:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -338,6 +347,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-9:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -364,6 +374,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-10:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -390,6 +401,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-11:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -416,6 +428,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-12:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -442,6 +455,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-13:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -468,6 +482,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-14:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -494,6 +509,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-15:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -520,6 +536,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-16:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -546,6 +563,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-17:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -572,6 +590,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-18:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -598,6 +617,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-19:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -624,6 +644,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-20:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -650,6 +671,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-21:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -676,6 +698,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-22:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -702,6 +725,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-23:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -728,6 +752,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-24:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -754,6 +779,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-25:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -780,6 +806,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-26:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -806,6 +833,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-27:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -832,6 +860,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-28:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
@@ -858,6 +887,7 @@ services:
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
+      GRPC_EXPERIMENTS: -event_engine_client
     volumes: ["ev-29:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:

@@ -61,6 +61,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from common.grpc_tuning import client_env  # noqa: E402
 from fedv2g.launch import free_ports  # noqa: E402
 from grid.service import serve_command  # noqa: E402
 from grid.world import GridServiceConfig  # noqa: E402
@@ -140,7 +141,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     # 30 processes writing their results and exiting, which no running system does.
     episodes = args.warmup + args.episodes
     run_episodes = episodes + 1
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(
+    # The EVs run with the gRPC client settings every launcher gives them (GRPC_EXPERIMENTS="" in
+    # this process's environment: gRPC's own defaults, to compare).
+    env = {**client_env(os.environ), "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     procs: list[subprocess.Popen] = []
     logs = []
@@ -301,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in dist.items() if k != "episode_sums"},
         "episode_ms_local": round(local_ms, 3),
         "overhead_vs_local": round(dist["episode_ms_distributed"] / local_ms, 3),
+        "grpc_experiments": client_env(os.environ)["GRPC_EXPERIMENTS"],
         "cores": os.cpu_count(), "loadavg_before": [round(x, 2) for x in load_before],
         "loadavg_after": [round(x, 2) for x in load_after], **REFERENCE,
         "meets_target": dist["slot_p50_ms"] <= TARGET["slot_p50_ms"] and dist["slot_p99_ms"] <= TARGET["slot_p99_ms"],

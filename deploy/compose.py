@@ -16,6 +16,7 @@ Standard library only, so that any python3 on the host can run it.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import re
 import sys
@@ -33,6 +34,15 @@ GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
 PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./runs/prices}}:{DATA}/prices:ro"
 OUT_MOUNT = f"./runs/compose:{DATA}/out"
 MAX_EVS = 1000
+
+
+def _grpc_client_env() -> dict[str, str]:
+    """common/grpc_tuning.py's CLIENT_ENV (that module is standard library only, like this script)."""
+    spec = importlib.util.spec_from_file_location("grpc_tuning", REPO / "common" / "grpc_tuning.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return dict(module.CLIENT_ENV)
 
 # Run-config key -> environment variable that overrides it at `docker compose up` time.
 ENV_KEYS = {
@@ -117,7 +127,7 @@ def services(evs: int) -> dict[str, Yaml]:
             "environment": {
                 "FEDV2G_PARTITION_ID": str(k), "FEDV2G_NUM_PARTITIONS": str(evs),
                 "FEDV2G_GRID_ADDRESS": f"grid:{GRID_PORT}", "FEDV2G_GRID_TOKEN_FILE": f"{DATA}/ev/grid-token",
-                "FLWR_HOME": f"{DATA}/flwr",
+                "FLWR_HOME": f"{DATA}/flwr", **_grpc_client_env(),
             },
             "volumes": [f"ev-{k}:{DATA}/ev", PRICES_MOUNT],
             "depends_on": {**completed, "grid": {"condition": "service_started"},

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from common.grpc_tuning import client_env
 from grid.service import serve_command
 from grid.world import GridServiceConfig, ev_token
 
@@ -113,7 +114,7 @@ def resolve_prices() -> tuple[str, str]:
 
 def flower_env(flwr_home: Path) -> dict[str, str]:
     venv_bin = str(Path(sys.executable).parent)
-    return {**os.environ, "FLWR_HOME": str(flwr_home), "PATH": f"{venv_bin}:{os.environ.get('PATH', '')}",
+    return {**client_env(os.environ), "FLWR_HOME": str(flwr_home), "PATH": f"{venv_bin}:{os.environ.get('PATH', '')}",
             "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1",
             "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1", "PYTHONPATH": str(REPO)}
 

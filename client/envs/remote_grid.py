@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from client.envs.grid_link import GridReply
+from common.grpc_tuning import tune_this_process
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 
@@ -60,6 +61,7 @@ class RemoteGridLink:
         if episode_wire not in ("batch", "slots"):
             raise ValueError(f"episode_wire must be 'batch' or 'slots', got {episode_wire!r}")
         self.episode_wire = episode_wire
+        tune_this_process()  # before this process's first channel: gRPC core reads it when it starts
         if root_certificates is None:
             self._channel = grpc.insecure_channel(target, options=CHANNEL_OPTIONS)
         else:

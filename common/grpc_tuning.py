@@ -1,0 +1,38 @@
+"""gRPC core settings for the processes that hold a client channel (EVs, SuperNodes, launchers).
+
+`GRPC_EXPERIMENTS=-event_engine_client` makes gRPC core connect its client channels with iomgr's
+TCP client, as it did before EventEngine became the default, instead of EventEngine's. Each
+message then reaches the Python thread that waits on it with fewer thread hand-offs. That matters
+when 30 EV processes take turns on 2 cores, since every wake-up lands on a cold cache. Measured
+here (grpcio 1.86, 30 processes, bench.transport_floor's barrier with a sync stream client per
+process): 10.4 -> 6.9 context switches and 0.38 -> 0.32 ms CPU per client per round. In
+bench.distributed, planned schedule, three interleaved pairs gave slot p50 24.6/30.2/39.6 ms
+without it and 21.7/24.1/35.8 ms with it (EV play CPU 18.1/21.5/26.8 -> 15.7/17.8/25.1 ms per
+slot for 30 EVs). Servers are not affected: the setting only concerns client connections.
+
+gRPC core reads the variable once, when it starts (the first channel or server of the process),
+so launchers put it in their children's environment (`client_env`), and RemoteGridLink sets it in
+its own process before it opens its channel (`tune_this_process`); a process whose gRPC has already
+started keeps what it has. A value the user set wins in both places. Set GRPC_EXPERIMENTS to "" to
+run on gRPC's defaults. gRPC logs "Unknown experiment" at start-up if a later version drops this
+experiment; tests/test_grpc_tuning.py fails on that, so that it is noticed and removed here.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, MutableMapping
+
+CLIENT_ENV: dict[str, str] = {"GRPC_EXPERIMENTS": "-event_engine_client"}
+
+
+def client_env(base: Mapping[str, str]) -> dict[str, str]:
+    """`base` (an environment) with CLIENT_ENV added where `base` does not set the variable itself."""
+    return {**CLIENT_ENV, **base}
+
+
+def tune_this_process(environ: MutableMapping[str, str] | None = None) -> None:
+    """Add CLIENT_ENV to this process's environment where unset (takes effect if gRPC has not started)."""
+    env = os.environ if environ is None else environ
+    for key, value in CLIENT_ENV.items():
+        env.setdefault(key, value)
