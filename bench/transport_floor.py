@@ -41,6 +41,8 @@ from typing import Any  # noqa: E402
 
 import grpc  # noqa: E402
 
+from common.grpc_tuning import client_env  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 METHOD = "/fedv2g.bench.Floor/Session"
 WARMUP_ROUNDS = 20
@@ -188,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     port = free_ports(1)[0]
     base = [sys.executable, "-m", "bench.transport_floor", "--clients", str(args.clients), "--rounds",
             str(args.rounds), "--work", args.work, "--port", str(port)]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    # The clients get the gRPC client setting the EVs get (GRPC_EXPERIMENTS="" here: gRPC's defaults).
+    env = {**client_env(os.environ),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="fedv2g-bench-floor-") as tmp:
         server_out = Path(tmp) / "server.json"
@@ -216,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         "client_cpu_ms_per_round": round(statistics.fmean(c["cpu_ms_per_round"] for c in cli), 3),
         "client_context_switches_per_round": round(
             statistics.fmean(c["context_switches_per_round"] for c in cli), 2),
-        "grpcio": grpc.__version__, "cores": os.cpu_count(),
+        "grpcio": grpc.__version__, "grpc_experiments": env["GRPC_EXPERIMENTS"], "cores": os.cpu_count(),
         "loadavg_before": [round(x, 2) for x in load_before],
     }
     say(f"floor p50 {result['floor_p50_ms']} ms, p99 {result['floor_p99_ms']} ms")
