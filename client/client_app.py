@@ -1,17 +1,20 @@
 """Flower ClientApp: one EV. Trains its agent (N = 1 of the batched code) against the grid service.
 
 Each round, the EV loads its local state from disk (replay buffer, optimizers, temperature and
-RNG states; Flower starts a fresh ClientApp process per message), takes the global actor and
+RNG states, one file per round in `state-dir`/ev-K/; Flower starts a fresh ClientApp process per
+message), takes the global actor and
 critics from the server's message (fedsac), runs the round's episodes, and replies with its
 actor and critics and its per-episode rewards. Its driving data never leaves it: the grid sees
 its power, the server its weights.
 
 Node config (per SuperNode): `partition-id` (the EV's index in the fleet), `num-partitions`
-(the fleet size), optional `grid-address` and `grid-token` (this EV's credential only).
+(the fleet size), optional `grid-address` and `grid-token` (this EV's credential only), and for
+TLS to the grid `grid-root-cert`, with `grid-client-cert` and `grid-client-key` for mTLS (paths).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -66,21 +69,24 @@ def train(msg: Message, context: Context) -> Message:
     world = world_for(cfg)
     spec = algo_spec(cfg.algo)
     agent = agent_for(cfg, k)
-    state_path = Path(cfg.state_dir) / f"ev-{k}.pt"
-    first_round = not state_path.exists()
-    if not first_round:
-        agent.load_state_dict(torch.load(state_path, map_location="cpu", weights_only=False))
+    conf = msg.content.config_records["config"]
+    rnd, first, episodes = int(conf["round"]), int(conf["first-episode"]), int(conf["episodes"])
+    state_dir = Path(cfg.state_dir) / f"ev-{k}"
+    previous = state_before(state_dir, rnd)
+    first_round = previous is None
+    if previous is not None:
+        agent.load_state_dict(torch.load(previous, map_location="cpu", weights_only=False))
     if "global" in msg.content.array_records:
         arrays = {name: a.numpy() for name, a in msg.content.array_records["global"].items()}
         # The first global model replaces the EV's own initial weights, target critics included.
         agent.set_federated_arrays(arrays, sync_targets=first_round)
-    conf = msg.content.config_records["config"]
-    first, episodes = int(conf["first-episode"]), int(conf["episodes"])
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
+    root_cert, client_cert = grid_tls(context.node_config)
     loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts)
     sums, grid_r, power, anxiety = [], [], [], []
-    with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token, episode_wire=cfg.episode_wire) as link:
+    with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token, root_certificates=root_cert,
+                        client_cert=client_cert, episode_wire=cfg.episode_wire) as link:
         env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
         for e in range(first, first + episodes):
             m = run_episode(env, agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True, loop=loop)
@@ -89,16 +95,59 @@ def train(msg: Message, context: Context) -> Message:
             power.append(m.power)
             anxiety.append(m.anxiety)
             grid_r.append(m.grid)
-    state_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = state_path.with_suffix(".tmp")
-    torch.save(agent.state_dict(), tmp)
-    tmp.replace(state_path)  # a killed client never leaves half a state file
+    save_state(state_dir, rnd, agent.state_dict())
     content = RecordDict({
         "arrays": ArrayRecord({name: _array(a) for name, a in agent.federated_arrays().items()}),
         "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": sums, "power": power,
                                  "anxiety": anxiety, "grid": grid_r, "mean-sum": float(np.mean(sums))}),
     })
     return Message(content=content, reply_to=msg)
+
+
+def grid_tls(node_config: Mapping[str, object]) -> tuple[bytes | None, tuple[bytes, bytes] | None]:
+    """TLS to the grid from the node config: `grid-root-cert` (PEM file of the CA that signed the
+    grid's certificate; without it the channel is plaintext), and for mTLS `grid-client-cert` with
+    `grid-client-key` (this EV's certificate and key). Returns (root PEM, (key PEM, cert PEM))."""
+
+    def read(key: str) -> bytes | None:
+        value = str(node_config.get(key, "") or "")
+        if not value:
+            return None
+        try:
+            return Path(value).read_bytes()
+        except OSError as exc:
+            raise ValueError(f"node config {key}={value!r}: cannot read it ({exc.strerror})") from None
+
+    root, cert, key = read("grid-root-cert"), read("grid-client-cert"), read("grid-client-key")
+    if (cert is None) != (key is None):
+        raise ValueError("node config: grid-client-cert and grid-client-key go together (mTLS needs both)")
+    if cert is not None and root is None:
+        raise ValueError("node config: grid-client-cert needs grid-root-cert (mTLS runs over TLS)")
+    return root, (key, cert) if key is not None and cert is not None else None
+
+
+def state_before(state_dir: Path, rnd: int) -> Path | None:
+    """The EV's state at the end of its latest round before `rnd` (None: it has not trained yet).
+
+    One file per round, so that a round run again (a resumed run whose server stopped before it
+    saved that round, after some EVs had finished it) starts from the state the first run started
+    from, and the resumed run ends where an uninterrupted one does.
+    """
+    done = [(int(p.stem.rsplit("-", 1)[1]), p) for p in state_dir.glob("round-*.pt")]
+    done = [(r, p) for r, p in done if r < rnd]
+    return max(done)[1] if done else None
+
+
+def save_state(state_dir: Path, rnd: int, state: dict) -> None:
+    """Write round `rnd`'s end state; keep it and the round before (what a re-run of `rnd` loads)."""
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / f"round-{rnd:03d}.pt"
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)  # a killed client never leaves half a state file
+    for old in state_dir.glob("round-*.pt"):
+        if int(old.stem.rsplit("-", 1)[1]) < rnd - 1:
+            old.unlink()
 
 
 def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:

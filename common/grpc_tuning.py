@@ -4,17 +4,21 @@
 TCP client, as it did before EventEngine became the default, instead of EventEngine's. Each
 message then reaches the Python thread that waits on it with fewer thread hand-offs. That matters
 when 30 EV processes take turns on 2 cores, since every wake-up lands on a cold cache. Measured
-here (grpcio 1.86, 30 processes, bench.transport_floor's barrier with a sync stream client per
-process): 10.4 -> 6.9 context switches and 0.38 -> 0.32 ms CPU per client per round. In
+here (grpcio 1.86, 30 processes, bench.transport_floor's barrier): with its asyncio clients,
+8.7 -> 4.7 context switches and 0.46 -> 0.28 ms CPU per client per round; with the clients made
+sync stream clients like RemoteGridLink (a one-off variant, not kept), 10.4 -> 6.9 and 0.38 -> 0.32. In
 bench.distributed, planned schedule, three interleaved pairs gave slot p50 24.6/30.2/39.6 ms
 without it and 21.7/24.1/35.8 ms with it (EV play CPU 18.1/21.5/26.8 -> 15.7/17.8/25.1 ms per
 slot for 30 EVs). Servers are not affected: the setting only concerns client connections.
 
 gRPC core reads the variable once, when it starts (the first channel or server of the process),
-so launchers put it in their children's environment (`client_env`), and RemoteGridLink sets it in
-its own process before it opens its channel (`tune_this_process`); a process whose gRPC has already
-started keeps what it has. A value the user set wins in both places. Set GRPC_EXPERIMENTS to "" to
-run on gRPC's defaults. gRPC logs "Unknown experiment" at start-up if a later version drops this
+so launchers put it in their children's environment (`client_env`: `fedv2g launch`, the benches),
+deploy/compose.py writes it into each SuperNode's environment, and RemoteGridLink sets it in its own
+process before it opens its channel (`tune_this_process`). That last one only helps a process whose
+gRPC has not started yet (the benches' EVs); a Flower ClientApp has already talked gRPC to its
+SuperNode, so an EV started by hand needs the variable in its SuperNode's environment (README).
+A value the user set wins over `client_env` and `tune_this_process`; GRPC_EXPERIMENTS="" gives
+gRPC's defaults. gRPC logs "Unknown experiment" at start-up if a later version drops this
 experiment; tests/test_grpc_tuning.py fails on that, so that it is noticed and removed here.
 """
 

@@ -134,8 +134,12 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
                  gradient_steps: int = 6, learning_starts: int = 512, batch_size: int = 512,
                  slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
                  timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False,
-                 episode_wire: str = "batch") -> int:
+                 episode_wire: str = "batch", resume: bool = False) -> int:
     """Run a distributed training on loopback; returns `flwr run`'s exit code.
+
+    `resume`: continue the run in `out` from its last saved round (the ServerApp's checkpoint; each
+    EV's state of the round before); without it, an `out` that holds a run is refused, since its
+    EV states would otherwise be taken for this run's.
 
     The run config is checked (FlowerRunConfig, as the ServerApp and ClientApps read it) before any
     process starts, so a bad value is a ValueError naming it, not a failed run.
@@ -146,10 +150,13 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
         "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
         "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
         "num-evs": evs, "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
-        "episode-batching": episode_batching, "episode-wire": episode_wire,
+        "episode-batching": episode_batching, "episode-wire": episode_wire, "resume": resume,
     }
     FlowerRunConfig.from_flower(settings)
     out = out.resolve()
+    if not resume and (any((out / "server").glob("global-round-*.npz")) or any((out / "ev-state").glob("ev-*"))):
+        raise ValueError(f"{out} already holds a run; pass resume (fedv2g launch --resume) to continue it, "
+                         "or choose another out folder")
     out.mkdir(parents=True, exist_ok=True)
     grid_port, link_port, *node_ports = free_ports(2 + evs)
     flwr_home = out / "flwr-home"

@@ -61,9 +61,12 @@ async def _check_decoded(request: Any, context: grpc.aio.ServicerContext) -> Non
 class GridServicer:
     """Translates gRPC calls into GridWorld calls; one instance per server."""
 
-    def __init__(self, world: GridWorld, prices: PriceSchedule):
+    def __init__(self, world: GridWorld, prices: PriceSchedule, *, cert_identity: bool = False):
         self.world = world
         self.prices = prices
+        # mTLS: an EV's client certificate names it (common name = EV id), so that a certificate
+        # signed by the fleet's CA cannot act for another EV, with or without tokens.
+        self.cert_identity = cert_identity
         self._shared_for: list[SlotResult] | None = None
         self._shared_bytes: list[bytes] = []
 
@@ -90,8 +93,17 @@ class GridServicer:
             self._shared_for, self._shared_bytes = results, out
         return self._shared_bytes
 
+    async def _check_certificate(self, ev_id: str, context: grpc.aio.ServicerContext) -> None:
+        if not self.cert_identity:
+            return
+        names = [n.decode(errors="replace") for n in context.auth_context().get("x509_common_name", [])]
+        if names != [ev_id]:
+            await context.abort(grpc.StatusCode.PERMISSION_DENIED,
+                                f"the client certificate names {names or 'no EV'}, not EV {ev_id!r}")
+
     async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
         await _check_decoded(request, context)
+        await self._check_certificate(request.ev_id, context)
         try:
             self.world.join(request.ev_id, list(request.bus_ids), request.token)
         except WorldError as exc:
@@ -111,6 +123,7 @@ class GridServicer:
 
     async def Submit(self, request: Any, context: grpc.aio.ServicerContext) -> pb.SubmitReply:  # noqa: N802
         await _check_decoded(request, context)
+        await self._check_certificate(request.ev_id, context)
         try:
             accepted = self._submit(request)
         except WorldError as exc:
@@ -133,6 +146,7 @@ class GridServicer:
 
     async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
         await _check_decoded(request, context)
+        await self._check_certificate(request.ev_id, context)
         try:
             if request.ev_id not in self.world.evs:
                 raise WorldError("NOT_FOUND", f"unknown EV {request.ev_id!r}: call Join first")
@@ -149,6 +163,7 @@ class GridServicer:
         if first is None:
             return
         await _check_decoded(first, context)
+        await self._check_certificate(first.ev_id, context)
         queue: asyncio.Queue[Any] = asyncio.Queue()
 
         async def read() -> None:
@@ -259,7 +274,8 @@ async def serve(
     """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
     world = GridWorld(load_case(config.case), config, secret)
     server = grpc.aio.server(options=[("grpc.so_reuseport", 0), *CHANNEL_OPTIONS])
-    server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices)),))
+    mtls = tls is not None and tls[2] is not None
+    server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices, cert_identity=mtls)),))
     address = f"{host}:{port}"
     if tls is None:
         bound = server.add_insecure_port(address)

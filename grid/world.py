@@ -205,7 +205,10 @@ class GridWorld:
                 "FAILED_PRECONDITION",
                 f"episode {episode} is in the future: episode {self.episode} is at slot {self.slot}",
             )
-        if episode != self.episode + 1:
+        # A grid that has run no episode yet starts at the first one named: a resumed run (the
+        # ServerApp continuing from its last round's checkpoint) starts at that round's first episode,
+        # and the price day of an episode depends on its number alone, so it gets the same days.
+        if self.episode >= 0 and episode != self.episode + 1:
             state = "already over" if episode < self.episode else "in the future"
             raise WorldError(
                 "FAILED_PRECONDITION", f"episode {episode} is {state}: the grid is at episode {self.episode}"
@@ -228,6 +231,8 @@ class GridWorld:
         once, on its first message), so only the EV's existence is checked here.
         """
         ev = self._ev(ev_id, token) if not authenticated else self._known_ev(ev_id)
+        if episode < 0:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: episode must be >= 0, got {episode}")
         if not actions:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
         for slot, bus, power in actions:

@@ -20,8 +20,12 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None) -> Iterator[tuple[str, subprocess.Popen]]:
-    """`fedv2g grid serve` in its own process on a free port; yields (target, process)."""
+def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None,
+                 credentials: grpc.ChannelCredentials | None = None) -> Iterator[tuple[str, subprocess.Popen]]:
+    """`fedv2g grid serve` in its own process on a free port; yields (target, process).
+
+    `credentials`: how to reach a grid served with TLS (its readiness is checked over them).
+    """
     from common.proto import grid_pb2 as pb
     from common.proto import grid_pb2_grpc as pb_grpc
 
@@ -35,7 +39,8 @@ def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None) -> Ite
     proc = group.start(f"grid-{port}", cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     target = f"127.0.0.1:{port}"
     try:
-        with grpc.insecure_channel(target) as channel:
+        with (grpc.insecure_channel(target) if credentials is None
+              else grpc.secure_channel(target, credentials)) as channel:
             stub = pb_grpc.GridStub(channel)
             deadline = time.monotonic() + 60
             while True:

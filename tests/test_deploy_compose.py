@@ -353,4 +353,6 @@ def test_grid_reads_prices_from_the_mounted_folder(local_run):
 @pytest.mark.slow
 def test_each_ev_saved_its_local_state(local_run):
     state = local_run["system"].tmp / "roots" / "run" / "var" / "lib" / "fedv2g" / "ev" / "state"
-    assert sorted(p.name for p in state.iterdir()) == [f"ev-{k}.pt" for k in range(EVS)]
+    assert sorted(p.name for p in state.iterdir()) == [f"ev-{k}" for k in range(EVS)]
+    for k in range(EVS):
+        assert [p.name for p in (state / f"ev-{k}").iterdir()] == ["round-000.pt"]

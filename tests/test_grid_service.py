@@ -159,3 +159,33 @@ def test_remote_link_reports_refusal(service):
     target, _ = service
     with pytest.raises(GridServiceError, match="PERMISSION_DENIED"):
         RemoteGridLink(target, "ev-f", [2], "forged-token", timeout_s=10)
+
+
+def test_stale_slot_and_session_stream_refusals(service):
+    """A slot that closed, and a session stream that tries to act for another EV or swaps its
+    credential mid-stream: each gets its own status; the service keeps serving."""
+    target, proc = service
+    s = stub(target)
+    for ev in ("ev-a", "ev-b"):
+        join(s, ev, buses=(2, 40) if ev == "ev-a" else (4, 40))
+
+    def sub(ev, slot, *, bus, ev_id=None, token=None, episode=0):
+        return pb.Submission(ev_id=ev if ev_id is None else ev_id,
+                             token=ev_token(SECRET, ev) if token is None else token, episode=episode,
+                             actions=[pb.SlotAction(slot=slot, bus_id=bus, power_mw=0.01)])
+
+    s.Submit(sub("ev-a", 0, bus=2), timeout=5)
+    s.Submit(sub("ev-b", 0, bus=4), timeout=5)  # the last one: slot 0 closes
+    got_code, details = code_of(lambda: s.Submit(sub("ev-a", 0, bus=2), timeout=5))
+    assert got_code == grpc.StatusCode.FAILED_PRECONDITION and "slot 0 of episode 0 is stale" in details, details
+
+    for messages, text in [
+        ([sub("ev-a", 1, bus=2), sub("ev-a", 2, bus=2, ev_id="ev-b", token="")],
+         "a session of EV 'ev-a' cannot act for 'ev-b'"),
+        ([sub("ev-b", 1, bus=4), sub("ev-b", 2, bus=4, ev_id="", token=ev_token(SECRET, "ev-a"))],
+         "a session of EV 'ev-b' changed its credential mid-stream"),
+    ]:
+        got_code, details = code_of(lambda messages=messages: list(s.Session(iter(messages), timeout=10)))
+        assert got_code == grpc.StatusCode.PERMISSION_DENIED and text in details, (got_code, details)
+        assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"
+    assert proc.poll() is None

@@ -126,7 +126,7 @@ def test_episode_batch_equals_slot_by_slot(net74):
         (lambda w, t: w.submit("ev-0", t, 0, [(0, 4, 0.0)]), "PERMISSION_DENIED", "bus 4 is not one of its stations"),
         (lambda w, t: w.submit("ev-0", t, 0, [(1, 2, 0.0)]), "FAILED_PRECONDITION",
          "slot 1 of episode 0 is in the future"),
-        (lambda w, t: w.submit("ev-0", t, 3, [(0, 2, 0.0)]), "FAILED_PRECONDITION", "episode 3 is in the future"),
+        (lambda w, t: w.submit("ev-0", t, -1, [(0, 2, 0.0)]), "INVALID_ARGUMENT", "episode must be >= 0, got -1"),
         (lambda w, t: w.submit("ev-0", t, 0, [(9, 2, 0.0)]), "OUT_OF_RANGE", "slot 9 outside"),
         (lambda w, t: w.join("ev-5", [3], ev_token(SECRET, "ev-5")), "INVALID_ARGUMENT", "bus 3 of case74ds has no"),
     ],
@@ -157,5 +157,26 @@ def test_duplicate_and_stale(net74):
         with pytest.raises(WorldError, match="slot 0 of episode 0 is stale") as err:
             world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.0)])
         assert err.value.code == "FAILED_PRECONDITION"
+
+    run(scenario())
+
+
+def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net74):
+    """A resumed run's first episode is its round's first (here 6), not 0; after it, only 7 is next."""
+
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3, connected=True)
+        for slot in range(world.config.slots_per_episode):
+            for e, tok in evs:
+                world.submit(e, tok, 6, [(slot, world.evs[e].bus_ids[0], 0.0)])
+        assert (world.episode, world.slot) == (6, world.config.slots_per_episode)
+        for episode, text in [(8, "episode 8 is in the future: the grid is at episode 6"),
+                              (5, "episode 5 is already over"), (6, "episode 6 is already over")]:
+            with pytest.raises(WorldError, match=text) as err:
+                world.submit("ev-0", evs[0][1], episode, [(0, 2, 0.0)])
+            assert err.value.code == "FAILED_PRECONDITION"
+        world.submit("ev-0", evs[0][1], 7, [(0, 2, 0.0)])
+        assert world.episode == 7
 
     run(scenario())

@@ -28,6 +28,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="with --episode-batching: one submission per episode solved as one batch (batch), or "
                    "one per slot on the grid's per-slot barrier (slots)")
     p.add_argument("--out", type=Path, default=Path("runs/launch"))
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last saved round (give the same settings)")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before the run is abandoned")
     p.set_defaults(func=run_launch)
 
@@ -43,7 +45,8 @@ def run_launch(args: argparse.Namespace) -> int:
         rc = launch_local(args.evs, args.rounds, args.episodes, args.out, seed=args.seed, algo=args.algo,
                           gradient_steps=args.gradient_steps, learning_starts=args.learning_starts,
                           batch_size=args.batch_size, timeout_s=args.timeout,
-                          episode_batching=args.episode_batching, episode_wire=args.episode_wire)
+                          episode_batching=args.episode_batching, episode_wire=args.episode_wire,
+                          resume=args.resume)
     except KeyboardInterrupt:
         print("fedv2g launch: interrupted; every process it started is stopped", file=sys.stderr)
         return 130

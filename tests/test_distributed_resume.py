@@ -1,0 +1,64 @@
+"""Resume through the distributed path: a run stopped after round 0 and resumed ends where the local engine does.
+
+Real processes (grid service, SuperLink, 3 SuperNodes, the ServerApp): `launch_local` with one round,
+then again on the same folder with `resume` and two rounds. The second launch starts a fresh grid
+service, which must open at round 1's first episode; each EV continues from its own state of round 0.
+The per-episode rewards of both rounds equal the local engine's uninterrupted two-round run (the
+distributed path equals the local engine: tests/test_distributed_equivalence.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from common.ev_config import EVWorldConfig
+from fedv2g.engine import LocalEngine, TrainConfig
+from fedv2g.launch import launch_local
+
+EVS, EPISODES, ROUNDS = 3, 2, 2
+LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
+BATCH = 16
+
+
+def local_rewards(tmp_path) -> np.ndarray:
+    base = EVWorldConfig()
+    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
+    cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
+                      agent={"batch_size": BATCH}, world=world)
+    LocalEngine(cfg, tmp_path / "local", progress=False).train()
+    with (tmp_path / "local" / "metrics.csv").open() as f:
+        return np.array([float(r["sum"]) for r in csv.DictReader(f)])
+
+
+def launch(out, rounds: int, resume: bool) -> int:
+    return launch_local(EVS, rounds, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
+                        learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
+                        timeout_s=600, resume=resume)
+
+
+def round_rewards(out, rnd: int) -> np.ndarray:
+    replies = json.loads((out / "server" / f"round-{rnd:03d}.json").read_text())["replies"]
+    assert sorted(r["ev"] for r in replies) == list(range(EVS))
+    return np.mean([r["sum"] for r in replies], axis=0)  # mean over EVs, per episode
+
+
+def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path):
+    out = tmp_path / "dist"
+    assert launch(out, 1, resume=False) == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
+    first = round_rewards(out, 0)
+    assert not (out / "server" / "round-001.json").exists()
+    # without resume, the folder's run is not taken for a new one
+    with pytest.raises(ValueError, match="already holds a run; pass resume"):
+        launch(out, ROUNDS, resume=False)
+    assert launch(out, ROUNDS, resume=True) == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
+    np.testing.assert_array_equal(round_rewards(out, 0), first)  # round 0 was not run again
+    dist = np.concatenate([first, round_rewards(out, 1)])
+    local = local_rewards(tmp_path)
+    assert local.shape == dist.shape == (ROUNDS * EPISODES,)
+    np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
+    for k in range(EVS):  # each EV keeps its last two rounds' states
+        assert sorted(p.name for p in (out / "ev-state" / f"ev-{k}").iterdir()) == ["round-000.pt", "round-001.pt"]
