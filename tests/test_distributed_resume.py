@@ -62,3 +62,17 @@ def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path):
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     for k in range(EVS):  # each EV keeps its last two rounds' states
         assert sorted(p.name for p in (out / "ev-state" / f"ev-{k}").iterdir()) == ["round-000.pt", "round-001.pt"]
+
+
+def test_ev_state_of_the_round_before_is_what_a_round_loads(tmp_path):
+    """A round run again (the server stopped after this EV had finished it) starts from the round
+    before, not from this EV's own end of the interrupted round."""
+    from client.client_app import save_state, state_before
+
+    d = tmp_path / "ev-0"
+    assert state_before(d, 0) is None  # never trained: the global model's first round
+    for rnd in range(3):
+        save_state(d, rnd, {"round": rnd})
+    assert sorted(p.name for p in d.iterdir()) == ["round-001.pt", "round-002.pt"]  # the last two
+    assert state_before(d, 2) == d / "round-001.pt"  # round 2 run again
+    assert state_before(d, 3) == d / "round-002.pt"  # the next round
