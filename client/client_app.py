@@ -95,7 +95,7 @@ def train(msg: Message, context: Context) -> Message:
             power.append(m.power)
             anxiety.append(m.anxiety)
             grid_r.append(m.grid)
-    save_state(state_dir, rnd, agent.state_dict())
+    save_state(state_dir, rnd, agent.state_dict(), previous)
     content = RecordDict({
         "arrays": ArrayRecord({name: _array(a) for name, a in agent.federated_arrays().items()}),
         "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": sums, "power": power,
@@ -133,21 +133,26 @@ def state_before(state_dir: Path, rnd: int) -> Path | None:
     saved that round, after some EVs had finished it) starts from the state the first run started
     from, and the resumed run ends where an uninterrupted one does.
     """
-    done = [(int(p.stem.rsplit("-", 1)[1]), p) for p in state_dir.glob("round-*.pt")]
-    done = [(r, p) for r, p in done if r < rnd]
+    done = [(r, p) for r, p in _round_files(state_dir) if r < rnd]
     return max(done)[1] if done else None
 
 
-def save_state(state_dir: Path, rnd: int, state: dict) -> None:
-    """Write round `rnd`'s end state; keep it and the round before (what a re-run of `rnd` loads)."""
+def save_state(state_dir: Path, rnd: int, state: dict, loaded: Path | None) -> None:
+    """Write round `rnd`'s end state, keeping the state this round started from (`loaded`, what a
+    re-run of `rnd` loads again; not always round rnd - 1: an EV may have missed rounds); older ones go."""
     state_dir.mkdir(parents=True, exist_ok=True)
     path = state_dir / f"round-{rnd:03d}.pt"
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
     tmp.replace(path)  # a killed client never leaves half a state file
-    for old in state_dir.glob("round-*.pt"):
-        if int(old.stem.rsplit("-", 1)[1]) < rnd - 1:
+    for r, old in _round_files(state_dir):
+        if r < rnd and old != loaded:
             old.unlink()
+
+
+def _round_files(state_dir: Path) -> list[tuple[int, Path]]:
+    found = ((p.stem.rsplit("-", 1)[1], p) for p in state_dir.glob("round-*.pt"))
+    return [(int(r), p) for r, p in found if r.isdigit()]
 
 
 def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:

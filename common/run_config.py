@@ -5,10 +5,18 @@ Shared by the ServerApp and every ClientApp, so both read the same names with th
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+# The run config a ServerApp records in its out-dir, for a resumed run to be checked against.
+RUN_CONFIG_FILE = "run-config.json"
+# Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
+RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
+                "init-alpha", "num-evs", "price-source")
 
 
 class FlowerRunConfig(BaseModel):
@@ -64,9 +72,32 @@ class FlowerRunConfig(BaseModel):
             out["data_dir"] = self.price_dir
         return out
 
+    def resume_conflicts(self, saved: Mapping[str, Any]) -> list[str]:
+        """What a resumed run changes of the run it continues (`saved`: that run's to_flower()).
+
+        The fields of RUN_IDENTITY decide what the rounds compute; a resumed run that changed one
+        would mix two runs. Everything else (more rounds, deadlines, addresses, folders, how an
+        EV meets the clock, which gives the same rewards) may change.
+        """
+        now = self.to_flower()
+        return [f"{k} = {saved.get(k)!r} in the run, {now[k]!r} now" for k in RUN_IDENTITY if saved.get(k) != now[k]]
+
+    def to_flower(self) -> dict[str, Any]:
+        return self.model_dump(by_alias=True)
+
     @classmethod
     def from_flower(cls, run_config: Mapping[str, Any]) -> FlowerRunConfig:
         try:
             return cls.model_validate(dict(run_config))
         except ValidationError as exc:
             raise ValueError(f"run config (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
+
+
+def check_resume(cfg: FlowerRunConfig, out_dir: Path) -> None:
+    """ValueError naming each RUN_IDENTITY field in which `cfg` differs from the run recorded in `out_dir`."""
+    path = Path(out_dir) / RUN_CONFIG_FILE
+    if not path.exists():
+        return
+    conflicts = cfg.resume_conflicts(json.loads(path.read_text()))
+    if conflicts:
+        raise ValueError(f"resume of the run in {out_dir} with other settings: " + "; ".join(conflicts))

@@ -62,7 +62,8 @@ class ProcessGroup:
     def start(self, name: str, cmd: Sequence[str], env: dict[str, str] | None = None,
               cwd: Path | None = None) -> subprocess.Popen:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - closed by stop()
+        # appended: a resumed run keeps the logs of the run it continues
+        log = open(self.log_dir / f"{name}.log", "a")  # noqa: SIM115 - closed by stop()
         self.logs.append(log)
         proc = subprocess.Popen(list(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
                                 start_new_session=True)
@@ -144,7 +145,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
     The run config is checked (FlowerRunConfig, as the ServerApp and ClientApps read it) before any
     process starts, so a bad value is a ValueError naming it, not a failed run.
     """
-    from common.run_config import FlowerRunConfig
+    from common.run_config import FlowerRunConfig, check_resume
 
     settings: dict[str, object] = {
         "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
@@ -171,6 +172,8 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
     secret_file.chmod(0o600)
     env = flower_env(flwr_home)
     price_source, price_dir = resolve_prices()
+    if resume:  # before any process starts: the ServerApp would refuse it too, less visibly
+        check_resume(FlowerRunConfig.from_flower({**settings, "price-source": price_source}), out / "server")
     group = ProcessGroup(out / "logs")
     with stopped_on_exit(group):
         grid_cfg = GridServiceConfig(n_evs=evs, world_seed=seed, slot_deadline_s=slot_deadline_s,
@@ -198,7 +201,7 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
         })
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]
-        with (out / "logs" / "flwr-run.log").open("w") as log:
+        with (out / "logs" / "flwr-run.log").open("a") as log:
             result = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
                                     check=False)
         return result.returncode

@@ -29,7 +29,7 @@ from flwr.app import Array, ArrayRecord, ConfigRecord, Context, Message, RecordD
 from flwr.serverapp import Grid, ServerApp
 
 from common.fedavg import fedavg
-from common.run_config import FlowerRunConfig
+from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume
 from server.sim_patch import widen_simulation_thread_pool
 
 log = logging.getLogger("fedv2g.server")
@@ -51,8 +51,17 @@ def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: 
     return path
 
 
+def check_or_save_run_config(out: Path, cfg: FlowerRunConfig) -> None:
+    """A new run writes its run config to `out`; a resumed one must not change the run's identity."""
+    if cfg.resume and (out / RUN_CONFIG_FILE).exists():
+        check_resume(cfg, out)
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_CONFIG_FILE).write_text(json.dumps(cfg.to_flower(), indent=1))
+
+
 def last_round(out: Path) -> tuple[int, dict[str, np.ndarray] | None]:
-    done = sorted(out.glob("global-round-*.npz"))
+    done = sorted(out.glob("global-round-*.npz"), key=lambda p: int(p.stem.rsplit("-", 1)[1]))
     if not done:
         return -1, None
     with np.load(done[-1]) as data:
@@ -107,6 +116,7 @@ def main(grid: Grid, context: Context) -> None:
     cfg = FlowerRunConfig.from_flower(context.run_config)
     federated = algo_spec(cfg.algo).federated
     out = Path(cfg.out_dir)
+    check_or_save_run_config(out, cfg)
     start, global_arrays = last_round(out) if cfg.resume else (-1, None)
     if global_arrays is None and federated:
         global_arrays = initial_global(cfg)

@@ -34,10 +34,10 @@ def local_rewards(tmp_path) -> np.ndarray:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])
 
 
-def launch(out, rounds: int, resume: bool) -> int:
+def launch(out, rounds: int, resume: bool, seed: int = 0) -> int:
     return launch_local(EVS, rounds, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
                         learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
-                        timeout_s=600, resume=resume)
+                        timeout_s=600, resume=resume, seed=seed)
 
 
 def round_rewards(out, rnd: int) -> np.ndarray:
@@ -54,8 +54,13 @@ def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path):
     # without resume, the folder's run is not taken for a new one
     with pytest.raises(ValueError, match="already holds a run; pass resume"):
         launch(out, ROUNDS, resume=False)
+    # nor continued with settings that change what its rounds compute
+    with pytest.raises(ValueError, match="with other settings: seed = 0 in the run, 1 now"):
+        launch(out, ROUNDS, resume=True, seed=1)
     assert launch(out, ROUNDS, resume=True) == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
-    np.testing.assert_array_equal(round_rewards(out, 0), first)  # round 0 was not run again
+    with (out / "server" / "metrics.csv").open() as f:
+        rounds = [int(r["round"]) for r in csv.DictReader(f)]
+    assert rounds == [0] * (EVS * EPISODES) + [1] * (EVS * EPISODES)  # round 0 was not run again
     dist = np.concatenate([first, round_rewards(out, 1)])
     local = local_rewards(tmp_path)
     assert local.shape == dist.shape == (ROUNDS * EPISODES,)
@@ -72,7 +77,28 @@ def test_ev_state_of_the_round_before_is_what_a_round_loads(tmp_path):
     d = tmp_path / "ev-0"
     assert state_before(d, 0) is None  # never trained: the global model's first round
     for rnd in range(3):
-        save_state(d, rnd, {"round": rnd})
+        save_state(d, rnd, {"round": rnd}, state_before(d, rnd))
     assert sorted(p.name for p in d.iterdir()) == ["round-001.pt", "round-002.pt"]  # the last two
     assert state_before(d, 2) == d / "round-001.pt"  # round 2 run again
     assert state_before(d, 3) == d / "round-002.pt"  # the next round
+    # this EV misses round 3; round 4 starts from round 2, which a re-run of round 4 needs again
+    save_state(d, 4, {"round": 4}, state_before(d, 4))
+    assert sorted(p.name for p in d.iterdir()) == ["round-002.pt", "round-004.pt"]
+    assert state_before(d, 4) == d / "round-002.pt"
+    (d / "round-x.pt").write_bytes(b"")  # a stray file is not a round
+    assert state_before(d, 5) == d / "round-004.pt"
+
+
+def test_server_records_the_run_config_and_refuses_a_resume_that_changes_it(tmp_path):
+    from common.run_config import FlowerRunConfig
+    from server.server_app import check_or_save_run_config
+
+    first = FlowerRunConfig(num_server_rounds=2, seed=3)
+    check_or_save_run_config(tmp_path, first)
+    more_rounds = FlowerRunConfig(num_server_rounds=6, seed=3, resume=True, slot_deadline_s=9.0)
+    check_or_save_run_config(tmp_path, more_rounds)  # more rounds, another deadline: the same run
+    other = FlowerRunConfig(num_server_rounds=6, seed=3, resume=True, episodes_per_round=5, algo="sac")
+    with pytest.raises(ValueError) as err:
+        check_or_save_run_config(tmp_path, other)
+    message = str(err.value)
+    assert "episodes-per-round = 2 in the run, 5 now" in message and "algo = 'fedsac' in the run" in message

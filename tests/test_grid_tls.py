@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import datetime as dt
 import ipaddress
+import subprocess
+import sys
 
 import grpc
 import numpy as np
@@ -17,6 +19,8 @@ from service_helpers import grid_service
 
 from client.client_app import grid_tls
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
+from common.proto import grid_pb2 as pb
+from common.proto import grid_pb2_grpc as pb_grpc
 from grid.world import ev_token
 
 SECRET = b"0123456789abcdef-tls-test-secret"
@@ -92,13 +96,33 @@ def test_mtls_needs_the_evs_certificate(tmp_path, pki):
     assert client_cert is not None
     with _serve(tmp_path, pki, "--tls-client-ca", str(pki / "ca.pem"), client=True) as (target, proc):
         assert len(_episode(target, root, client_cert)) == 24
-        with pytest.raises(GridServiceError):  # TLS without a client certificate is refused by an mTLS grid
+        with pytest.raises(GridServiceError, match="did not answer"):  # an mTLS grid needs a client certificate
             _episode(target, root, None, timeout_s=3)
         # ev-0's certificate, ev-1's own token: the certificate names the EV, so it cannot act for ev-1
         with pytest.raises(GridServiceError, match=r"PERMISSION_DENIED: the client certificate names \['ev-0'\]"):
             RemoteGridLink(target, "ev-1", [4, 40], ev_token(SECRET, "ev-1"), root_certificates=root,
                            client_cert=client_cert, timeout_s=20)
+        # the same on every call that names an EV, not only Join
+        creds = grpc.ssl_channel_credentials(root, client_cert[0], client_cert[1])
+        with grpc.secure_channel(target, creds) as channel:
+            stub = pb_grpc.GridStub(channel)
+            sub = pb.Submission(ev_id="ev-1", token=ev_token(SECRET, "ev-1"), episode=1,
+                                actions=[pb.SlotAction(slot=0, bus_id=4, power_mw=0.0)])
+            calls = [lambda: stub.Submit(sub, timeout=10), lambda: list(stub.Session(iter([sub]), timeout=10)),
+                     lambda: list(stub.Subscribe(pb.SubscribeRequest(ev_id="ev-1", token=ev_token(SECRET, "ev-1")),
+                                                 timeout=10))]
+            for call in calls:
+                with pytest.raises(grpc.RpcError) as err:
+                    call()
+                assert err.value.code() == grpc.StatusCode.PERMISSION_DENIED
+                assert "the client certificate names ['ev-0'], not EV 'ev-1'" in err.value.details()
         assert proc.poll() is None
+
+
+def test_mtls_without_a_server_certificate_is_refused(tmp_path, pki):
+    res = subprocess.run([sys.executable, "-m", "fedv2g", "grid", "serve", "--port", "1", "--tls-client-ca",
+                          str(pki / "ca.pem")], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "--tls-client-ca (mTLS) needs --tls-cert and --tls-key" in res.stderr, res.stderr
 
 
 @pytest.mark.parametrize(("node_config", "text"), [

@@ -178,6 +178,9 @@ def run_serve(args: argparse.Namespace) -> int:
         prices = PriceSchedule(world_cfg.prices, args.seed, OneDay(args.split, n_days=n_days))
         secret = read_secret(args.secret_file)
         tls = None
+        if args.tls_client_ca and not (args.tls_cert and args.tls_key):
+            raise ValueError("--tls-client-ca (mTLS) needs --tls-cert and --tls-key: client certificates "
+                             "are checked over TLS")
         if args.tls_cert or args.tls_key:
             if not (args.tls_cert and args.tls_key):
                 raise ValueError("TLS needs both --tls-cert and --tls-key")
