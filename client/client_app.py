@@ -2,10 +2,9 @@
 
 Each round, the EV loads its local state from disk (replay buffer, optimizers, temperature and
 RNG states, one file per round in `state-dir`/ev-K/; Flower starts a fresh ClientApp process per
-message), takes the global actor and
-critics from the server's message (fedsac), runs the round's episodes, and replies with its
-actor and critics and its per-episode rewards. Its driving data never leaves it: the grid sees
-its power, the server its weights.
+message), takes the global actor and critics from the server's message (fedsac), runs the round's
+episodes, and replies with its actor and critics and its per-episode rewards. Its driving data
+never leaves it: the grid sees its power, the server its weights.
 
 Node config (per SuperNode): `partition-id` (the EV's index in the fleet), `num-partitions`
 (the fleet size), optional `grid-address` and `grid-token` (this EV's credential only), and for

@@ -52,10 +52,9 @@ def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: 
 
 
 def check_or_save_run_config(out: Path, cfg: FlowerRunConfig) -> None:
-    """A new run writes its run config to `out`; a resumed one must not change the run's identity."""
-    if cfg.resume and (out / RUN_CONFIG_FILE).exists():
-        check_resume(cfg, out)
-        return
+    """Record the run config in `out`; a resumed run must first not change the recorded run's identity."""
+    if cfg.resume:
+        check_resume(cfg, out)  # nothing recorded: nothing to check against
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_CONFIG_FILE).write_text(json.dumps(cfg.to_flower(), indent=1))
 
