@@ -6,7 +6,7 @@ message then reaches the Python thread that waits on it with fewer thread hand-o
 when 30 EV processes take turns on 2 cores, since every wake-up lands on a cold cache. Measured
 here (grpcio 1.86, 30 processes, bench.transport_floor's barrier): with its asyncio clients,
 8.7 -> 4.7 context switches and 0.46 -> 0.28 ms CPU per client per round; with the clients made
-sync stream clients like RemoteGridLink (a one-off variant, not kept), 10.4 -> 6.9 and 0.38 -> 0.32. In
+sync stream clients (RemoteGridLink's transport then; a one-off variant), 10.4 -> 6.9 and 0.38 -> 0.32. In
 bench.distributed, planned schedule, three interleaved pairs gave slot p50 24.6/30.2/39.6 ms
 without it and 21.7/24.1/35.8 ms with it (EV play CPU 18.1/21.5/26.8 -> 15.7/17.8/25.1 ms per
 slot for 30 EVs). Servers are not affected: the setting only concerns client connections.

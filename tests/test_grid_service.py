@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 
 import grpc
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from service_helpers import grid_service
 
+from client.envs.grid_link import GridReply
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
@@ -159,6 +161,25 @@ def test_remote_link_reports_refusal(service):
     target, _ = service
     with pytest.raises(GridServiceError, match="PERMISSION_DENIED"):
         RemoteGridLink(target, "ev-f", [2], "forged-token", timeout_s=10)
+
+
+def test_link_inside_an_event_loop_reports_a_refused_slot_and_goes_on(service):
+    """A link built where an event loop already runs (a notebook, an async ClientApp) drives its own
+    loop in a thread. A submission the grid refuses mid-session ends that stream with the grid's
+    status as a GridServiceError; the link's next exchange opens a new session and is served."""
+    target, _ = service
+
+    async def ev() -> tuple[str, GridReply]:
+        with RemoteGridLink(target, "ev-l", [2, 40], ev_token(SECRET, "ev-l"), timeout_s=20) as link:
+            assert link._thread is not None
+            link.begin_episode(0, 24)
+            with pytest.raises(GridServiceError) as refused:
+                link.exchange(0, 0, np.array([2]), np.array([5.0]))  # far above eq. (8)'s bound
+            return str(refused.value), link.exchange(0, 0, np.array([2]), np.array([0.01]))
+
+    message, reply = asyncio.run(ev())
+    assert "INVALID_ARGUMENT" in message and "power_mw 5.0 outside" in message, message
+    assert np.isfinite(reply.g_mw) and reply.g_i_mw.shape == (1,)  # the other EV never came: counted idle
 
 
 def test_stale_slot_and_session_stream_refusals(service):

@@ -1,7 +1,12 @@
 """`RemoteGridLink`: the gRPC grid service as an environment's grid (one EV per process).
 
 One bidirectional `Session` stream carries this EV's submissions and the grid's broadcasts, so a
-slot costs one message each way. The link is synchronous, as the environments are.
+slot costs one message each way. The link is synchronous, as the environments are, but speaks
+gRPC through grpc.aio on a private event loop that it drives itself (`_run`): a slot is then one
+write and one read in the calling thread. gRPC's synchronous bidi stream instead hands each
+submission to a thread that consumes the request iterator, and each broadcast arrives through the
+channel's spin thread, so a slot woke three threads; with 30 EV processes taking turns on 2 cores
+every wake-up runs on a cold cache (bench.distributed's figures in the README).
 
 An episode chosen in advance (FleetEnv(episode_batching=True): g_t is not in the state) reaches the
 grid one of two ways, `episode_wire`: "batch", one submission of every slot that the grid solves as
@@ -12,11 +17,12 @@ EV's policy and physics out of the slot's critical path).
 
 from __future__ import annotations
 
+import asyncio
 import datetime as dt
-import queue
+import threading
 import time
-from collections.abc import Iterator
-from typing import Any, Literal
+from collections.abc import Awaitable
+from typing import Any, Literal, TypeVar
 
 import grpc
 import numpy as np
@@ -31,6 +37,9 @@ from common.proto import grid_pb2_grpc as pb_grpc
 # both sides) and no retry layer (it buffers every message of a stream in case of a replay; a
 # failed slot is reported, never replayed).
 CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0), ("grpc.enable_retries", 0)]
+
+
+T = TypeVar("T")
 
 
 class GridServiceError(RuntimeError):
@@ -62,40 +71,55 @@ class RemoteGridLink:
             raise ValueError(f"episode_wire must be 'batch' or 'slots', got {episode_wire!r}")
         self.episode_wire = episode_wire
         tune_this_process()  # before this process's first channel: gRPC core reads it when it starts
-        if root_certificates is None:
-            self._channel = grpc.insecure_channel(target, options=CHANNEL_OPTIONS)
-        else:
-            key, cert = client_cert if client_cert else (None, None)
-            creds = grpc.ssl_channel_credentials(root_certificates, key, cert)
-            self._channel = grpc.secure_channel(target, creds, options=CHANNEL_OPTIONS)
-        self._stub = pb_grpc.GridStub(self._channel)
         self.ev_id, self.token, self.timeout_s = ev_id, token, timeout_s
-        try:
-            grpc.channel_ready_future(self._channel).result(timeout=timeout_s)
-            self.join = self._stub.Join(pb.JoinRequest(ev_id=ev_id, bus_ids=bus_ids, token=token), timeout=timeout_s)
-        except grpc.FutureTimeoutError:
-            raise GridServiceError(f"grid service at {target} did not answer within {timeout_s} s") from None
-        except grpc.RpcError as exc:
-            raise GridServiceError(f"grid service refused EV {ev_id!r} joining: {_status(exc)}") from None
-        self._station_bus_ids = np.asarray(self.join.station_bus_ids, dtype=np.int64)
-        self._outbox: queue.Queue[Any] = queue.Queue()
-        self._responses: Iterator[Any] | None = None
+        self._loop = asyncio.new_event_loop()
+        # A caller already inside an event loop (a notebook, an async ClientApp) cannot have this
+        # thread drive a second one: the link's loop then runs in a thread of its own (a hand-off
+        # per call, but correct).
+        self._thread: threading.Thread | None = None
+        if _running_loop() is not None:
+            self._thread = threading.Thread(target=self._loop.run_forever, name=f"grid-link-{ev_id}", daemon=True)
+            self._thread.start()
+        self._call: Any = None
+        self._channel: Any = None
         self.last: pb.Broadcast | None = None
         # When a list: per slot (submission sent, broadcast received) in time.perf_counter_ns, and
         # how many EVs the grid counted idle (for benchmarks; None: not kept).
         self.slot_log: list[tuple[int, int, int]] | None = None
         self.episode_prices: np.ndarray | None = None
+        try:
+            self.join = self._run(self._open(target, bus_ids, root_certificates, client_cert))
+        except BaseException:
+            self.close()
+            raise
+        self._station_bus_ids = np.asarray(self.join.station_bus_ids, dtype=np.int64)
+
+    def _run(self, coro: Awaitable[T]) -> T:
+        if self._thread is None:
+            return self._loop.run_until_complete(coro)
+        return asyncio.run_coroutine_threadsafe(coro, self._loop).result()  # type: ignore[arg-type]
+
+    async def _open(self, target: str, bus_ids: list[int], root_certificates: bytes | None,
+                    client_cert: tuple[bytes, bytes] | None) -> Any:
+        if root_certificates is None:
+            self._channel = grpc.aio.insecure_channel(target, options=CHANNEL_OPTIONS)
+        else:
+            key, cert = client_cert if client_cert else (None, None)
+            creds = grpc.ssl_channel_credentials(root_certificates, key, cert)
+            self._channel = grpc.aio.secure_channel(target, creds, options=CHANNEL_OPTIONS)
+        self._stub = pb_grpc.GridStub(self._channel)
+        try:
+            await asyncio.wait_for(self._channel.channel_ready(), self.timeout_s)
+            return await self._stub.Join(pb.JoinRequest(ev_id=self.ev_id, bus_ids=bus_ids, token=self.token),
+                                         timeout=self.timeout_s)
+        except TimeoutError:
+            raise GridServiceError(f"grid service at {target} did not answer within {self.timeout_s} s") from None
+        except grpc.RpcError as exc:
+            raise GridServiceError(f"grid service refused EV {self.ev_id!r} joining: {_status(exc)}") from None
 
     @property
     def station_bus_ids(self) -> NDArray[np.int64]:
         return self._station_bus_ids
-
-    def _requests(self) -> Iterator[Any]:
-        while True:
-            item = self._outbox.get()
-            if item is None:
-                return
-            yield item
 
     def begin_episode(self, episode: int, n_slots: int) -> dt.date:
         """The price day the grid picked for this episode (the environment runs on it)."""
@@ -103,12 +127,15 @@ class RemoteGridLink:
             raise GridServiceError(
                 f"episode of {n_slots} slots, but the grid service runs {self.join.slots_per_episode} per episode"
             )
-        try:
-            info = self._stub.Episode(pb.EpisodeRequest(episode=episode), timeout=self.timeout_s)
-        except grpc.RpcError as exc:
-            raise GridServiceError(f"grid service has no episode {episode}: {_status(exc)}") from None
+        info = self._run(self._episode(episode))
         self.episode_prices = np.asarray(info.price, dtype=float)  # $/MWh of each slot, as the grid has them
         return dt.date.fromisoformat(info.first_date)
+
+    async def _episode(self, episode: int) -> Any:
+        try:
+            return await self._stub.Episode(pb.EpisodeRequest(episode=episode), timeout=self.timeout_s)
+        except grpc.RpcError as exc:
+            raise GridServiceError(f"grid service has no episode {episode}: {_status(exc)}") from None
 
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
                  ev_power_mw: NDArray[np.float64]) -> GridReply:
@@ -116,7 +143,7 @@ class RemoteGridLink:
         if len(ev_bus_ids) != 1:
             raise GridServiceError(f"a remote grid link carries one EV, got {len(ev_bus_ids)}")
         action = pb.SlotAction(slot=slot, bus_id=int(ev_bus_ids[0]), power_mw=float(ev_power_mw[0]))
-        return self._send(episode, [action])[0]
+        return self._run(self._send(episode, [action]))[0]
 
     def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
                          ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
@@ -127,30 +154,41 @@ class RemoteGridLink:
             raise GridServiceError(f"{len(bus)} buses for {len(power)} slots")
         actions = [pb.SlotAction(slot=t, bus_id=int(b), power_mw=float(p))
                    for t, (b, p) in enumerate(zip(bus, power, strict=True))]
-        if self.episode_wire == "batch":
-            return self._send(episode, actions)
-        return [reply for action in actions for reply in self._send(episode, [action])]
+        return self._run(self._send_episode(episode, actions))
 
-    def _send(self, episode: int, actions: list[Any]) -> list[GridReply]:
+    async def _send_episode(self, episode: int, actions: list[Any]) -> list[GridReply]:
+        if self.episode_wire == "batch":
+            return await self._send(episode, actions)
+        return [reply for action in actions for reply in await self._send(episode, [action])]
+
+    async def _send(self, episode: int, actions: list[Any]) -> list[GridReply]:
         """Submit actions on the session stream and read one broadcast per action's slot, in order."""
         sent = time.perf_counter_ns()
-        if self._responses is None:
-            # A new session stream is authenticated by its first submission; later ones on the same
-            # stream carry neither id nor credential, since the grid binds the stream to this EV.
-            self._outbox.put(pb.Submission(ev_id=self.ev_id, token=self.token, episode=episode, actions=actions))
-            self._responses = self._stub.Session(self._requests())
-        else:
-            self._outbox.put(pb.Submission(episode=episode, actions=actions))
+        try:
+            if self._call is None:
+                # A new session stream is authenticated by its first submission; later ones on the
+                # same stream carry neither id nor credential, since the grid binds the stream to this EV.
+                self._call = self._stub.Session()
+                await self._call.write(pb.Submission(ev_id=self.ev_id, token=self.token, episode=episode,
+                                                     actions=actions))
+            else:
+                await self._call.write(pb.Submission(episode=episode, actions=actions))
+        except grpc.RpcError as exc:  # the stream already ended: its status says why
+            self._call = None
+            raise GridServiceError(f"grid service refused episode {episode}: {_status(exc)}") from None
+        except asyncio.InvalidStateError:  # written after the grid closed the stream (status follows)
+            pass
         replies = []
         for action in actions:
             try:
-                reply = next(self._responses)
-            except StopIteration:
-                raise GridServiceError("the grid service closed this EV's session") from None
+                reply = await self._call.read()  # a stream ended with an error status raises it
             except grpc.RpcError as exc:
-                self._responses = None
+                self._call = None
                 raise GridServiceError(
                     f"grid service refused slot {action.slot} of episode {episode}: {_status(exc)}") from None
+            if reply is grpc.aio.EOF:
+                self._call = None
+                raise GridServiceError("the grid service closed this EV's session")
             if (reply.episode, reply.slot) != (episode, action.slot):
                 raise GridServiceError(
                     f"expected the broadcast of {episode}/{action.slot}, got {reply.episode}/{reply.slot}")
@@ -161,16 +199,34 @@ class RemoteGridLink:
         return replies
 
     def close(self) -> None:
-        self._outbox.put(None)
-        if self._responses is not None:
+        if self._loop.is_closed():
+            return
+        try:
+            self._run(self._close())
+        finally:
+            if self._thread is not None:
+                self._loop.call_soon_threadsafe(self._loop.stop)
+                self._thread.join(timeout=5.0)
+            self._loop.close()
+
+    async def _close(self) -> None:
+        if self._call is not None:
             # End the stream before the channel: a stream left to the interpreter's exit can
-            # deadlock grpc's threads (seen: a finished client process that never exited).
-            self._responses.cancel()  # type: ignore[attr-defined]
-            self._responses = None
-        self._channel.close()
+            # hang gRPC's shutdown (seen: a finished client process that never exited).
+            self._call.cancel()
+            self._call = None
+        if self._channel is not None:
+            await self._channel.close()
 
     def __enter__(self) -> RemoteGridLink:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _running_loop() -> asyncio.AbstractEventLoop | None:
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:
+        return None
