@@ -1,8 +1,9 @@
 """`flwr run .` on Flower's Simulation Engine: every EV's ClientApp runs at once (server.sim_patch).
 
-8 EVs: more than the 6 ClientApps that Flower 1.42's default thread pool runs at once on 2 cores,
-so without the patch the grid's first slot would wait for EVs that have not started, and count
-them idle. The ServerApp spawns the grid service for the run (grid-spawn = true in pyproject).
+30 EVs, the paper's fleet and `flwr run .`'s default: far more than the 6 ClientApps that Flower
+1.42's default thread pool runs at once on 2 cores, so without the patch the grid's first slot
+would wait for EVs that have not started, and count them idle. The ServerApp spawns the grid
+service for the run (grid-spawn = true in pyproject). About 8 GB of memory, ~3 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from service_helpers import free_port
 
 from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, run_config_arg, wait_for_port
 
-EVS = 8
+EVS = 30
 
 
 def test_simulation_runs_all_clientapps_at_once(tmp_path):
@@ -47,11 +48,11 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
         flwr = shutil.which("flwr", path=env["PATH"])
         assert flwr is not None
         run = subprocess.run([flwr, "run", str(REPO), "sim", "--run-config", run_config, "--stream"], env=env,
-                             capture_output=True, text=True, timeout=420, check=False)
+                             capture_output=True, text=True, timeout=900, check=False)
         assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
         grid_log = (tmp_path / "server" / "grid.log").read_text()
         assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
-        assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all 8 stepped together, none waited out
+        assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
         assert (tmp_path / "server" / "global-round-000.npz").exists()
     finally:
         group.stop()
