@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime as dt
 import ipaddress
+import re
 import subprocess
 import sys
 
@@ -132,7 +133,7 @@ def test_mtls_without_a_server_certificate_is_refused(tmp_path, pki):
 ])
 def test_bad_tls_node_config_is_a_clear_error(pki, node_config, text):
     paths = {"ca": pki / "ca.pem", "cert": pki / "ev-0.pem", "key": pki / "ev-0.key"}
-    with pytest.raises(ValueError, match=text.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match=re.escape(text)):
         grid_tls({k: v.format(**paths) for k, v in node_config.items()})
 
 
