@@ -78,14 +78,25 @@ services:
       - flower-superlink
       - --insecure
       - --disable-runtime-dependency-installation
+      - --isolation
+      - process
       - --host
       - "0.0.0.0"
       - --port
       - "9091"
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["./runs/compose:/var/lib/fedv2g/out"]
     expose: ["9091"]
+  serverapp:
+    image: fedv2g:local
+    pull_policy: never
+    command: [flower-superexec, --insecure, --runtime-api-address, "superlink:9091"]
+    environment:
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["./runs/compose:/var/lib/fedv2g/out"]
+    depends_on:
+      superlink:
+        condition: service_started
   supernode-0:
     image: fedv2g:local
     pull_policy: never

@@ -4,7 +4,13 @@
 
 Random actions in [-0.2, 1.0]; resets are counted in the time (one per 24 steps). Also times the env
 alone (a grid link that answers zeros) and the grid call alone, to show where the time goes.
-Last line: a JSON object with fleet_steps_per_s.
+
+Peer, measured in the same run: the same 30 EVs the way gymnasium runs many environments,
+`gymnasium.vector.SyncVectorEnv` over 30 one-EV `EVEnv`s, each with the in-process grid. Each of
+those solves its own EV's power flows (2 scenarios: with and without it) in its own call, so it
+does less grid work per fleet step than FleetEnv's one call of 31 scenarios (g_t over every EV);
+`speedup_vs_gymnasium_vector` is fleet-steps per second over the vector env's steps per second.
+Last line: a JSON object with fleet_steps_per_s and speedup_vs_gymnasium_vector.
 """
 
 from __future__ import annotations
@@ -25,7 +31,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import gymnasium as gym  # noqa: E402
+
 from client.envs import FleetEnv, GridReply, InProcessGridLink  # noqa: E402
+from client.envs.ev_env import EVEnv  # noqa: E402
 from common.ev_config import EVWorldConfig, FleetConfig, PriceConfig  # noqa: E402
 
 
@@ -56,6 +65,23 @@ def run(env: FleetEnv, episodes: int, actions: np.ndarray) -> tuple[float, list[
     return steps / (time.perf_counter() - t0), calls
 
 
+def run_vector(cfg: EVWorldConfig, grid: InProcessGridLink, episodes: int, actions: np.ndarray,
+               prices: object) -> float:
+    """Steps per second of SyncVectorEnv over one EVEnv per EV (one step = every EV one slot)."""
+    vec = gym.vector.SyncVectorEnv(
+        [lambda k=k: EVEnv(cfg, k, grid=grid, prices=prices) for k in range(cfg.fleet.n_evs)],  # type: ignore[misc]
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    steps = 0
+    t0 = time.perf_counter()
+    for ep in range(episodes):
+        vec.reset(seed=ep)
+        for t in range(24):
+            vec.step(actions[ep % len(actions), t][:, None].astype(np.float32))
+            steps += 1
+    vec.close()
+    return steps / (time.perf_counter() - t0)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--evs", type=int, default=30)
@@ -77,16 +103,21 @@ def main() -> int:
             grid.exchange(0, 0, bus, p)
             reps += 1
     grid_ms = (time.perf_counter() - t0) / reps * 1e3
+    run_vector(cfg, grid, 1, actions, env.prices)  # warm-up
+    vector_sps = run_vector(cfg, grid, max(2, args.episodes // 4), actions, env.prices)
     result = {
         "bench": "env", "case": cfg.fleet.case, "n_evs": args.evs, "scenarios_per_step": args.evs + 1,
         "episodes": args.episodes, "steps": args.episodes * 24, "price_source": env.price_source,
         "fleet_steps_per_s": round(sps, 1), "env_only_steps_per_s": round(bare_sps, 1),
         "grid_call_ms": round(grid_ms, 4), "env_overhead_ms": round(1e3 / bare_sps, 4),
+        "gymnasium_vector_steps_per_s": round(vector_sps, 1),
+        "speedup_vs_gymnasium_vector": round(sps / vector_sps, 2), "gymnasium": gym.__version__,
         "cpu_count": os.cpu_count(), "blas_threads": os.environ["OPENBLAS_NUM_THREADS"],
         "python": platform.python_version(),
     }
     print(f"{args.evs} EVs on {cfg.fleet.case}: {sps:.0f} fleet-steps/s (env alone {bare_sps:.0f}/s, "
-          f"grid call {grid_ms:.3f} ms)")
+          f"grid call {grid_ms:.3f} ms); gymnasium SyncVectorEnv of {args.evs} EVEnvs {vector_sps:.0f} steps/s: "
+          f"{sps / vector_sps:.1f}x")
     print(json.dumps(result))
     return 0
 

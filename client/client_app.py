@@ -48,22 +48,41 @@ def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
     return [int(stations[home[k]]), int(stations[office[k]])]
 
 
-def agent_for(cfg: FlowerRunConfig, k: int):
+def agent_config_for(cfg: FlowerRunConfig):
+    """The agent config of every EV of the run (the algorithm's agent with the run's batch and temperature)."""
     spec = algo_spec(cfg.algo)
     fields: dict[str, object] = {"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size}
     if "init_alpha" in spec.agent.model_fields:  # SAC; DDPG and TD3 have no temperature
         fields["init_alpha"] = cfg.init_alpha
-    agent_cfg = parse_agent_config(fields)
-    return make_agent(agent_cfg, [k], cfg.seed)
+    return parse_agent_config(fields)
+
+
+def agent_for(cfg: FlowerRunConfig, k: int):
+    return make_agent(agent_config_for(cfg), [k], cfg.seed)
+
+
+def ev_of_node(node_config: Mapping[str, object], num_evs: int) -> tuple[int, int]:
+    """(EV index, fleet size) from the SuperNode's node config; ValueError naming the bad key."""
+    if "partition-id" not in node_config:
+        raise ValueError("node config has no partition-id: start the SuperNode with "
+                         "--node-config 'partition-id=K num-partitions=N'")
+    try:
+        k = int(str(node_config["partition-id"]))
+        n = int(str(node_config.get("num-partitions", num_evs)))
+    except ValueError:
+        raise ValueError(f"node config partition-id={node_config['partition-id']!r} / num-partitions="
+                         f"{node_config.get('num-partitions')!r} must be whole numbers") from None
+    if n != num_evs:
+        raise ValueError(f"node num-partitions {n} differs from the run's num-evs {num_evs}")
+    if not 0 <= k < n:
+        raise ValueError(f"node config partition-id {k} outside the fleet's EVs 0..{n - 1}")
+    return k, n
 
 
 @app.train()
 def train(msg: Message, context: Context) -> Message:
     cfg = FlowerRunConfig.from_flower(context.run_config)
-    k = int(context.node_config["partition-id"])
-    n = int(context.node_config.get("num-partitions", cfg.num_evs))
-    if n != cfg.num_evs:
-        raise ValueError(f"node num-partitions {n} differs from the run's num-evs {cfg.num_evs}")
+    k, _ = ev_of_node(context.node_config, cfg.num_evs)
     torch.set_num_threads(1)  # one EV per process: many processes share the machine's cores
     world = world_for(cfg)
     spec = algo_spec(cfg.algo)

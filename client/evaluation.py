@@ -62,7 +62,10 @@ class EvalReport:
     v_min_pu: float
     v_max_pu: float
     voltage_violation_slots: int  # slots with some |V| outside [v_min, v_max]
-    curtailment_mwh: float  # the sweep never curtails; nonzero only with the OPF's curtailment
+    limit_violation_slots: int  # slots where the grid reports any limit broken: voltages, and branches
+    # where the case rates them (case74ds rates none, so there it equals voltage_violation_slots)
+    curtailment_mwh: float  # energy the grid refused: 0 in the paper's model, which delivers every
+    # request (eq. (15)) and reports a broken limit instead (docs/modeling-choices.md, "Evaluation")
     price_source: str
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -84,7 +87,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
     w = env.config.reward
     totals = {k: np.zeros(env.n) for k in ("sum", "power", "anxiety", "grid")}
     g: list[float] = []
-    v_lo, v_hi, bad = np.inf, -np.inf, 0
+    v_lo, v_hi, bad, broken = np.inf, -np.inf, 0, 0
     v_min_limit, v_max_limit = 0.9, 1.1
     grid_net = getattr(env.grid, "network", None)
     if grid_net is not None:
@@ -103,6 +106,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
             v_lo = min(v_lo, float(info["v_min_pu"]))
             v_hi = max(v_hi, float(info["v_max_pu"]))
             bad += int(info["v_min_pu"] < v_min_limit - 1e-9 or info["v_max_pu"] > v_max_limit + 1e-9)
+            broken += int(not info["grid_feasible"])
     g_arr = np.asarray(g)
     if trace is not None:
         trace.extend(g)
@@ -111,7 +115,8 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
         sum=float(totals["sum"].mean()), power=float(totals["power"].mean()),
         anxiety=float(totals["anxiety"].mean()), grid=float(totals["grid"].mean()),
         sigma_g_mw=float(g_arr.std()), mean_g_mw=float(g_arr.mean()), v_min_pu=v_lo, v_max_pu=v_hi,
-        voltage_violation_slots=bad, curtailment_mwh=0.0, price_source=env.price_source,
+        voltage_violation_slots=bad, limit_violation_slots=broken, curtailment_mwh=0.0,
+        price_source=env.price_source,
     )
 
 
@@ -122,11 +127,12 @@ def markdown_table(reports: dict[str, EvalReport]) -> str:
     for name, r in reports.items():
         lines.append(f"| {name} | {r.sum:.1f} | {r.power:.1f} | {r.anxiety:.1f} | {r.grid:.1f} |")
     lines += ["", "(b) Power change on the RDN", "",
-              "| | sigma_g (MW) | mean g_t (MW) | min V (pu) | max V (pu) | violation slots |",
-              "|---|---|---|---|---|---|"]
+              "| | sigma_g (MW) | mean g_t (MW) | min V (pu) | max V (pu) | voltage violation slots "
+              "| limit violation slots |",
+              "|---|---|---|---|---|---|---|"]
     for name, r in reports.items():
         lines.append(f"| {name} | {r.sigma_g_mw:.4f} | {r.mean_g_mw:.4f} | {r.v_min_pu:.4f} | {r.v_max_pu:.4f} "
-                     f"| {r.voltage_violation_slots} |")
+                     f"| {r.voltage_violation_slots} | {r.limit_violation_slots} |")
     days = next(iter(reports.values()))
     lines += ["", f"{days.days} held-out weekdays {days.first_day} .. {days.last_day}; prices: {days.price_source}"
               + (" (SYNTHETIC, calibrated to ISO-NE Jul 2021 - Jun 2022)" if days.price_source == "synthetic" else "")]

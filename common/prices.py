@@ -24,7 +24,10 @@ from __future__ import annotations
 
 import csv
 import datetime as dt
+import importlib.metadata
+import json
 import os
+import urllib.parse
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -329,6 +332,23 @@ def price_files_in(folder: str | Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() == ".csv" and p.is_file())
 
 
+def source_tree() -> Path:
+    """The fedv2g source tree of this environment: the editable install's folder, else this file's.
+
+    Flower runs a ServerApp or ClientApp from its own copy of the app (under $FLWR_HOME/apps), where
+    this file's path points into the copy; the installed project's folder is the same in every
+    process of one environment, so `<repo>/../shared` names one folder for the grid and every EV.
+    """
+    try:
+        info = json.loads(importlib.metadata.distribution("fedv2g").read_text("direct_url.json") or "{}")
+    except (importlib.metadata.PackageNotFoundError, json.JSONDecodeError):
+        info = {}
+    url = urllib.parse.urlparse(str(info.get("url", "")))
+    if info.get("dir_info", {}).get("editable") and url.scheme == "file":
+        return Path(urllib.parse.unquote(url.path))
+    return Path(__file__).resolve().parents[1]
+
+
 def default_price_dirs() -> list[Path]:
     """Folders searched for price files when PriceConfig.data_dir is None, in order."""
     out: list[Path] = []
@@ -336,7 +356,7 @@ def default_price_dirs() -> list[Path]:
         out.append(Path(os.environ["FEDV2G_PRICE_DIR"]))
     if os.environ.get("FEDV2G_SHARED"):
         out.append(Path(os.environ["FEDV2G_SHARED"]) / "data" / "isone")
-    out.append(Path(__file__).resolve().parents[2] / "shared" / "data" / "isone")
+    out.append(source_tree().parent / "shared" / "data" / "isone")
     out.append(Path.home() / ".cache" / "fedv2g" / "isone")
     return out
 

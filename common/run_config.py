@@ -27,7 +27,10 @@ class FlowerRunConfig(BaseModel):
 
     num_server_rounds: int = Field(2, ge=1, le=10_000, description="federated rounds")
     episodes_per_round: int = Field(2, ge=1, le=1_000_000, description="episodes each EV runs per round")
-    algo: str = Field("fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac")
+    # client.training.ALGO_SPECS says what each name means (a test keeps the two lists equal); named
+    # here too so that a bad name fails before any process of a run starts.
+    algo: Literal["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"] = Field(
+        "fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac (§IV.D-E)")
     seed: int = Field(0, ge=0, description="run seed (agents, price days, drivers): as the local engine's")
     gradient_steps: int = Field(6, ge=0, description="gradient steps after each episode")
     learning_starts: int = Field(512, ge=1, description="transitions per EV before learning starts")

@@ -4,7 +4,9 @@ Services (one image, deploy/Dockerfile):
   credentials   one-shot: makes the grid's secret (kept in its volume) and writes each EV's token into
                 that EV's own volume, so an EV container never sees the secret or another EV's token;
   grid          `fedv2g grid serve`, the world clock;
-  superlink     `flower-superlink`; it also runs the ServerApp, whose checkpoints land in ./runs/compose;
+  superlink     `flower-superlink --isolation process`: the Fleet and Control APIs, no ServerApp of its own;
+  serverapp     `flower-superexec` against the SuperLink's Runtime API: it runs the ServerApp of each
+                submitted run, whose checkpoints land in ./runs/compose;
   supernode-K   one `flower-supernode` per EV, its node config built from its volume's token;
   run           submits the run (`flwr run /app fedv2g --run-config ... --stream`) and exits when it ends.
 
@@ -108,13 +110,21 @@ def services(evs: int) -> dict[str, Yaml]:
             "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)],
         },
         "grid": grid,
+        # `--isolation process`: the SuperLink does not start ServerApps itself; the serverapp
+        # service's SuperExec takes each run from its Runtime API and runs the ServerApp there.
         "superlink": {
             "image": IMAGE, "pull_policy": "never",
             "command": ["flower-superlink", "--insecure", "--disable-runtime-dependency-installation",
-                        "--host", "0.0.0.0", "--port", str(LINK_PORT)],
+                        "--isolation", "process", "--host", "0.0.0.0", "--port", str(LINK_PORT)],
+            "environment": {"FLWR_HOME": f"{DATA}/flwr"},
+            "expose": [str(LINK_PORT)],
+        },
+        "serverapp": {
+            "image": IMAGE, "pull_policy": "never",
+            "command": ["flower-superexec", "--insecure", "--runtime-api-address", f"superlink:{LINK_PORT}"],
             "environment": {"FLWR_HOME": f"{DATA}/flwr"},
             "volumes": [OUT_MOUNT],
-            "expose": [str(LINK_PORT)],
+            "depends_on": {"superlink": {"condition": "service_started"}},
         },
     }
     for k in range(evs):

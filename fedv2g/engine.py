@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from client.agents import BatchedAgent, make_agent, parse_agent_config
 from client.envs.fleet_env import FleetEnv
@@ -54,6 +54,16 @@ class TrainConfig(BaseModel):
     def _known_algo(cls, v: str) -> str:
         algo_spec(v)
         return v
+
+    @model_validator(mode="after")
+    def _agent_matches_algo(self) -> TrainConfig:
+        # The agent's own `algo` field follows from `algo`; a different one would train another
+        # agent under this algorithm's name.
+        wanted = algo_spec(self.algo).agent.model_fields["algo"].default
+        if "algo" in self.agent and self.agent["algo"] != wanted:
+            raise ValueError(f"agent.algo {self.agent['algo']!r} contradicts algo {self.algo!r} (its agent is "
+                             f"{wanted!r}); set the top-level algo instead")
+        return self
 
     @field_validator("device")
     @classmethod
@@ -120,7 +130,7 @@ class LocalEngine:
 
     def resume(self) -> int:
         """Load the last round's checkpoint; returns the next round to run (0 when there is none)."""
-        done = sorted((self.out / "checkpoints").glob("round-*.pt"))
+        done = sorted((self.out / "checkpoints").glob("round-*.pt"), key=_round_number)
         if not done:
             return 0
         state = load_checkpoint(done[-1])
@@ -190,6 +200,11 @@ class LocalEngine:
             if board is not None:
                 board.close()
         return history
+
+
+def _round_number(path: Path) -> int:
+    """round-007.pt -> 7: checkpoints sort by round number (round-1000 after round-999)."""
+    return int(path.stem.rsplit("-", 1)[1])
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -202,6 +202,10 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]
         with (out / "logs" / "flwr-run.log").open("a") as log:
-            result = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
-                                    check=False)
+            try:
+                result = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
+                                        check=False)
+            except subprocess.TimeoutExpired:
+                raise TimeoutError(f"the run did not finish within {timeout_s:g} s (--timeout); every process "
+                                   f"it started is stopped; logs in {out / 'logs'}") from None
         return result.returncode

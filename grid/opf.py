@@ -4,7 +4,8 @@ Formulation (per unit on baseMVA; flows P_k, Q_k run from the parent into the br
 k + 1; loads and EV charging consume):
 
     minimise    p_sub = sum of the flows leaving the substation + its own load        (9a)
-    subject to  (1a) (1b) power balance with the aggregator powers P_agg
+    subject to  (9b), i.e. (1)-(8):
+                (1a) (1b) power balance with the aggregator powers P_agg
                 (2)  l_k v_parent = P_k^2 + Q_k^2
                 (3)  v_child = v_parent - 2 (r P + x Q) + (r^2 + x^2) l
                 (4a) (4b) branch capacity with line charging, where the case rates a branch
@@ -183,7 +184,8 @@ def _children(net: RadialNetwork) -> list[list[int]]:
 
 
 class AcOpf:
-    """The OPF model of one network, built once and re-solved for each set of aggregator powers."""
+    """Eq. (9a) (9b): the OPF model of one network, built once and re-solved for each set of aggregator
+    powers; (9b)'s constraints (1)-(8) are the declare_* functions above, (6)-(8) enter through P_agg."""
 
     IPOPT_OPTIONS = {
         "tol": 1e-10,

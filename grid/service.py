@@ -277,15 +277,19 @@ async def serve(
     mtls = tls is not None and tls[2] is not None
     server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices, cert_identity=mtls)),))
     address = f"{host}:{port}"
-    if tls is None:
-        bound = server.add_insecure_port(address)
-    else:
-        key, cert, client_ca = tls
-        creds = grpc.ssl_server_credentials([(key, cert)], root_certificates=client_ca,
-                                             require_client_auth=client_ca is not None)
-        bound = server.add_secure_port(address, creds)
+    try:
+        if tls is None:
+            bound = server.add_insecure_port(address)
+        else:
+            key, cert, client_ca = tls
+            creds = grpc.ssl_server_credentials([(key, cert)], root_certificates=client_ca,
+                                                 require_client_auth=client_ca is not None)
+            bound = server.add_secure_port(address, creds)
+    except RuntimeError as exc:  # grpcio raises where older versions returned 0
+        raise OSError(f"grid service cannot listen on {address} (in use, or not an address of this "
+                      f"machine): {exc}") from None
     if bound == 0:
-        raise OSError(f"grid service cannot listen on {address}")
+        raise OSError(f"grid service cannot listen on {address} (in use, or not an address of this machine)")
     await server.start()
     log.info("grid service on %s: %s, %d EVs per episode, %d slots, solver %s%s", address, config.case,
              config.n_evs, config.slots_per_episode, config.solver, "" if secret else " (no credentials: open)")

@@ -3,7 +3,8 @@
 Algorithm 2, one round: wait for every EV's SuperNode, send the global actor and critics (fedsac;
 the other algorithms train independently and send none), collect each EV's weights and
 per-episode rewards, average, write a checkpoint and the round's metrics. A reply that is an
-error, or that never comes (a vanished EV), is left out of the average: the round goes on.
+error, that is malformed (server.replies), or that never comes (a vanished EV), is left out of
+the average: the round goes on.
 
 The initial global model is EV 0's initial weights: the local engine starts every EV of a fedsac
 run from the same, so both paths begin at one point (docs/modeling-choices.md).
@@ -30,6 +31,7 @@ from flwr.serverapp import Grid, ServerApp
 
 from common.fedavg import fedavg
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume
+from server.replies import RoundMetrics, read_reply
 from server.sim_patch import widen_simulation_thread_pool
 
 log = logging.getLogger("fedv2g.server")
@@ -129,22 +131,42 @@ def main(grid: Grid, context: Context) -> None:
             messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
-            good = [m for m in replies if m.has_content()]
-            for m in replies:
-                if not m.has_content():
-                    log.warning("round %d: node %s replied with an error: %s", rnd, m.metadata.src_node_id,
-                                m.error.reason if m.has_error() else "no content")
-            # Average in EV order, as the local engine averages along its agent axis.
-            good.sort(key=lambda m: int(m.content.metric_records["metrics"]["ev"]))
-            rows = [{k: v for k, v in m.content.metric_records["metrics"].items()} for m in good]
+            good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None)
+            rows = [metrics.row() for metrics, _ in good]
             if federated and good:
-                uploads = [{k: a.numpy() for k, a in m.content.array_records["arrays"].items()} for m in good]
-                global_arrays = fedavg(uploads)
+                global_arrays = fedavg([arrays for _, arrays in good])
             save_round(out, rnd, global_arrays, rows)
             mean = float(np.mean([r["mean-sum"] for r in rows])) if rows else float("nan")
             log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f", rnd, len(good),
                      len(nodes), time.perf_counter() - t0, mean)
             _append_metrics(out / "metrics.csv", rnd, rows)
+
+
+def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: dict[str, np.ndarray] | None
+                   ) -> list[tuple[RoundMetrics, dict[str, np.ndarray] | None]]:
+    """The round's replies that FedAvg and the metrics can use, in EV order (as the local engine
+    averages along its agent axis); each one left out is logged with the reason.
+
+    Left out: an error reply, one that server.replies.read_reply refuses (missing or malformed
+    metrics, arrays of another name or shape), and a second reply for an EV already counted.
+    """
+    good: dict[int, tuple[RoundMetrics, dict[str, np.ndarray] | None]] = {}
+    for m in replies:
+        node = m.metadata.src_node_id
+        if not m.has_content():
+            log.warning("round %d: node %s replied with an error: %s", rnd, node,
+                        m.error.reason if m.has_error() else "no content")
+            continue
+        try:
+            metrics, arrays = read_reply(m.content, num_evs=num_evs, reference=reference)
+        except ValueError as exc:
+            log.warning("round %d: node %s: reply left out: %s", rnd, node, exc)
+            continue
+        if metrics.ev in good:
+            log.warning("round %d: node %s: a second reply for EV %d left out", rnd, node, metrics.ev)
+            continue
+        good[metrics.ev] = (metrics, arrays)
+    return [good[ev] for ev in sorted(good)]
 
 
 def _append_metrics(path: Path, rnd: int, rows: list[dict]) -> None:

@@ -72,7 +72,7 @@ def _docker_compose_config(path: Path, env: dict[str, str]) -> dict:
 def test_docker_compose_validates_the_committed_file():
     config = _docker_compose_config(COMPOSE_FILE, {})
     assert {f"supernode-{k}" for k in range(30)} <= set(config["services"])
-    assert {"credentials", "grid", "superlink", "run"} <= set(config["services"])
+    assert {"credentials", "grid", "superlink", "serverapp", "run"} <= set(config["services"])
     # every EV container's gRPC client starts with common/grpc_tuning.py's setting
     assert all(config["services"][f"supernode-{k}"]["environment"]["GRPC_EXPERIMENTS"] == "-event_engine_client"
                for k in range(30))

@@ -83,6 +83,7 @@ def test_run_completes_and_changes_the_global_model(run):
     assert set(r0.files) == set(init) and r0.files
     assert any(not np.array_equal(init[k], r0[k]) for k in init), "round 0 did not change the global model"
     assert any(not np.array_equal(r0[k], r1[k]) for k in r0.files), "round 1 did not change the global model"
+    assert _processes_of_run(out.resolve()) == [], "processes of the run left running after it ended"
 
 
 def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
@@ -125,3 +126,71 @@ def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None
     with pytest.raises(ValueError, match="batch-size"):
         launch_local(3, 1, 1, out, batch_size=0)
     assert not out.exists()
+
+
+def _processes_of_run(out: Path) -> list[tuple[int, str]]:
+    """Live processes that belong to a launch in `out`: its folder is on their command line (grid's
+    secret, SuperLink's database) or is their working directory (SuperNodes and their children)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            cwd = os.readlink(entry / "cwd")
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, ProcessLookupError):
+            continue
+        if state != "Z" and (str(out) in cmd or cwd == str(out) or cwd.startswith(f"{out}/")):
+            found.append((int(entry.name), cmd))
+    return found
+
+
+def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    out = (tmp_path / "interrupted").resolve()
+    env = {**os.environ, "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", "2", "--rounds", "1",
+                             "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # every SuperNode started (its log exists) and the grid and SuperLink are running
+        while not ((out / "logs" / "supernode-1.log").exists() and len(_processes_of_run(out)) >= 4):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+            time.sleep(0.2)
+        started = _processes_of_run(out)
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    stderr = proc.stderr.read() if proc.stderr else ""
+    assert rc == 130, stderr
+    assert "interrupted; every process it started is stopped" in stderr
+    time.sleep(0.5)
+    assert _processes_of_run(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
+
+
+def test_evaluate_reads_the_distributed_runs_global_model(run, tmp_path) -> None:
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    model = run["out"] / "server" / "global-round-001.npz"
+    cmd = [sys.executable, "-m", "fedv2g", "evaluate", "--days", "2", "--no-baselines", "--json",
+           "--out", str(tmp_path / "eval")]
+    done = subprocess.run([*cmd, "--checkpoint", str(model)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout.strip().splitlines()[-1])["fedsac"]
+    assert report["days"] == 2 and np.isfinite(report["sum"]) and report["sigma_g_mw"] > 0
+    assert (tmp_path / "eval" / "table.md").exists()
+    # without the run config beside it, the fleet it was trained for is unknown: a clear error
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(model, alone / model.name)
+    done = subprocess.run([*cmd, "--checkpoint", str(alone / model.name)], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 2 and "no run-config.json beside it" in done.stderr, done.stderr

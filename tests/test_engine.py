@@ -60,9 +60,11 @@ def test_fedavg_leaves_every_ev_with_the_global_model(uninterrupted):
     agent, _ = agent_from_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")
     for name, arr in agent.federated_arrays().items():
         assert np.array_equal(arr, np.repeat(arr[:1], len(arr), axis=0)), name
-    # temperatures stay local
-    alphas = agent.state_dict()["nets"]
-    assert any("log_alpha" in k for k in alphas)
+    # temperatures stay local: each EV's alpha followed its own entropy, so they differ
+    nets = agent.state_dict()["nets"]
+    log_alpha = [v for k, v in nets.items() if "log_alpha" in k]
+    assert len(log_alpha) == 1 and log_alpha[0].shape[0] == len(arr)
+    assert len(set(log_alpha[0].flatten().tolist())) == len(arr), log_alpha[0]
 
 
 def test_sac_marl_is_not_averaged(tmp_path):
@@ -118,3 +120,17 @@ def test_cli_errors_are_clear(tmp_path):
     assert out.returncode == 2 and "rounds" in out.stderr and "greater than or equal to 1" in out.stderr
     out = fedv2g("evaluate", "--checkpoint", str(tmp_path / "missing.pt"))
     assert out.returncode == 2 and "does not exist" in out.stderr
+
+
+def test_an_agent_algo_that_contradicts_the_algorithm_is_refused():
+    with pytest.raises(ValidationError, match="agent.algo 'td3' contradicts algo 'fedsac'"):
+        small_config(agent={"algo": "td3", "batch_size": 16})
+
+
+def test_resume_takes_the_last_round_by_number(tmp_path):
+    from pathlib import Path
+
+    from fedv2g.engine import _round_number
+
+    names = ["round-999.pt", "round-1000.pt", "round-010.pt"]
+    assert sorted(map(Path, names), key=_round_number)[-1].name == "round-1000.pt"

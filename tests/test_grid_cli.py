@@ -53,3 +53,21 @@ def test_bad_input(args, message):
     out = fedv2g("grid", "solve", *args)
     assert out.returncode == 2
     assert message in out.stderr
+
+
+def test_serve_with_an_unknown_case_is_a_clear_error():
+    out = fedv2g("grid", "serve", "--case", "case7", "--port", "0", "--price-source", "synthetic")
+    assert out.returncode == 2, out.stderr
+    assert "fedv2g grid serve: error: unknown case 'case7'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_serve_on_a_taken_port_is_a_clear_error():
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = fedv2g("grid", "serve", "--port", str(port), "--price-source", "synthetic")
+    assert out.returncode == 2, out.stderr
+    assert f"cannot listen on 127.0.0.1:{port}" in out.stderr and "Traceback" not in out.stderr

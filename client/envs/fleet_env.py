@@ -196,7 +196,8 @@ class FleetEnv:
             "a_requested": a_req, "a_applied": a, "power_mw": p, "soc": soc_next, "plugged": plugged,
             "driving_shortfall": shortfall,
             "price_norm": self._xi[t], "g_mw": reply.g_mw, "g_i_mw": reply.g_i_mw,
-            "v_min_pu": reply.v_min_pu, "v_max_pu": reply.v_max_pu, "slot": t, "date": self.start_date,
+            "v_min_pu": reply.v_min_pu, "v_max_pu": reply.v_max_pu, "grid_feasible": reply.feasible,
+            "slot": t, "date": self.start_date,
             "price_source": self.price_source,
         }
         terminated = np.zeros(self.n, dtype=bool)

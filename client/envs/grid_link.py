@@ -23,6 +23,7 @@ class GridReply:
     g_i_mw: NDArray[np.float64]  # (n,) g_i,t for each submitted EV alone (MW)
     v_min_pu: float = float("nan")  # lowest bus voltage with every EV (nan if not reported)
     v_max_pu: float = float("nan")
+    feasible: bool = True  # every limit the network rates holds with every EV (voltages; branches where rated)
 
 
 @runtime_checkable
@@ -67,11 +68,11 @@ class InProcessGridLink:
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
                  ev_power_mw: NDArray[np.float64]) -> GridReply:
         res = self._pc.evaluate(ev_bus_ids, ev_power_mw)
-        return GridReply(float(res.g_mw), res.g_i_mw, float(res.v_min_pu), float(res.v_max_pu))
+        return GridReply(float(res.g_mw), res.g_i_mw, float(res.v_min_pu), float(res.v_max_pu), bool(res.feasible))
 
     def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
                          ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
         """Every slot of an episode at once: (L, n) buses and powers -> L replies, one batched solve."""
         res = self._pc.evaluate(ev_bus_ids, ev_power_mw)
-        return [GridReply(float(res.g_mw[t]), res.g_i_mw[t], float(res.v_min_pu[t]), float(res.v_max_pu[t]))
-                for t in range(len(res.g_mw))]
+        return [GridReply(float(res.g_mw[t]), res.g_i_mw[t], float(res.v_min_pu[t]), float(res.v_max_pu[t]),
+                          bool(res.feasible[t])) for t in range(len(res.g_mw))]

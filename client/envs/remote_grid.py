@@ -195,7 +195,8 @@ class RemoteGridLink:
             self.last = reply
             if self.slot_log is not None:
                 self.slot_log.append((sent, time.perf_counter_ns(), len(reply.idle)))
-            replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu))
+            replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu,
+                                     reply.feasible))
         return replies
 
     def close(self) -> None:
@@ -217,6 +218,12 @@ class RemoteGridLink:
             self._call = None
         if self._channel is not None:
             await self._channel.close()
+        # gRPC's own tasks of the cancelled stream (its status callback) end with it; closing the
+        # loop under them would leave "Task was destroyed but it is pending" on the EV's log.
+        rest = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for task in rest:
+            task.cancel()
+        await asyncio.gather(*rest, return_exceptions=True)
 
     def __enter__(self) -> RemoteGridLink:
         return self

@@ -57,7 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="seconds an episode's first slot waits (clients may still be starting)")
     serve.add_argument("--seed", type=int, default=0, help="run seed: picks each episode's price day")
     serve.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
-    serve.add_argument("--config", type=Path, default=None, help="EV world config (JSON) for the price settings")
+    serve.add_argument("--config", type=Path, default=None,
+                       help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
+                       "power limits of eq. (8)")
     serve.add_argument("--price-source", choices=("auto", "isone", "synthetic"), default=None,
                        help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
     serve.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
@@ -158,6 +160,7 @@ def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from common.ev_config import EVWorldConfig
+    from common.ev_model import power_limits_mw
     from common.scenarios import OneDay
     from grid.price_schedule import PriceSchedule
     from grid.service import read_secret, serve
@@ -165,12 +168,15 @@ def run_serve(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
+        world_cfg = (EVWorldConfig.model_validate_json(args.config.read_text()) if args.config
+                     else EVWorldConfig())
+        b = world_cfg.battery  # eq. (8)'s limits follow the EVs' battery and charger
+        p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
         config = GridServiceConfig(
             case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
             slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
+            ev_power_min_mw=p_min, ev_power_max_mw=p_max,
         )
-        world_cfg = (EVWorldConfig.model_validate_json(args.config.read_text()) if args.config
-                     else EVWorldConfig())
         price_fields = {**({"source": args.price_source} if args.price_source else {}),
                         **({"data_dir": args.price_dir} if args.price_dir else {})}
         world_cfg = world_cfg.with_prices(**price_fields)
@@ -190,7 +196,11 @@ def run_serve(args: argparse.Namespace) -> int:
         print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
         return 2
     logging.getLogger("fedv2g.grid").info("prices: %s", prices.prices.report.summary())
-    asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
+    try:  # the case is read and the port bound inside serve: a bad case or a taken port ends here
+        asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
+    except (ValueError, OSError) as exc:
+        print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

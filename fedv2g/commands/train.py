@@ -34,7 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run a checkpoint's policy on held-out weekdays: rewards per component, sigma_g, voltages; "
         "with the random and always-charge-at-maximum policies beside it.",
     )
-    ev.add_argument("--checkpoint", type=Path, required=True)
+    ev.add_argument("--checkpoint", type=Path, required=True,
+                    help="a local run's checkpoints/round-NNN.pt, or a distributed run's server/global-round-NNN.npz")
     ev.add_argument("--days", type=int, default=100)
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--no-baselines", action="store_true", help="evaluate the checkpoint only")
@@ -92,28 +93,34 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     from client.envs.fleet_env import FleetEnv
     from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table
     from fedv2g.engine import agent_from_checkpoint
+    from fedv2g.global_model import agent_from_global_round, is_global_round
     from fedv2g.plots import plot_power_change
 
     try:
-        agent, cfg = agent_from_checkpoint(checkpoint, device)
-        env = FleetEnv(cfg.world)
+        if is_global_round(checkpoint):  # a distributed run's global model (the ServerApp's)
+            agent, world, algo, seed = agent_from_global_round(checkpoint, device)
+            out = out or checkpoint.parent
+        else:
+            agent, cfg = agent_from_checkpoint(checkpoint, device)
+            world, algo, seed = cfg.world, cfg.algo, cfg.seed
+            out = out or checkpoint.parent.parent
+        env = FleetEnv(world)
         if list(env.ev_indices) != list(agent.agent_ids):
             raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
                                           f"the world has {env.ev_indices.tolist()}")
         trace: list[float] = []
-        reports = {cfg.algo: evaluate(env, agent, days, trace=trace)}
+        reports = {algo: evaluate(env, agent, days, trace=trace)}
     except (ValueError, OSError, CheckpointMismatchError) as exc:
         return _fail("evaluate", exc)
     if baselines:
-        reports["random"] = evaluate(env, RandomPolicy(seed=cfg.seed), days)
+        reports["random"] = evaluate(env, RandomPolicy(seed=seed), days)
         reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
-    out = out or checkpoint.parent.parent
     out.mkdir(parents=True, exist_ok=True)
     doc = {name: r.as_dict() for name, r in reports.items()}
     (out / "eval.json").write_text(json.dumps(doc, indent=2))
     table = markdown_table(reports)
     (out / "table.md").write_text(table + "\n")
-    plot_power_change(trace, out / "power_change.png", f"{cfg.algo}: g_t on {days} held-out weekdays")
+    plot_power_change(trace, out / "power_change.png", f"{algo}: g_t on {days} held-out weekdays")
     if as_json:
         print(json.dumps(doc))
     else:

@@ -1,0 +1,78 @@
+"""An EV's reply to a training round, checked before it reaches FedAvg or the metrics.
+
+A SuperNode's reply crosses a trust boundary: a ClientApp of another version, a bug, or a node that
+claims another EV's partition would otherwise raise deep inside `fedavg` (a missing array, another
+shape) or in the metrics writer, and end the run for every EV. `read_reply` turns each such reply
+into a ValueError that names the field, so the ServerApp leaves that EV out of the round, as it does
+an error reply, and logs why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class RoundMetrics(BaseModel):
+    """The `metrics` MetricRecord of a ClientApp's train reply (client.client_app.train)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=True,
+                              alias_generator=lambda name: name.replace("_", "-"))
+
+    ev: int = Field(ge=0, description="the EV's partition id")
+    episodes: int = Field(ge=1, description="episodes it ran this round")
+    sum: list[float] = Field(description="per episode: total reward, eq. (17)")
+    power: list[float] = Field(description="per episode: power reward, eq. (11)")
+    anxiety: list[float] = Field(description="per episode: anxiety reward, eq. (14)")
+    grid: list[float] = Field(description="per episode: grid reward, eq. (16)")
+    mean_sum: float = Field(description="mean of `sum`")
+
+    @model_validator(mode="after")
+    def _one_value_per_episode(self) -> RoundMetrics:
+        for name in ("sum", "power", "anxiety", "grid"):
+            values = getattr(self, name)
+            if len(values) != self.episodes:
+                raise ValueError(f"{name} has {len(values)} values for {self.episodes} episodes")
+            if not all(np.isfinite(values)):
+                raise ValueError(f"{name} holds a non-finite value: {values}")
+        return self
+
+    def row(self) -> dict[str, Any]:
+        """The metrics as the ServerApp records them (kebab-case keys, as sent)."""
+        return self.model_dump(by_alias=True)
+
+
+def read_reply(
+    content: Any, *, num_evs: int, reference: Mapping[str, np.ndarray] | None
+) -> tuple[RoundMetrics, dict[str, np.ndarray] | None]:
+    """The metrics and (federated runs, `reference` given) the uploaded arrays of one reply.
+
+    `reference`: the round's global arrays; every upload must hold the same names, shapes and
+    finite values. ValueError naming what is wrong otherwise.
+    """
+    if "metrics" not in content.metric_records:
+        raise ValueError(f"no 'metrics' record (records: {sorted(content.metric_records)})")
+    try:
+        metrics = RoundMetrics.model_validate(dict(content.metric_records["metrics"]))
+    except ValidationError as exc:
+        raise ValueError(f"metrics: {exc}") from None
+    if metrics.ev >= num_evs:
+        raise ValueError(f"metrics: ev {metrics.ev} outside the run's EVs 0..{num_evs - 1}")
+    if reference is None:
+        return metrics, None
+    if "arrays" not in content.array_records:
+        raise ValueError(f"EV {metrics.ev}: no 'arrays' record to average")
+    arrays = {k: a.numpy() for k, a in content.array_records["arrays"].items()}
+    missing, extra = sorted(set(reference) - set(arrays)), sorted(set(arrays) - set(reference))
+    if missing or extra:
+        raise ValueError(f"EV {metrics.ev}: arrays differ from the global model's: missing {missing}, extra {extra}")
+    for name, ref in reference.items():
+        if arrays[name].shape != np.shape(ref):
+            raise ValueError(f"EV {metrics.ev}: array {name!r} has shape {arrays[name].shape}, "
+                             f"the global model's is {np.shape(ref)}")
+        if not np.all(np.isfinite(arrays[name])):
+            raise ValueError(f"EV {metrics.ev}: array {name!r} holds non-finite values")
+    return metrics, arrays

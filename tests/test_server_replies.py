@@ -1,0 +1,93 @@
+"""The ServerApp's check of each EV's round reply: a malformed one is left out, the round goes on."""
+
+from __future__ import annotations
+
+import logging
+import typing
+
+import numpy as np
+import pytest
+from flwr.app import Array, ArrayRecord, Error, Message, MetricRecord, RecordDict
+from flwr.supercore.task_identity import TaskIdentity
+
+from client.training import ALGOS
+from common.run_config import FlowerRunConfig
+from server.replies import read_reply
+from server.server_app import usable_replies
+
+GLOBAL = {"actor.w": np.zeros((1, 3, 2), np.float32), "q1.b": np.zeros((1, 4), np.float32)}
+
+
+def content(ev: int = 0, episodes: int = 2, arrays: dict[str, np.ndarray] | None = None, **metrics) -> RecordDict:
+    m: dict[str, object] = {"ev": ev, "episodes": episodes, "sum": [-1.0] * episodes, "power": [-0.5] * episodes,
+                            "anxiety": [-0.25] * episodes, "grid": [-0.25] * episodes, "mean-sum": -1.0}
+    m.update(metrics)
+    arrays = {k: v + ev for k, v in GLOBAL.items()} if arrays is None else arrays
+    return RecordDict({"arrays": ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in arrays.items()}),
+                       "metrics": MetricRecord(m)})
+
+
+def test_a_good_reply_gives_its_metrics_and_arrays():
+    metrics, arrays = read_reply(content(ev=2), num_evs=3, reference=GLOBAL)
+    assert metrics.ev == 2 and metrics.row()["mean-sum"] == -1.0
+    assert arrays is not None and np.array_equal(arrays["q1.b"], np.full((1, 4), 2.0, np.float32))
+
+
+@pytest.mark.parametrize(("reply", "message"), [
+    (lambda: content(ev=3), "ev 3 outside the run's EVs 0..2"),
+    (lambda: content(sum=[-1.0]), "sum has 1 values for 2 episodes"),
+    (lambda: content(grid=[float("nan"), 0.0]), "grid holds a non-finite value"),
+    (lambda: content(arrays={"actor.w": GLOBAL["actor.w"]}), "missing ['q1.b']"),
+    (lambda: content(arrays={**GLOBAL, "actor.w": np.zeros((1, 3, 3), np.float32)}),
+     "array 'actor.w' has shape (1, 3, 3), the global model's is (1, 3, 2)"),
+    (lambda: content(arrays={**GLOBAL, "q1.b": np.full((1, 4), np.inf, np.float32)}), "'q1.b' holds non-finite"),
+    (lambda: RecordDict({"arrays": ArrayRecord({})}), "no 'metrics' record"),
+])
+def test_a_malformed_reply_is_refused_naming_what_is_wrong(reply, message):
+    with pytest.raises(ValueError, match=None) as err:
+        read_reply(reply(), num_evs=3, reference=GLOBAL)
+    assert message in str(err.value)
+
+
+def test_metrics_without_an_ev_field_is_refused():
+    bad = content()
+    del bad.metric_records["metrics"]["ev"]
+    with pytest.raises(ValueError, match="ev"):
+        read_reply(bad, num_evs=3, reference=GLOBAL)
+
+
+@pytest.fixture
+def run_identity():
+    """Flower builds Messages inside a run (the ServerApp's process knows its run id)."""
+    TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 1, 1
+    yield
+    TaskIdentity.run_id = TaskIdentity.node_id = TaskIdentity.task_id = None
+
+
+def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplog, run_identity):
+    sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
+
+    def reply(c: RecordDict) -> Message:
+        return Message(content=c, reply_to=sent)
+
+    failed = Message(Error(code=0, reason="ClientApp raised"), reply_to=sent)
+    replies = [reply(content(ev=2)), reply(content(ev=0, sum=[1.0])), failed, reply(content(ev=1)),
+               reply(content(ev=2))]
+    with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
+        good = usable_replies(5, replies, 3, GLOBAL)
+    assert [m.ev for m, _ in good] == [1, 2]
+    text = caplog.text
+    assert "round 5" in text and "sum has 1 values for 2 episodes" in text and "a second reply for EV 2" in text
+    assert "replied with an error: ClientApp raised" in text
+
+
+def test_without_federation_no_arrays_are_read():
+    metrics, arrays = read_reply(RecordDict({"metrics": content(ev=1).metric_records["metrics"]}), num_evs=2,
+                                 reference=None)
+    assert metrics.ev == 1 and arrays is None
+
+
+def test_the_run_config_names_the_same_algorithms_as_the_engine():
+    assert typing.get_args(FlowerRunConfig.model_fields["algo"].annotation) == ALGOS
+    with pytest.raises(ValueError, match="algo"):
+        FlowerRunConfig.from_flower({"algo": "ppo"})
