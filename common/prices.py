@@ -339,13 +339,21 @@ def source_tree() -> Path:
     this file's path points into the copy; the installed project's folder is the same in every
     process of one environment, so `<repo>/../shared` names one folder for the grid and every EV.
     """
-    try:
-        info = json.loads(importlib.metadata.distribution("fedv2g").read_text("direct_url.json") or "{}")
-    except (importlib.metadata.PackageNotFoundError, json.JSONDecodeError):
-        info = {}
-    url = urllib.parse.urlparse(str(info.get("url", "")))
-    if info.get("dir_info", {}).get("editable") and url.scheme == "file":
-        return Path(urllib.parse.unquote(url.path))
+    # Every fedv2g metadata on the path: an app copy's sys.path may list the source tree (with its
+    # build's fedv2g.egg-info) before site-packages (with the editable install's dist-info).
+    dists = list(importlib.metadata.distributions(name="fedv2g"))
+    for dist in dists:
+        try:
+            info = json.loads(dist.read_text("direct_url.json") or "{}")
+        except json.JSONDecodeError:
+            continue
+        url = urllib.parse.urlparse(str(info.get("url", "")))
+        if info.get("dir_info", {}).get("editable") and url.scheme == "file":
+            return Path(urllib.parse.unquote(url.path))
+    for dist in dists:  # an egg-info sits in the tree it was built from
+        root = Path(str(dist.locate_file("")))
+        if (root / "common" / "prices.py").is_file() and (root / "pyproject.toml").is_file():
+            return root
     return Path(__file__).resolve().parents[1]
 
 

@@ -38,12 +38,14 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
                        env=env, cwd=tmp_path)
     try:
         wait_for_port(port, 60, link, "flower-superlink --simulation")
+        # pyproject's price settings (auto, no folder), as `flwr run .` uses them: the grid and every
+        # ClientApp, each run from Flower's copy of the app, must find the same prices this process does.
         source, folder = resolve_prices()
         run_config = run_config_arg({
             "num-server-rounds": 1, "episodes-per-round": 1, "num-evs": EVS, "learning-starts": 24,
             "batch-size": 16, "gradient-steps": 1, "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}",
             "first-slot-deadline-s": 240.0, "out-dir": str(tmp_path / "server"),
-            "state-dir": str(tmp_path / "state"), "price-source": source, "price-dir": folder,
+            "state-dir": str(tmp_path / "state"),
         })
         flwr = shutil.which("flwr", path=env["PATH"])
         assert flwr is not None
@@ -53,6 +55,8 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
         grid_log = (tmp_path / "server" / "grid.log").read_text()
         assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
         assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
+        expected = f"real prices from {folder}" if source == "isone" else "SYNTHETIC prices"
+        assert expected in grid_log, grid_log[:600]  # and the EVs agreed (check_same_prices), or the run failed
         assert (tmp_path / "server" / "global-round-000.npz").exists()
     finally:
         group.stop()
