@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from flwr.app import ArrayRecord, Context, Message, MetricRecord, RecordDict
+from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
 from client.agents import make_agent, parse_agent_config
@@ -27,6 +27,7 @@ from client.envs.remote_grid import RemoteGridLink
 from client.training import LoopConfig, algo_spec, run_episode
 from common.drivers import assign_buses
 from common.ev_config import EVWorldConfig
+from common.model_wire import from_records, to_records
 from common.run_config import FlowerRunConfig
 
 app = ClientApp()
@@ -95,7 +96,7 @@ def train(msg: Message, context: Context) -> Message:
     if previous is not None:
         agent.load_state_dict(torch.load(previous, map_location="cpu", weights_only=False))
     if "global" in msg.content.array_records:
-        arrays = {name: a.numpy() for name, a in msg.content.array_records["global"].items()}
+        arrays = from_records(msg.content.array_records["global"], msg.content.config_records["global-layout"])
         # The first global model replaces the EV's own initial weights, target critics included.
         agent.set_federated_arrays(arrays, sync_targets=first_round)
     address = str(context.node_config.get("grid-address", cfg.grid_address))
@@ -114,8 +115,9 @@ def train(msg: Message, context: Context) -> Message:
             anxiety.append(m.anxiety)
             grid_r.append(m.grid)
     save_state(state_dir, rnd, agent.state_dict(), previous)
+    packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_wire)
     content = RecordDict({
-        "arrays": ArrayRecord({name: _array(a) for name, a in agent.federated_arrays().items()}),
+        "arrays": packed, "arrays-layout": layout,
         "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": sums, "power": power,
                                  "anxiety": anxiety, "grid": grid_r, "mean-sum": float(np.mean(sums))}),
     })
@@ -182,8 +184,4 @@ def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:
                          f"{env.start_date}: give the grid and every EV the same price-source and price-dir")
 
 
-def _array(a: np.ndarray):
-    from flwr.app import Array
-
-    return Array(np.ascontiguousarray(a))
 

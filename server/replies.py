@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from common.model_wire import from_records
+
 
 class RoundMetrics(BaseModel):
     """The `metrics` MetricRecord of a ClientApp's train reply (client.client_app.train)."""
@@ -63,9 +65,12 @@ def read_reply(
         raise ValueError(f"metrics: ev {metrics.ev} outside the run's EVs 0..{num_evs - 1}")
     if reference is None:
         return metrics, None
-    if "arrays" not in content.array_records:
-        raise ValueError(f"EV {metrics.ev}: no 'arrays' record to average")
-    arrays = {k: a.numpy() for k, a in content.array_records["arrays"].items()}
+    if "arrays" not in content.array_records or "arrays-layout" not in content.config_records:
+        raise ValueError(f"EV {metrics.ev}: no 'arrays' and 'arrays-layout' records to average")
+    try:
+        arrays = from_records(content.array_records["arrays"], content.config_records["arrays-layout"])
+    except ValueError as exc:
+        raise ValueError(f"EV {metrics.ev}: {exc}") from None
     missing, extra = sorted(set(reference) - set(arrays)), sorted(set(arrays) - set(reference))
     if missing or extra:
         raise ValueError(f"EV {metrics.ev}: arrays differ from the global model's: missing {missing}, extra {extra}")

@@ -26,10 +26,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from flwr.app import Array, ArrayRecord, ConfigRecord, Context, Message, RecordDict
+from flwr.app import ConfigRecord, Context, Message, RecordDict
 from flwr.serverapp import Grid, ServerApp
 
 from common.fedavg import fedavg
+from common.model_wire import to_records
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume
 from server.replies import RoundMetrics, read_reply
 from server.sim_patch import widen_simulation_thread_pool
@@ -127,7 +128,7 @@ def main(grid: Grid, context: Context) -> None:
             content = RecordDict({"config": ConfigRecord({"round": rnd, "episodes": cfg.episodes_per_round,
                                                            "first-episode": rnd * cfg.episodes_per_round})})
             if federated and global_arrays is not None:
-                content["global"] = ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in global_arrays.items()})
+                content["global"], content["global-layout"] = to_records(global_arrays)  # one object on the wire
             messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))

@@ -7,10 +7,11 @@ import typing
 
 import numpy as np
 import pytest
-from flwr.app import Array, ArrayRecord, Error, Message, MetricRecord, RecordDict
+from flwr.app import ArrayRecord, Error, Message, MetricRecord, RecordDict
 from flwr.supercore.task_identity import TaskIdentity
 
 from client.training import ALGOS
+from common.model_wire import to_records
 from common.run_config import FlowerRunConfig
 from server.replies import read_reply
 from server.server_app import usable_replies
@@ -23,8 +24,8 @@ def content(ev: int = 0, episodes: int = 2, arrays: dict[str, np.ndarray] | None
                             "anxiety": [-0.25] * episodes, "grid": [-0.25] * episodes, "mean-sum": -1.0}
     m.update(metrics)
     arrays = {k: v + ev for k, v in GLOBAL.items()} if arrays is None else arrays
-    return RecordDict({"arrays": ArrayRecord({k: Array(np.ascontiguousarray(v)) for k, v in arrays.items()}),
-                       "metrics": MetricRecord(m)})
+    packed, layout = to_records(arrays)
+    return RecordDict({"arrays": packed, "arrays-layout": layout, "metrics": MetricRecord(m)})
 
 
 def test_a_good_reply_gives_its_metrics_and_arrays():
@@ -42,6 +43,7 @@ def test_a_good_reply_gives_its_metrics_and_arrays():
      "array 'actor.w' has shape (1, 3, 3), the global model's is (1, 3, 2)"),
     (lambda: content(arrays={**GLOBAL, "q1.b": np.full((1, 4), np.inf, np.float32)}), "'q1.b' holds non-finite"),
     (lambda: RecordDict({"arrays": ArrayRecord({})}), "no 'metrics' record"),
+    (lambda: RecordDict({"metrics": content().metric_records["metrics"]}), "no 'arrays' and 'arrays-layout'"),
 ])
 def test_a_malformed_reply_is_refused_naming_what_is_wrong(reply, message):
     with pytest.raises(ValueError, match=None) as err:
