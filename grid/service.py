@@ -58,6 +58,12 @@ async def _check_decoded(request: Any, context: grpc.aio.ServicerContext) -> Non
         await context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.error)
 
 
+def _check_leaving(request: Any) -> None:
+    if request.actions:
+        raise WorldError("INVALID_ARGUMENT", f"EV {request.ev_id!r}: a leaving submission carries no actions, "
+                                             f"got {len(request.actions)}")
+
+
 class GridServicer:
     """Translates gRPC calls into GridWorld calls; one instance per server."""
 
@@ -125,6 +131,10 @@ class GridServicer:
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         try:
+            if request.leaving:
+                _check_leaving(request)
+                self.world.leave(request.ev_id, request.token)
+                return pb.SubmitReply(episode=request.episode, accepted=0)
             accepted = self._submit(request)
         except WorldError as exc:
             await _abort(context, exc)
@@ -135,8 +145,7 @@ class GridServicer:
     ) -> AsyncIterator[bytes]:
         self.world.listen(ev_id, lambda results: queue.put_nowait(self._broadcasts(ev_id, results)))
         try:
-            while True:
-                item = await queue.get()
+            while (item := await queue.get()) is not None:  # None: the EV said it is leaving
                 if isinstance(item, WorldError):
                     await _abort(context, item)
                 for message in item:
@@ -181,6 +190,11 @@ class GridServicer:
                     if request.token not in ("", first.token):
                         raise WorldError("PERMISSION_DENIED",
                                          f"a session of EV {first.ev_id!r} changed its credential mid-stream")
+                    if request.leaving:  # the EV's round is over: end the stream cleanly
+                        _check_leaving(request)
+                        self.world.leave(first.ev_id, "", authenticated=True)
+                        queue.put_nowait(None)
+                        return
                     self._submit(request, session_of=first.ev_id)
                     request = await anext(aiter(request_iterator), None)
                     if request is None:

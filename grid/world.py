@@ -100,6 +100,7 @@ class _EV:
     ev_id: str
     bus_ids: tuple[int, ...]
     absent: bool = False
+    leaving: bool = False  # said it ends its session by choice (Submission.leaving)
 
 
 Listener = Callable[[list[SlotResult]], None]
@@ -143,8 +144,8 @@ class GridWorld:
         except ValueError as exc:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: {exc}") from None
         known = self.evs.get(ev_id)
-        if known is not None:
-            known.bus_ids, known.absent = tuple(bus_ids), False  # a restarted client rejoins
+        if known is not None:  # a restarted client rejoins
+            known.bus_ids, known.absent, known.leaving = tuple(bus_ids), False, False
             return
         self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
         if self._members_open():
@@ -153,17 +154,28 @@ class GridWorld:
     def listen(self, ev_id: str, listener: Listener | None) -> None:
         """Where `ev_id`'s broadcasts go; None: its connection closed.
 
-        A connection that closes in the middle of an episode is a vanished client: it is absent
-        (not waited for) until it joins again. One that closes between episodes is a client at the
-        end of its round (Flower starts a fresh process per round): the next episode waits for it.
+        A connection that closes in the middle of an episode, or between episodes without the EV
+        having said it is leaving (`leave`), is a vanished client: it is absent (not waited for)
+        until it submits or joins again, so it costs no deadline. One that said it is leaving and
+        closes between episodes is a client at the end of its round (Flower starts a fresh process
+        per round): the next episode waits for it.
         """
         if listener is not None:
             self._listeners[ev_id] = listener
             return
         self._listeners.pop(ev_id, None)
-        if ev_id in self.evs and self.episode >= 0 and self.slot < self.config.slots_per_episode:
-            self.evs[ev_id].absent = True
+        ev = self.evs.get(ev_id)
+        if ev is None or self.episode < 0:
+            return
+        if self.slot < self.config.slots_per_episode or not ev.leaving:
+            ev.absent = True
             self._maybe_close()
+        ev.leaving = False
+
+    def leave(self, ev_id: str, token: str, *, authenticated: bool = False) -> None:
+        """The EV ends its session by choice (its round is over): see `listen`."""
+        ev = self._ev(ev_id, token) if not authenticated else self._known_ev(ev_id)
+        ev.leaving = True
 
     # ------------------------------------------------------------------ submissions
     def _known_ev(self, ev_id: str) -> _EV:

@@ -1,7 +1,8 @@
 """The distributed system as real processes on loopback: grid service, SuperLink, 3 SuperNodes, ServerApp.
 
-One run of 2 rounds x 2 episodes; during round 1 one EV's ClientApp process is killed. The run must
-complete, the rounds must change the global model, and the episode in progress must go on without it.
+One run of 2 rounds x 3 episodes; during round 1, once every EV is in it, one EV's ClientApp process
+is killed. The run must complete, the rounds must change the global model, and the episode in
+progress and the round's later episodes must go on without it, waiting no deadline for it.
 """
 
 from __future__ import annotations
@@ -53,20 +54,22 @@ def run(tmp_path_factory):
                 except grpc.RpcError:
                     time.sleep(0.5)
                     continue
-                # Round 1 runs episodes 2 and 3: kill EV 2's ClientApp as soon as one of them is under way.
-                if health.episode in (2, 3) and 0 <= health.slot < 23:
+                # Round 1 runs episodes 3, 4 and 5: kill EV 2's ClientApp once it is in the round (the
+                # round's first slot closed: every EV had connected) and before its last slot.
+                if (health.episode == 3 and health.slot >= 1) or health.episode == 4 or (
+                        health.episode == 5 and health.slot < 23):
                     for pid, cmd in _group_processes(supernode.pid):
                         if "clientapp" in cmd and pid != supernode.pid:
                             os.kill(pid, signal.SIGKILL)
                             killed.update(pid=pid, episode=health.episode, slot=health.slot, cmd=cmd)
                     if killed:
                         return
-                time.sleep(0.05)
+                time.sleep(0.01)
 
         threading.Thread(target=watch, daemon=True).start()
 
     t0 = time.monotonic()
-    rc = launch_local(3, 2, 2, out, gradient_steps=2, learning_starts=24, batch_size=16,
+    rc = launch_local(3, 2, 3, out, gradient_steps=2, learning_starts=24, batch_size=16,
                       slot_deadline_s=2.0, first_slot_deadline_s=150.0, timeout_s=600, on_started=killer)
     return {"rc": rc, "out": out, "killed": killed, "seconds": time.monotonic() - t0}
 
@@ -90,18 +93,24 @@ def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
     out = run["out"]
     assert run["killed"], "the test did not find EV 2's ClientApp process to kill"
     grid_log = (out / "logs" / "grid.log").read_text()
-    # Episodes 2 and 3 (round 1) both finished; EV 2 was counted idle in the rest of episode 2.
+    # Round 1's episodes (3, 4, 5) all finished; EV 2 was counted idle for the rest of the one it died
+    # in and in every later one, and none of them waited a deadline for it.
     lines = {int(line.split("episode ")[1].split(":")[0]): line for line in grid_log.splitlines()
              if "fedv2g.grid episode " in line}
-    assert {0, 1, 2, 3} <= set(lines), grid_log[-2000:]
+    assert set(range(6)) <= set(lines), grid_log[-2000:]
 
     def idle(episode: int) -> int:
         return int(lines[episode].split(" s, ")[1].split(" idle")[0])
 
+    def seconds(episode: int) -> float:
+        return float(lines[episode].split(" slots in ")[1].split(" s,")[0])
+
     episode, slot = int(run["killed"]["episode"]), int(run["killed"]["slot"])
     assert idle(episode) >= 24 - slot - 1  # counted idle for the rest of the episode it died in
-    if episode == 2:
-        assert idle(3) == 24  # and not waited for in the next one
+    for later in range(episode + 1, 6):
+        assert idle(later) == 24, lines[later]  # and absent from the round's later episodes
+    for e in range(episode, 6):
+        assert seconds(e) < 10.0, lines[e]  # at most one slot deadline (2 s) spent on it, never a stall
     server_log = (out / "logs" / "flwr-run.log").read_text()
     assert "round 1: 2/3 EVs replied" in server_log
     assert run["seconds"] < 400

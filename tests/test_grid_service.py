@@ -210,3 +210,62 @@ def test_stale_slot_and_session_stream_refusals(service):
         assert got_code == grpc.StatusCode.PERMISSION_DENIED and text in details, (got_code, details)
         assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"
     assert proc.poll() is None
+
+
+def _episode_zero_then_alone(target, vanish: str | None) -> tuple[float, list[str]]:
+    """ev-f and ev-g run episode 0; ev-g's stream then closes cleanly (vanish None) or just drops
+    ("drop": a killed client); then ev-f alone submits slot 0 of episode 1. Returns how long that
+    slot took and whom the grid counted idle in it."""
+    import time
+
+    links: dict[str, RemoteGridLink] = {}
+
+    def ev(name, bus):
+        link = links[name] = RemoteGridLink(target, name, [bus], ev_token(SECRET, name), timeout_s=20)
+        link.begin_episode(0, 24)
+        for t in range(24):
+            link.exchange(0, t, np.array([bus]), np.array([0.01]))
+
+    run_evs_at_once(ev, [("ev-f", 10), ("ev-g", 20)])
+    links["ev-f"].close()
+    if vanish == "drop":
+        async def drop() -> None:
+            links["ev-g"]._call.cancel()
+        links["ev-g"]._run(drop())
+        links["ev-g"]._call = None
+    links["ev-g"].close()
+    time.sleep(0.3)  # the grid sees both streams end
+    again = RemoteGridLink(target, "ev-f", [10], ev_token(SECRET, "ev-f"), timeout_s=20)
+    try:
+        again.begin_episode(1, 24)
+        t0 = time.monotonic()
+        again.exchange(1, 0, np.array([10]), np.array([0.01]))
+        return time.monotonic() - t0, list(again.last.idle)
+    finally:
+        again.close()
+
+
+def test_an_ev_that_left_cleanly_is_waited_for_in_the_next_episode(service):
+    target, _ = service
+    took, idle = _episode_zero_then_alone(target, vanish=None)
+    assert idle == ["ev-g"] and took >= 2.5  # waited the first slot's deadline (3 s) for it
+
+
+def test_an_ev_whose_stream_dropped_between_episodes_is_not_waited_for(service):
+    target, _ = service
+    took, idle = _episode_zero_then_alone(target, vanish="drop")
+    assert idle == ["ev-g"] and took < 1.0  # absent at once: no deadline spent on it
+
+
+def test_a_leaving_submission_with_actions_is_refused(service):
+    target, _ = service
+    s = stub(target)
+    join(s, "ev-h")
+    action = pb.SlotAction(slot=0, bus_id=2, power_mw=0.01)
+    code, details = code_of(lambda: s.Submit(pb.Submission(ev_id="ev-h", token=ev_token(SECRET, "ev-h"), leaving=True,
+                                                           actions=[action]), timeout=5))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "a leaving submission carries no actions" in details
+    code, _ = code_of(lambda: s.Submit(pb.Submission(ev_id="ev-h", token="wrong", leaving=True), timeout=5))
+    assert code == grpc.StatusCode.PERMISSION_DENIED
+    assert s.Submit(pb.Submission(ev_id="ev-h", token=ev_token(SECRET, "ev-h"), leaving=True), timeout=5).accepted == 0
+    assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"

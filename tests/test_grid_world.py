@@ -180,3 +180,34 @@ def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net
         assert world.episode == 7
 
     run(scenario())
+
+
+def test_between_episodes_a_dropped_connection_is_absent_a_clean_leave_is_waited_for(net74):
+    async def scenario():
+        world = make_world(net74, n_evs=2)
+        evs = joined(world, 2, connected=True)
+        for slot in range(4):
+            for e, tok in evs:
+                world.submit(e, tok, 0, [(slot, world.evs[e].bus_ids[0], 0.01)])
+        assert world.slot == 4  # episode 0 over
+        world.leave("ev-0", evs[0][1])
+        world.listen("ev-0", None)  # said it was leaving: the end of its round
+        world.listen("ev-1", None)  # dropped without a word: vanished
+        assert not world.evs["ev-0"].absent and world.evs["ev-1"].absent
+        world.listen("ev-0", lambda r: None)
+        world.submit("ev-1", evs[1][1], 1, [(0, 4, 0.01)])  # back: absent no more
+        assert world.slot == 0 and not world.evs["ev-1"].absent  # and the slot waits for ev-0
+        world.submit("ev-0", evs[0][1], 1, [(0, 2, 0.01)])
+        assert world.slot == 1
+
+    run(scenario())
+
+
+def test_leaving_needs_a_known_ev_and_its_credential(net74):
+    world = make_world(net74)
+    joined(world, 1)
+    with pytest.raises(WorldError, match="credential does not belong") as err:
+        world.leave("ev-0", "wrong")
+    assert err.value.code == "PERMISSION_DENIED"
+    with pytest.raises(WorldError, match="unknown EV"):
+        world.leave("ev-9", "x")

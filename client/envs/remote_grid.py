@@ -18,6 +18,7 @@ EV's policy and physics out of the slot's critical path).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as dt
 import threading
 import time
@@ -40,6 +41,7 @@ CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0), ("grpc.en
 
 
 T = TypeVar("T")
+LEAVE_TIMEOUT_S = 2.0  # how long closing waits for the grid to take this EV's leaving
 
 
 class GridServiceError(RuntimeError):
@@ -212,6 +214,11 @@ class RemoteGridLink:
 
     async def _close(self) -> None:
         if self._call is not None:
+            # Say this EV leaves by choice (its round is over), so that the next episode waits for
+            # its next session; a stream that just drops is a vanished EV (grid.world.listen).
+            # (the grid gone, or the stream ended already: nothing to tell it)
+            with contextlib.suppress(TimeoutError, grpc.RpcError, asyncio.InvalidStateError):
+                await asyncio.wait_for(self._leave(self._call), timeout=LEAVE_TIMEOUT_S)
             # End the stream before the channel: a stream left to the interpreter's exit can
             # hang gRPC's shutdown (seen: a finished client process that never exited).
             self._call.cancel()
@@ -224,6 +231,13 @@ class RemoteGridLink:
         for task in rest:
             task.cancel()
         await asyncio.gather(*rest, return_exceptions=True)
+
+    @staticmethod
+    async def _leave(call: Any) -> None:
+        await call.write(pb.Submission(leaving=True))  # the stream is bound to this EV already
+        await call.done_writing()
+        while await call.read() is not grpc.aio.EOF:  # the grid ends the stream when it has it
+            pass
 
     def __enter__(self) -> RemoteGridLink:
         return self

@@ -43,16 +43,18 @@ class SlotAction(_message.Message):
     def __init__(self, slot: _Optional[int] = ..., bus_id: _Optional[int] = ..., power_mw: _Optional[float] = ...) -> None: ...
 
 class Submission(_message.Message):
-    __slots__ = ("ev_id", "token", "episode", "actions")
+    __slots__ = ("ev_id", "token", "episode", "actions", "leaving")
     EV_ID_FIELD_NUMBER: _ClassVar[int]
     TOKEN_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     ACTIONS_FIELD_NUMBER: _ClassVar[int]
+    LEAVING_FIELD_NUMBER: _ClassVar[int]
     ev_id: str
     token: str
     episode: int
     actions: _containers.RepeatedCompositeFieldContainer[SlotAction]
-    def __init__(self, ev_id: _Optional[str] = ..., token: _Optional[str] = ..., episode: _Optional[int] = ..., actions: _Optional[_Iterable[_Union[SlotAction, _Mapping]]] = ...) -> None: ...
+    leaving: bool
+    def __init__(self, ev_id: _Optional[str] = ..., token: _Optional[str] = ..., episode: _Optional[int] = ..., actions: _Optional[_Iterable[_Union[SlotAction, _Mapping]]] = ..., leaving: _Optional[bool] = ...) -> None: ...
 
 class SubmitReply(_message.Message):
     __slots__ = ("episode", "accepted")
