@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import IO
 
 from common.grpc_tuning import client_env
+from fedv2g.processes import stop_tree
 from grid.service import serve_command
 from grid.world import GridServiceConfig, ev_token
 
@@ -71,17 +72,11 @@ class ProcessGroup:
         return proc
 
     def stop(self) -> None:
-        for _, proc in reversed(self.procs):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGTERM)
-        deadline = time.monotonic() + 10
-        for _, proc in reversed(self.procs):
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+        """Stop every process started, and their children in sessions of their own (fedv2g.processes)."""
+        stop_tree([proc.pid for _, proc in reversed(self.procs) if proc.poll() is None])
+        for _, proc in self.procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(5)
         self.procs.clear()
         for log in self.logs:
             log.close()

@@ -14,7 +14,6 @@ import os
 import re
 import shlex
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -23,6 +22,8 @@ from types import ModuleType
 
 import pytest
 import yaml
+
+from fedv2g.processes import stop_tree
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker-compose.yml"
@@ -221,20 +222,8 @@ class LocalCompose:
         return (self.tmp / f"{name}.log").read_text()[-4000:]
 
     def stop(self) -> None:
-        """SIGTERM every process started, children included (also those that left the group), then SIGKILL."""
-        tree = our_processes([p.pid for p in self.procs.values() if p.poll() is None])  # reaped pids may be reused
-        for sig, grace in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
-            for proc in self.procs.values():
-                if proc.poll() is None:  # a live leader: the group is still ours
-                    with contextlib.suppress(ProcessLookupError, PermissionError):
-                        os.killpg(proc.pid, sig)
-            for pid, started in tree.items():
-                if start_time(pid) == started:  # not a new process that reuses the pid
-                    with contextlib.suppress(ProcessLookupError, PermissionError):
-                        os.kill(pid, sig)
-            deadline = time.monotonic() + grace
-            while time.monotonic() < deadline and any(start_time(pid) == s for pid, s in tree.items()):
-                time.sleep(0.1)
+        """Stop every process started, children included (also those that left the group)."""
+        stop_tree([p.pid for p in self.procs.values() if p.poll() is None])  # reaped pids may be reused
         for proc in self.procs.values():
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(5)
@@ -246,40 +235,6 @@ def free_ports(n: int) -> list[int]:
     from fedv2g.launch import free_ports as launch_free_ports
 
     return launch_free_ports(n)
-
-
-def _stat(pid: int | str) -> list[str] | None:
-    """/proc/PID/stat's fields after the command name (state first); None for a gone process."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-
-
-def start_time(pid: int) -> str | None:
-    """A live (not zombie) process's start time, so that a reused pid is told apart."""
-    fields = _stat(pid)
-    return fields[19] if fields and fields[0] != "Z" else None
-
-
-def our_processes(leaders: list[int]) -> dict[int, str]:
-    """pid -> start time of the leaders, their descendants and the members of their process groups."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        fields = _stat(entry.name) if entry.name.isdigit() else None
-        if fields:
-            children.setdefault(int(fields[1]), []).append(int(entry.name))
-            if int(fields[2]) in leaders:  # a group member whose parent has gone
-                children.setdefault(int(fields[2]), []).append(int(entry.name))
-    out: dict[int, str] = {}
-    todo = list(leaders)
-    while todo:
-        pid = todo.pop()
-        started = start_time(pid)
-        if started is not None and pid not in out:
-            out[pid] = started
-            todo += children.get(pid, [])
-    return out
 
 
 def topological(services: dict) -> list[str]:
