@@ -28,7 +28,7 @@ from client.training import LoopConfig, algo_spec, run_episode
 from common.drivers import assign_buses
 from common.ev_config import EVWorldConfig
 from common.model_wire import from_records, to_records
-from common.run_config import FlowerRunConfig
+from common.run_config import FlowerRunConfig, numbered_files
 
 app = ClientApp()
 
@@ -171,8 +171,7 @@ def save_state(state_dir: Path, rnd: int, state: dict, loaded: Path | None) -> N
 
 
 def _round_files(state_dir: Path) -> list[tuple[int, Path]]:
-    found = ((p.stem.rsplit("-", 1)[1], p) for p in state_dir.glob("round-*.pt"))
-    return [(int(r), p) for r, p in found if r.isdigit()]
+    return numbered_files(state_dir, "round-*.pt")
 
 
 def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:
@@ -182,6 +181,3 @@ def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:
     if grid_prices is None or grid_prices.shape != mine.shape or not np.allclose(mine, grid_prices, atol=1e-9):
         raise ValueError(f"EV prices ({env.price_source}, {env.prices.report.source}) differ from the grid's for "
                          f"{env.start_date}: give the grid and every EV the same price-source and price-dir")
-
-
-

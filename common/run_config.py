@@ -96,6 +96,13 @@ class FlowerRunConfig(BaseModel):
             raise ValueError(f"run config (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
 
 
+def numbered_files(folder: Path, pattern: str) -> list[tuple[int, Path]]:
+    """(round, path) of the files in `folder` matching `pattern` whose name ends in -NNN, by round number
+    (round-1000 after round-999); a name that does not end in a number is not a round's file."""
+    found = ((p.stem.rsplit("-", 1)[-1], p) for p in Path(folder).glob(pattern))
+    return sorted((int(r), p) for r, p in found if r.isdigit())
+
+
 def check_resume(cfg: FlowerRunConfig, out_dir: Path) -> None:
     """ValueError naming each RUN_IDENTITY field in which `cfg` differs from the run recorded in `out_dir`."""
     path = Path(out_dir) / RUN_CONFIG_FILE

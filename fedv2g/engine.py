@@ -24,6 +24,7 @@ from client.envs.fleet_env import FleetEnv
 from client.training import EpisodeMetrics, LoopConfig, algo_spec, run_episode
 from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
+from common.run_config import numbered_files
 
 CHECKPOINT_VERSION = 1
 METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
@@ -130,7 +131,7 @@ class LocalEngine:
 
     def resume(self) -> int:
         """Load the last round's checkpoint; returns the next round to run (0 when there is none)."""
-        done = sorted((self.out / "checkpoints").glob("round-*.pt"), key=_round_number)
+        done = [path for _, path in numbered_files(self.out / "checkpoints", "round-*.pt")]
         if not done:
             return 0
         state = load_checkpoint(done[-1])
@@ -200,11 +201,6 @@ class LocalEngine:
             if board is not None:
                 board.close()
         return history
-
-
-def _round_number(path: Path) -> int:
-    """round-007.pt -> 7: checkpoints sort by round number (round-1000 after round-999)."""
-    return int(path.stem.rsplit("-", 1)[1])
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

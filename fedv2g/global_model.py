@@ -51,8 +51,7 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
     from client.client_app import agent_config_for, world_for  # as every EV of the run built them
 
     agent = make_agent(agent_config_for(cfg), list(range(cfg.num_evs)), cfg.seed, device)
-    one = {k: a for k, a in arrays.items() if a.shape[:1] == (1,)}
-    if len(one) != len(arrays):
+    if any(a.shape[:1] != (1,) for a in arrays.values()):
         raise ValueError(f"{path}: arrays must hold one model (a leading axis of 1), got shapes "
                          f"{ {k: a.shape for k, a in arrays.items()} }")
     agent.set_federated_arrays({k: np.repeat(a, cfg.num_evs, axis=0) for k, a in arrays.items()}, sync_targets=True)

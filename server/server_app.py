@@ -31,7 +31,7 @@ from flwr.serverapp import Grid, ServerApp
 
 from common.fedavg import fedavg
 from common.model_wire import to_records
-from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume
+from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
 from server.replies import RoundMetrics, read_reply
 from server.sim_patch import widen_simulation_thread_pool
 
@@ -63,12 +63,13 @@ def check_or_save_run_config(out: Path, cfg: FlowerRunConfig) -> None:
 
 
 def last_round(out: Path) -> tuple[int, dict[str, np.ndarray] | None]:
-    done = sorted(out.glob("global-round-*.npz"), key=lambda p: int(p.stem.rsplit("-", 1)[1]))
+    done = numbered_files(out, "global-round-*.npz")
     if not done:
         return -1, None
-    with np.load(done[-1]) as data:
+    rnd, path = done[-1]
+    with np.load(path) as data:
         arrays = {k: data[k] for k in data.files} or None
-    return int(done[-1].stem.rsplit("-", 1)[1]), arrays
+    return rnd, arrays
 
 
 @contextlib.contextmanager

@@ -128,9 +128,9 @@ def test_an_agent_algo_that_contradicts_the_algorithm_is_refused():
 
 
 def test_resume_takes_the_last_round_by_number(tmp_path):
-    from pathlib import Path
+    from common.run_config import numbered_files
 
-    from fedv2g.engine import _round_number
-
-    names = ["round-999.pt", "round-1000.pt", "round-010.pt"]
-    assert sorted(map(Path, names), key=_round_number)[-1].name == "round-1000.pt"
+    for name in ["round-999.pt", "round-1000.pt", "round-010.pt", "round-best.pt"]:
+        (tmp_path / name).touch()
+    found = numbered_files(tmp_path, "round-*.pt")
+    assert [r for r, _ in found] == [10, 999, 1000] and found[-1][1].name == "round-1000.pt"

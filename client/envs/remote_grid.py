@@ -215,8 +215,8 @@ class RemoteGridLink:
     async def _close(self) -> None:
         if self._call is not None:
             # Say this EV leaves by choice (its round is over), so that the next episode waits for
-            # its next session; a stream that just drops is a vanished EV (grid.world.listen).
-            # (the grid gone, or the stream ended already: nothing to tell it)
+            # its next session; a stream that just drops is a vanished EV (grid.world.listen). A
+            # grid that is gone, or a stream that already ended, has nothing to be told.
             with contextlib.suppress(TimeoutError, grpc.RpcError, asyncio.InvalidStateError):
                 await asyncio.wait_for(self._leave(self._call), timeout=LEAVE_TIMEOUT_S)
             # End the stream before the channel: a stream left to the interpreter's exit can
