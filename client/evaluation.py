@@ -83,7 +83,10 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
              trace: list[float] | None = None) -> EvalReport:
     """Run `policy` on the first `days` held-out weekdays, one one-day episode each (no learning).
 
-    `trace`, when given, receives g_t of every slot in order (for plots)."""
+    With the world's test_protocol 'continuous' the days run as one simulation: each day starts with
+    the SoC and the overnight home session the day before ended with (weekends are skipped: Friday
+    night's stay goes on into Monday); 'independent-days' draws each day afresh. EV world seeds are
+    `seed + k` for day k either way. `trace`, when given, receives g_t of every slot in order (for plots)."""
     w = env.config.reward
     totals = {k: np.zeros(env.n) for k in ("sum", "power", "anxiety", "grid")}
     g: list[float] = []
@@ -93,8 +96,9 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
     if grid_net is not None:
         v_min_limit, v_max_limit = float(grid_net.v_min_pu.min()), float(grid_net.v_max_pu.max())
     chosen = test_days(env, days)
+    continuous = env.config.test_protocol == "continuous"
     for k, day in enumerate(chosen):
-        obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day)})
+        obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day), "carry": continuous and k > 0})
         for _ in range(env.n_slots):
             a = policy.act(obs, deterministic=True)
             obs, r, _, _, info = env.step(np.asarray(a).reshape(-1))

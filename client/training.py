@@ -67,6 +67,12 @@ class LoopConfig(BaseModel):
         "state (the EV's life goes on), 'terminate' ends the return there (a one-day task, values bounded "
         "by one day of rewards)",
     )
+    reward_scale: float = Field(
+        1.0, gt=0.0, le=1.0,
+        description="factor on the reward the agents learn from (what goes into replay); the reported rewards "
+        "keep eq. (17)'s scale. Eq. (17)'s weights give per-slot rewards of tens, which a critic fits only "
+        "after thousands of Adam steps; a smaller scale brings the values into its reach sooner",
+    )
     learning_starts: int = Field(
         512, ge=1, le=1_000_000,
         description="transitions per EV before learning starts; until then actions are uniform random "
@@ -151,7 +157,7 @@ def run_episode(
         for o, a, r_rest, r_grid, o2, d in steps:
             # The action the policy chose: what the battery could not take (SoC bounds, driving) is
             # part of the environment's response to it, as a clipped action is in SB3.
-            r_learn = r_rest + r_grid if grid_reward else r_rest
+            r_learn = (r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale
             agent.replay.add(o, a.astype(np.float32), r_learn.astype(np.float32), o2, d.astype(np.float32))
     if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
         for _ in range(loop.gradient_steps_per_episode):

@@ -14,7 +14,12 @@ Parameters after NHTS 2017 (paper Fig. 3); they are config values (DriverKind), 
                 beta1 U[0.90, 0.95]
 Arrivals are departure + trip duration. Every stay lasts at least min_stay_h (later draws are pushed
 back if needed). Per parking session: beta1 (= SoC^d), beta2 ~ N(9, 1) clipped [6, 12], and the
-anxiety onset t_x uniform over the session's integer hours [t_a, t_d - 1].
+anxiety onset t_x in [t_a, t_d): by default t_x = max(t_a, t_d - d) with an anxiety window of d hours
+from the kind's anxiety_hours_range ([1, 4], [1, 2], [2, 4]), or uniform over the session's integer
+hours (DriverConfig.anxiety_onset = "stay").
+
+A multi-episode simulation (the continuous test) carries the overnight home session from one
+episode into the next (`Carry`): the new episode's session 0 is the old episode's last session.
 """
 
 from __future__ import annotations
@@ -65,20 +70,42 @@ class Sessions:
     at_office: NDArray[np.bool_]
 
 
+@dataclass(frozen=True)
+class Carry:
+    """The overnight home session an episode inherits, and the SoC it starts with (arrays (M,)).
+
+    Times are slot hours of the new episode (the old episode's times minus its length): t_a < 0.
+    """
+
+    t_a: IntArray
+    t_d: IntArray
+    t_x: IntArray
+    beta1: NDArray[np.float64]
+    beta2: NDArray[np.float64]
+    soc: NDArray[np.float64]
+
+    @classmethod
+    def from_episode(cls, sessions: Sessions, n_slots: int, soc: NDArray[np.float64]) -> Carry:
+        """The last session of an episode of `n_slots` slots (its home stay across the episode's end)."""
+        return cls(sessions.t_a[:, -1] - n_slots, sessions.t_d[:, -1] - n_slots, sessions.t_x[:, -1] - n_slots,
+                   sessions.beta1[:, -1].copy(), sessions.beta2[:, -1].copy(), np.asarray(soc, dtype=np.float64))
+
+
 def _kind_params(kinds: list[DriverKind]) -> dict[str, NDArray[np.float64]]:
     """Per-EV parameter columns (M,) or (M, 2) from each EV's kind."""
     get = lambda f: np.array([getattr(k, f) for k in kinds], dtype=np.float64)  # noqa: E731
-    return {f: get(f) for f in ("beta1_range", "trip_hours_range", "home_departure_mean_h",
+    return {f: get(f) for f in ("beta1_range", "trip_hours_range", "anxiety_hours_range", "home_departure_mean_h",
                                 "home_departure_sd_h", "home_departure_clip_h", "office_departure_mean_h",
                                 "office_departure_sd_h", "office_departure_clip_h")}
 
 
 def sample_sessions(rngs: list[np.random.Generator], kinds: list[DriverKind], cfg: DriverConfig,
-                    n_days: int) -> tuple[Sessions, NDArray[np.float64]]:
+                    n_days: int, carry: Carry | None = None) -> tuple[Sessions, NDArray[np.float64]]:
     """Sessions (M, 2 * n_days + 1) and initial SoC (M,) of M EVs, EV m drawing only from rngs[m].
 
     Each EV makes exactly two draws (one normal block, one uniform block), so its episode depends on
-    its own generator alone, whatever the other EVs are.
+    its own generator alone, whatever the other EVs are. With `carry`, session 0 and the initial SoC
+    are the carried ones and the day's draws follow from the carried morning departure.
     """
     k = n_days + 2  # day -1 gives the first evening arrival, day n_days the last departure
     s = 2 * n_days + 1
@@ -103,8 +130,13 @@ def sample_sessions(rngs: list[np.random.Generator], kinds: list[DriverKind], cf
     trip2 = np.maximum(1.0, np.rint(between(u[:, k:2 * k], "trip_hours_range")))
     stay = float(cfg.min_stay_h)
     h_dep, o_arr, o_dep, h_arr = (np.empty_like(home_dep) for _ in range(4))
+    if carry is not None:  # the evening before is the carried session's arrival, its morning the departure
+        home_dep[:, 1] = carry.t_d
     for j in range(k):  # sequential in days only: a late evening can push the next morning back
         h_dep[:, j] = home_dep[:, j] if j == 0 else np.maximum(home_dep[:, j], h_arr[:, j - 1] + stay)
+        if carry is not None and j == 0:
+            h_arr[:, 0] = carry.t_a
+            continue
         o_arr[:, j] = h_dep[:, j] + trip1[:, j]
         o_dep[:, j] = np.maximum(office_dep[:, j], o_arr[:, j] + stay)
         h_arr[:, j] = o_dep[:, j] + trip2[:, j]
@@ -114,14 +146,21 @@ def sample_sessions(rngs: list[np.random.Generator], kinds: list[DriverKind], cf
     t_a[:, 0::2], t_d[:, 0::2] = h_arr[:, :-1], h_dep[:, 1:]
     t_a[:, 1::2], t_d[:, 1::2] = o_arr[:, 1:-1], o_dep[:, 1:-1]
     t_a, t_d = t_a.astype(np.int64), t_d.astype(np.int64)
-    t_x = t_a + np.floor(u[:, 2 * k:2 * k + s] * (t_d - t_a)).astype(np.int64)
+    u_x = u[:, 2 * k:2 * k + s]
+    if cfg.anxiety_onset == "window":  # the last d hours before departure, d from the kind's range
+        d = np.maximum(1, np.rint(between(u_x, "anxiety_hours_range"))).astype(np.int64)
+        t_x = np.maximum(t_a, t_d - d)
+    else:  # uniform over the stay's integer hours
+        t_x = t_a + np.floor(u_x * (t_d - t_a)).astype(np.int64)
     beta1 = between(u[:, 2 * k + s:2 * k + 2 * s], "beta1_range")
     lo, hi = cfg.beta2_clip
     beta2 = np.minimum(np.maximum(cfg.beta2_mean + cfg.beta2_sd * z[:, 2 * k:], lo), hi)
+    if carry is not None:
+        t_x[:, 0], beta1[:, 0], beta2[:, 0] = carry.t_x, carry.beta1, carry.beta2
     at_office = np.zeros((m, s), dtype=bool)
     at_office[:, 1::2] = True
     soc_lo, soc_hi = cfg.initial_soc_range
-    soc0 = soc_lo + (soc_hi - soc_lo) * u[:, -1]
+    soc0 = soc_lo + (soc_hi - soc_lo) * u[:, -1] if carry is None else carry.soc.copy()
     return Sessions(t_a, t_d, t_x, beta1, beta2, at_office), soc0
 
 

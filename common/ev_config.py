@@ -31,7 +31,7 @@ class BatteryConfig(_Frozen):
         1.0, gt=0.0, le=1.0, description="Highest charging rate (most G2V), in SoC per hour (a_bar^G2V)."
     )
     min_rate: float = Field(
-        0.05, ge=0.0, lt=0.2,
+        0.0, ge=0.0, lt=0.2,
         description="Smallest |a| a charging pile delivers, in SoC per hour; a smaller request is idle (a = 0, "
         "the third case of eq. (16)). 0.05 of 30 kWh is 1.5 kW, about a J1772 pile's 6 A minimum at 240 V; "
         "0 takes the paper literally, where a continuous policy is never exactly idle.",
@@ -55,6 +55,12 @@ class RewardConfig(_Frozen):
     lambda_g: float = Field(100.0, ge=0.0, description="Weight lambda_g of the grid reward in eq. (17).")
     kappa_ta: float = Field(36.0, ge=0.0, description="Weight kappa_ta of time anxiety in eq. (14).")
     kappa_ra: float = Field(16.0, ge=0.0, description="Weight kappa_ra of range anxiety in eq. (14).")
+    anxiety_judged: Literal["slot-start", "slot-end"] = Field(
+        "slot-start",
+        description="When eqs. (12)-(13) are judged: 'slot-start', at t on SoC_t as the paper writes them (range "
+        "anxiety at t = t_d on the SoC the EV leaves with); 'slot-end', at tau = t + 1 on SoC_{t+1}, so the "
+        "reward of slot t reflects the action just taken.",
+    )
 
 
 class PriceConfig(_Frozen):
@@ -62,14 +68,14 @@ class PriceConfig(_Frozen):
 
     source: Literal["auto", "isone", "synthetic"] = Field(
         "auto",
-        description="'isone': real files from data_dir (error if absent); 'synthetic': the embedded "
-        "generator calibrated to ISO-NE Jul 2021-Jun 2022; 'auto': real files if found, else synthetic.",
+        description="'isone' and 'auto': real ISO-NE prices, from data_dir or $FEDV2G_PRICE_DIR when set, else "
+        "the trimmed EIA file shipped with the project (common/data/isone); 'synthetic': the embedded "
+        "generator calibrated to ISO-NE Jul 2021-Jun 2022.",
     )
     data_dir: Path | None = Field(
         None,
         description="Folder of ISO-NE price files (EIA hub CSVs or ISO-NE day-ahead CSVs). None: "
-        "$FEDV2G_PRICE_DIR, then $FEDV2G_SHARED/data/isone, then <repo>/../shared/data/isone, "
-        "then ~/.cache/fedv2g/isone.",
+        "$FEDV2G_PRICE_DIR, else the packaged file's folder.",
     )
     location: str = Field(
         "4000",
@@ -80,7 +86,13 @@ class PriceConfig(_Frozen):
     first_day: str = Field("2021-07-01", description="First calendar day (ISO date) of the weekday pool.")
     last_day: str = Field("2022-06-30", description="Last calendar day (ISO date) of the weekday pool.")
     n_test_days: int = Field(100, ge=1, description="Weekdays held out for testing; the rest train.")
-    split_seed: int = Field(2021, description="Seed of the random choice of the test weekdays.")
+    test_days: Literal["chronological", "random"] = Field(
+        "chronological",
+        description="Which weekdays are held out: 'chronological', the window's first n_test_days usable weekdays "
+        "(the paper: 'the first part includes ... 100 weekdays used for simulation'); 'random', a draw seeded "
+        "by split_seed that spreads them over every season.",
+    )
+    split_seed: int = Field(2021, description="Seed of the random choice of the test weekdays (test_days 'random').")
     history_hours: int = Field(48, ge=1, le=168, description="Past hourly prices in the state (n of §II.E).")
     station_noise_usd_per_mwh: float = Field(
         10.0, ge=0.0, description="Per-station per-slot price noise drawn from U[-x, x] $/MWh."
@@ -91,8 +103,16 @@ class PriceConfig(_Frozen):
     price_scale_usd_per_mwh: float = Field(
         100.0,
         gt=0.0,
-        description="Normalisation: xi = price / scale, used in the state and in eq. (11). Fixed, so it "
-        "is the same for real and synthetic prices and for train and test days.",
+        description="Normalisation: xi = (price - centre) / scale, used in the state and in eq. (11). Fixed, so "
+        "it is the same for real and synthetic prices and for train and test days.",
+    )
+    centre: Literal["none", "window-mean", "daily-mean", "rolling-24h"] = Field(
+        "rolling-24h",
+        description="The centre subtracted before scaling: 'none' (xi > 0, every charge costs and every discharge "
+        "pays); 'window-mean', the mean wholesale price of the days first_day..last_day (one constant); "
+        "'daily-mean', the mean of the price's own local day (uses the day's later hours); 'rolling-24h', the "
+        "mean of the 24 hours up to and including the price's hour (causal). Applied to the hub price before "
+        "each station's offset and noise.",
     )
     synthetic_seed: int = Field(7, description="Seed of the synthetic price year (source 'synthetic').")
     max_fill_gap_hours: int = Field(
@@ -105,6 +125,9 @@ class DriverKind(_Frozen):
 
     beta1_range: tuple[float, float] = Field(description="SoC^d = beta1 ~ U[lo, hi] per parking session.")
     trip_hours_range: tuple[float, float] = Field(description="Trip duration ~ U[lo, hi] hours (each way).")
+    anxiety_hours_range: tuple[float, float] = Field(
+        (1.0, 4.0), description="Length d ~ U[lo, hi] h (rounded, at least 1) of the anxiety window t_x = t_d - d "
+        "(DriverConfig.anxiety_onset 'window').")
     home_departure_mean_h: float = Field(7.5, ge=0.0, lt=24.0, description="Mean morning departure (h).")
     home_departure_sd_h: float = Field(1.0, ge=0.0, description="Std of the morning departure (h).")
     home_departure_clip_h: tuple[float, float] = Field((5.0, 10.0), description="Bounds of it (h).")
@@ -114,7 +137,8 @@ class DriverKind(_Frozen):
 
     @model_validator(mode="after")
     def _ranges(self) -> DriverKind:
-        for name in ("beta1_range", "trip_hours_range", "home_departure_clip_h", "office_departure_clip_h"):
+        for name in ("beta1_range", "trip_hours_range", "anxiety_hours_range", "home_departure_clip_h",
+                     "office_departure_clip_h"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"{name}: lower bound {lo} must be <= upper bound {hi}")
@@ -128,11 +152,14 @@ class DriverKind(_Frozen):
 
 def _default_kinds() -> tuple[DriverKind, ...]:
     return (
-        DriverKind(beta1_range=(0.85, 0.95), trip_hours_range=(1.0, 4.0)),
+        # The paper's "duration of three EVs is randomly distributed in [1,4], [1,2] and [2,4]" serves both
+        # readings: the trip's length and the anxiety window's (docs/modeling-choices.md, "Anxiety onset").
+        DriverKind(beta1_range=(0.85, 0.95), trip_hours_range=(1.0, 4.0), anxiety_hours_range=(1.0, 4.0)),
         # Kind 2 leaves the office early (paper §IV.A).
         DriverKind(
             beta1_range=(0.85, 0.90),
             trip_hours_range=(1.0, 2.0),
+            anxiety_hours_range=(1.0, 2.0),
             office_departure_mean_h=15.0,
             office_departure_clip_h=(12.0, 18.0),
         ),
@@ -140,6 +167,7 @@ def _default_kinds() -> tuple[DriverKind, ...]:
         DriverKind(
             beta1_range=(0.90, 0.95),
             trip_hours_range=(2.0, 4.0),
+            anxiety_hours_range=(2.0, 4.0),
             office_departure_mean_h=20.0,
             office_departure_clip_h=(18.0, 23.0),
         ),
@@ -157,6 +185,12 @@ class DriverConfig(_Frozen):
     beta2_clip: tuple[float, float] = Field((6.0, 12.0), description="Bounds of beta2 (never 0).")
     initial_soc_range: tuple[float, float] = Field((0.0, 0.95), description="Initial SoC ~ U[lo, hi].")
     min_stay_h: int = Field(1, ge=1, description="Shortest parking stay in hours (keeps schedules ordered).")
+    anxiety_onset: Literal["window", "stay"] = Field(
+        "window",
+        description="How t_x in [t_a, t_d) is drawn: 'window', t_x = max(t_a, t_d - d) with d from the kind's "
+        "anxiety_hours_range (the driver grows anxious in the last hours before leaving); 'stay', uniform over "
+        "the session's integer hours [t_a, t_d - 1].",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> DriverConfig:
@@ -184,16 +218,76 @@ class FleetConfig(_Frozen):
     )
 
 
-class EVWorldConfig(_Frozen):
-    """Everything the EV environments need; one object shared by gymnasium and PettingZoo faces."""
+# Each reading of the paper where it is ambiguous, as the fields that carry it (docs/modeling-choices.md,
+# "Readings of the paper"). "paper" takes every sentence literally; "table-i" (the default) is "paper" with
+# the test run as 100 independent days, the protocol whose magnitudes match the paper's Table I;
+# "alternative" is the other side of each reading, kept selectable.
+_PAPER: dict[str, dict[str, object] | object] = {
+    "drivers": {"anxiety_onset": "window"},
+    "battery": {"min_rate": 0.0},
+    "reward": {"anxiety_judged": "slot-start"},
+    "prices": {"centre": "rolling-24h", "test_days": "chronological"},
+    "test_protocol": "continuous",
+}
+WORLD_PRESETS: dict[str, dict[str, dict[str, object] | object]] = {
+    "table-i": {**_PAPER, "test_protocol": "independent-days"},
+    "paper": _PAPER,
+    "alternative": {
+        "drivers": {"anxiety_onset": "stay"},
+        "battery": {"min_rate": 0.05},
+        "reward": {"anxiety_judged": "slot-end"},
+        "prices": {"centre": "none", "test_days": "random"},
+        "test_protocol": "independent-days",
+    },
+}
 
+
+class EVWorldConfig(_Frozen):
+    """Everything the EV environments need; one object shared by gymnasium and PettingZoo faces.
+
+    `preset` fills every reading of the paper (WORLD_PRESETS) before the fields given beside it, so
+    {"preset": "alternative", "battery": {"min_rate": 0}} is the alternative world without the idle band.
+    """
+
+    preset: Literal["table-i", "paper", "alternative"] = Field(
+        "table-i", description="The readings of the paper this world starts from (WORLD_PRESETS); fields given "
+        "beside it override single readings.")
     battery: BatteryConfig = Field(default_factory=BatteryConfig, description="Battery and charger.")
     reward: RewardConfig = Field(default_factory=RewardConfig, description="Reward weights.")
     prices: PriceConfig = Field(default_factory=PriceConfig, description="Prices and station noise.")
     drivers: DriverConfig = Field(default_factory=DriverConfig, description="Driver habits.")
     fleet: FleetConfig = Field(default_factory=FleetConfig, description="Fleet size, case and seed.")
+    test_protocol: Literal["continuous", "independent-days"] = Field(
+        "independent-days",
+        description="How the held-out weekdays are run: 'continuous', one uninterrupted simulation (the paper's "
+        "'100-weekday charging control simulation'), each day starting with the SoC and the overnight home "
+        "session the day before ended with; 'independent-days', one fresh one-day episode per test day.",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: object) -> object:
+        if not isinstance(data, dict):
+            return data
+        name = data.get("preset", "table-i")
+        if name not in WORLD_PRESETS:
+            raise ValueError(f"unknown world preset {name!r}; choose one of {', '.join(WORLD_PRESETS)}")
+        merged: dict[str, object] = {}
+        for key, value in WORLD_PRESETS[name].items():
+            given = data.get(key)
+            if isinstance(value, dict):
+                given_dict = given.model_dump() if isinstance(given, BaseModel) else dict(given or {})
+                merged[key] = {**value, **given_dict}
+            else:
+                merged[key] = given if key in data else value
+        return {**data, **merged, "preset": name}
 
     def with_prices(self, **fields: object) -> EVWorldConfig:
         """A copy with some price settings replaced, validated as PriceConfig validates them."""
         prices = PriceConfig.model_validate({**self.prices.model_dump(), **fields})
         return self.model_copy(update={"prices": prices})
+
+
+def world_config(preset: str = "table-i", **overrides: object) -> EVWorldConfig:
+    """The world of a preset with some sections overridden, e.g. world_config("paper", battery={"min_rate": 0.05})."""
+    return EVWorldConfig.model_validate({"preset": preset, **overrides})

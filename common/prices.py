@@ -16,8 +16,9 @@ Then the series is laid onto local wall-clock days of 24 slots (drivers live by 
 the 23-hour day's absent 02:00 slot is the mean of 01:00 and 03:00, the 25-hour day's two 01:00
 hours are averaged; both are listed in the report. Nothing is shifted silently.
 
-Normalisation (used in the state and in eq. (11)): xi = price / price_scale_usd_per_mwh (default
-100 $/MWh), a fixed constant so that train, test and synthetic prices share one scale.
+Normalisation (used in the state and in eq. (11)): xi = (price - centre) / price_scale_usd_per_mwh
+(default 100 $/MWh, a fixed constant so that train, test and synthetic prices share one scale);
+the centre is PriceConfig.centre (default: the window's mean wholesale price, one constant).
 """
 
 from __future__ import annotations
@@ -81,6 +82,7 @@ class PriceReport:
     filled_hours_local: tuple[str, ...] = ()
     dst_days: tuple[DSTDay, ...] = ()
     dropped_partial_days: tuple[dt.date, ...] = ()
+    last_line: str = ""  # "file:line" of the latest hour read (named when the prices end too early)
 
     def summary(self) -> str:
         kind = "SYNTHETIC prices" if self.synthetic else "real prices"
@@ -323,6 +325,7 @@ def load_price_files(paths: Sequence[str | Path], location: str = "4000", max_fi
     report = PriceReport(
         source=source or str(Path(paths[0]).parent), files=tuple(str(p) for p in sorted(map(Path, paths))),
         synthetic=False, filled_hours_local=filled, dst_days=tuple(dst), dropped_partial_days=tuple(dropped),
+        last_line=max(hours, key=lambda h: h.utc_hour).where,
     )
     return DailyPrices(first, table, report)
 
@@ -357,27 +360,63 @@ def source_tree() -> Path:
     return Path(__file__).resolve().parents[1]
 
 
+PACKAGED_FOLDER = Path("common") / "data" / "isone"  # the trimmed EIA file shipped with the project
+
+
+def packaged_price_dir() -> Path:
+    """The folder of the price file shipped with the project (python -m common.trim_prices made it).
+
+    Looked up in the installed project's source tree first (Flower runs apps from copies that may
+    lack data files), then beside this module, then in every installed fedv2g distribution.
+    """
+    candidates = [source_tree() / PACKAGED_FOLDER, Path(__file__).resolve().parent / "data" / "isone"]
+    candidates += [Path(str(d.locate_file(PACKAGED_FOLDER))) for d in importlib.metadata.distributions(name="fedv2g")]
+    for folder in candidates:
+        if folder.is_dir() and price_files_in(folder):
+            return folder
+    raise FileNotFoundError(f"the packaged ISO-NE price file is missing (looked in {[str(c) for c in candidates]}); "
+                            "reinstall fedv2g or set prices.data_dir")
+
+
 def default_price_dirs() -> list[Path]:
     """Folders searched for price files when PriceConfig.data_dir is None, in order."""
     out: list[Path] = []
     if os.environ.get("FEDV2G_PRICE_DIR"):
         out.append(Path(os.environ["FEDV2G_PRICE_DIR"]))
-    if os.environ.get("FEDV2G_SHARED"):
-        out.append(Path(os.environ["FEDV2G_SHARED"]) / "data" / "isone")
-    out.append(source_tree().parent / "shared" / "data" / "isone")
-    out.append(Path.home() / ".cache" / "fedv2g" / "isone")
+    out.append(packaged_price_dir())
     return out
 
 
-def load_prices(cfg: PriceConfig) -> DailyPrices:
-    """Prices for the environments as configured: real files, or the labelled synthetic year."""
+def check_coverage(prices: DailyPrices, cfg: PriceConfig, episode_days: int) -> None:
+    """PriceFormatError naming the last file and line read when the prices do not cover the window.
+
+    The window needs `margin_days` of history before prices.first_day and room for the longest episode
+    and the stations' offsets after prices.last_day (a truncated file ends early).
+    """
+    first, last = dt.date.fromisoformat(cfg.first_day), dt.date.fromisoformat(cfg.last_day)
+    need_from = first - dt.timedelta(days=margin_days(cfg))
+    need_to = last + dt.timedelta(days=after_days(cfg, episode_days) - 1)
+    have_from, have_to = prices.first_date, prices.dates[-1]
+    if have_from <= need_from and have_to >= need_to:
+        return
+    where = prices.report.last_line or (prices.report.files[-1] if prices.report.files else prices.report.source)
+    raise PriceFormatError(
+        f"{where}: prices cover {have_from} .. {have_to}, the window {first} .. {last} needs {need_from} .. "
+        f"{need_to} (history and station offsets before it, a {episode_days}-day episode after it): "
+        "a truncated or incomplete price file?")
+
+
+def load_prices(cfg: PriceConfig, episode_days: int = 5) -> DailyPrices:
+    """Prices for the environments as configured: real files (checked to cover the window), or the
+    labelled synthetic year."""
     if cfg.source != "synthetic":
         dirs = [cfg.data_dir] if cfg.data_dir is not None else default_price_dirs()
         for d in dirs:
             if d.is_dir() and price_files_in(d):
-                return load_price_files(price_files_in(d), cfg.location, cfg.max_fill_gap_hours, str(d))
-        if cfg.source == "isone":
-            raise FileNotFoundError(f"no ISO-NE price files (*.csv) in {[str(d) for d in dirs]}")
+                prices = load_price_files(price_files_in(d), cfg.location, cfg.max_fill_gap_hours, str(d))
+                check_coverage(prices, cfg, episode_days)
+                return prices
+        raise FileNotFoundError(f"no ISO-NE price files (*.csv) in {[str(d) for d in dirs]}")
     from common.price_synth import synthetic_prices
 
     return synthetic_prices(
@@ -402,15 +441,21 @@ def margin_days(cfg: PriceConfig) -> int:
     return -(-(cfg.history_hours + cfg.station_offset_max_h) // 24)
 
 
+def after_days(cfg: PriceConfig, episode_days: int) -> int:
+    """Whole days of price data needed from a day on: the episode plus the largest station offset."""
+    return -(-cfg.station_offset_max_h // 24) + episode_days
+
+
 def split_weekdays(prices: DailyPrices, cfg: PriceConfig, episode_days: int = 1) -> DaySplit:
-    """Seeded choice of n_test_days test weekdays among the window's weekdays; the rest train."""
+    """n_test_days test weekdays among the window's usable weekdays (the first ones, or a seeded draw:
+    PriceConfig.test_days); the rest train."""
     first, last = dt.date.fromisoformat(cfg.first_day), dt.date.fromisoformat(cfg.last_day)
     if last < first:
         raise ValueError(f"prices.last_day {last} is before prices.first_day {first}")
     weekdays = [first + dt.timedelta(days=k) for k in range((last - first).days + 1)]
     weekdays = [d for d in weekdays if d.weekday() < 5]
     before = margin_days(cfg)
-    after = -(-cfg.station_offset_max_h // 24) + episode_days
+    after = after_days(cfg, episode_days)
     lo = prices.first_date + dt.timedelta(days=before)
     hi = prices.first_date + dt.timedelta(days=prices.n_days - after)
     usable = [d for d in weekdays if lo <= d <= hi]
@@ -418,8 +463,11 @@ def split_weekdays(prices: DailyPrices, cfg: PriceConfig, episode_days: int = 1)
     if cfg.n_test_days >= len(usable):
         raise ValueError(f"prices.n_test_days = {cfg.n_test_days} leaves no training day among "
                          f"{len(usable)} usable weekdays")
-    rng = np.random.default_rng(cfg.split_seed)
-    test_idx = np.sort(rng.choice(len(usable), size=cfg.n_test_days, replace=False))
+    if cfg.test_days == "chronological":  # "the first part": the window's first usable weekdays
+        test_idx = np.arange(cfg.n_test_days)
+    else:
+        test_idx = np.sort(np.random.default_rng(cfg.split_seed).choice(len(usable), size=cfg.n_test_days,
+                                                                        replace=False))
     mask = np.zeros(len(usable), dtype=bool)
     mask[test_idx] = True
     return DaySplit(
@@ -427,6 +475,27 @@ def split_weekdays(prices: DailyPrices, cfg: PriceConfig, episode_days: int = 1)
         test=tuple(d for d, m in zip(usable, mask, strict=True) if m),
         excluded=excluded,
     )
+
+
+def price_centre(prices: DailyPrices, cfg: PriceConfig) -> NDArray[np.float64]:
+    """The centre of each hour of prices.flat() in $/MWh (PriceConfig.centre), subtracted before scaling."""
+    flat = prices.flat()
+    if cfg.centre == "none":
+        return np.zeros_like(flat)
+    if cfg.centre == "window-mean":
+        first, last = dt.date.fromisoformat(cfg.first_day), dt.date.fromisoformat(cfg.last_day)
+        i0 = max(0, (first - prices.first_date).days)
+        i1 = min(prices.n_days, (last - prices.first_date).days + 1)
+        if i1 <= i0:
+            raise ValueError(f"prices {prices.first_date} .. {prices.dates[-1]} hold no day of the window {first} .. {last}")
+        return np.full_like(flat, prices.usd_per_mwh[i0:i1].mean())
+    if cfg.centre == "daily-mean":
+        return np.repeat(prices.usd_per_mwh.mean(axis=1), 24)
+    # rolling-24h: the mean of the 24 hours up to and including each hour (fewer at the series' start)
+    c = np.concatenate([[0.0], np.cumsum(flat)])
+    h = np.arange(1, flat.size + 1)
+    lo = np.maximum(0, h - 24)
+    return (c[h] - c[lo]) / (h - lo)
 
 
 def station_price_table(prices: DailyPrices, start: dt.date, n_slots: int, n_stations: int,
@@ -439,7 +508,7 @@ def station_price_table(prices: DailyPrices, start: dt.date, n_slots: int, n_sta
     Station s sees base(h + offset_s) + U[-noise, noise], with integer offset_s in [-max, max] fixed for
     the episode and fresh noise per station and slot (paper §IV.A). Returns (table, offsets).
     """
-    flat = prices.flat()
+    flat = prices.flat() - price_centre(prices, cfg)
     h0 = prices.day_index(start) * 24 - cfg.history_hours + 1
     width = cfg.history_hours + n_slots - 1
     k = cfg.station_offset_max_h

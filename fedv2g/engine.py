@@ -50,6 +50,12 @@ class TrainConfig(BaseModel):
     device: str = Field("cpu", description="torch device: cpu or cuda")
     torch_threads: int = Field(0, ge=0, le=256, description="torch CPU threads (0: torch's default)")
 
+    @field_validator("world", mode="before")
+    @classmethod
+    def _world_preset(cls, v: Any) -> Any:
+        # "world": "paper" is the preset alone; {"preset": ..., "battery": {...}} overrides single readings.
+        return {"preset": v} if isinstance(v, str) else v
+
     @field_validator("algo")
     @classmethod
     def _known_algo(cls, v: str) -> str:

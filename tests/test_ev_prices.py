@@ -23,11 +23,8 @@ from common.prices import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-ISONE_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"
-needs_isone = pytest.mark.skipif(
-    not ISONE_DIR.is_dir(),
-    reason=f"real ISO-NE price files not found at {ISONE_DIR} (set FEDV2G_SHARED to the folder holding data/isone)",
-)
+PACKAGED_DIR = REPO / "common" / "data" / "isone"  # the trimmed EIA file shipped with the project
+EIA_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"  # the EIA's own files
 
 HEADER = ('"H","Date","Hour Ending","Location ID","Location Name","Location Type","Locational Marginal Price",'
           '"Energy Component","Congestion Component","Marginal Loss Component"\n'
@@ -54,17 +51,14 @@ FALL = ["01", "02", "02X"] + [f"{h:02d}" for h in range(3, 25)]
 
 @pytest.fixture(scope="module")
 def real():
-    if not ISONE_DIR.is_dir():
-        pytest.skip(f"real ISO-NE price files not found at {ISONE_DIR}")
-    return load_price_files(price_files_in(ISONE_DIR), source=str(ISONE_DIR))
+    return load_price_files(price_files_in(PACKAGED_DIR), source=str(PACKAGED_DIR))
 
 
 # ------------------------------------------------------------------ real EIA hub files
 
 
-@needs_isone
 def test_real_weekdays_split_100_test_rest_train(real):
-    cfg = PriceConfig()
+    cfg = PriceConfig(test_days="random")
     s = split_weekdays(real, cfg)
     assert len(s.train) + len(s.test) == 261 and len(s.test) == 100 and not s.excluded
     assert not set(s.train) & set(s.test)
@@ -74,33 +68,89 @@ def test_real_weekdays_split_100_test_rest_train(real):
     assert split_weekdays(real, cfg.model_copy(update={"split_seed": 5})).test != s.test
 
 
-@needs_isone
+def test_real_chronological_split_tests_the_first_100_weekdays(real):
+    s = split_weekdays(real, PriceConfig())  # the default: test_days = "chronological"
+    weekdays = sorted(s.train + s.test)
+    assert s.test == tuple(weekdays[:100]) and s.train == tuple(weekdays[100:])
+    assert s.test[0] == dt.date(2021, 7, 1) and s.test[-1] == dt.date(2021, 11, 17)
+
+
 def test_real_dst_days_reported_and_resolved(real):
     rep = real.report
-    assert [(d.date, d.hours) for d in rep.dst_days] == [
-        (dt.date(2021, 3, 14), 23), (dt.date(2021, 11, 7), 25), (dt.date(2022, 3, 13), 23),
-        (dt.date(2022, 11, 6), 25)]
+    assert [(d.date, d.hours) for d in rep.dst_days] == [(dt.date(2021, 11, 7), 25), (dt.date(2022, 3, 13), 23)]
     # 2021-11-07: 01:00 EDT 50.68 and 01:00 EST 50.63 share wall slot 1; 02:00 EST is 55.09.
     day = real.usd_per_mwh[real.day_index(dt.date(2021, 11, 7))]
     assert day[0] == 51.09 and day[1] == pytest.approx((50.68 + 50.63) / 2) and day[2] == 55.09
-    # 2021-03-14: 01:00 EST 26.17, 03:00 EDT 25.60; the absent 02:00 slot is their mean.
-    day = real.usd_per_mwh[real.day_index(dt.date(2021, 3, 14))]
-    assert day[1] == 26.17 and day[2] == pytest.approx((26.17 + 25.6) / 2) and day[3] == 25.6
 
 
-@needs_isone
 def test_real_missing_hours_filled_and_listed(real):
     filled = real.report.filled_hours_local
-    assert len(filled) == 148
+    assert len(filled) == 95
     window = [h for h in filled if "2021-07-01" <= h[:10] <= "2022-06-30"]
     assert len(window) == 90
     assert filled[0] == "2021-12-03T05:00:00-05:00"
     # 04:00 34.15 and 06:00 39.86 around the missing 05:00 hour of 2021-12-03
     assert real.usd_per_mwh[real.day_index(dt.date(2021, 12, 3)), 5] == pytest.approx((34.15 + 39.86) / 2)
-    assert np.isfinite(real.usd_per_mwh).all() and real.usd_per_mwh.shape == (730, 24)
+    assert np.isfinite(real.usd_per_mwh).all() and real.usd_per_mwh.shape == (379, 24)
+    assert real.first_date == dt.date(2021, 6, 27) and real.dates[-1] == dt.date(2022, 7, 10)
 
 
-@needs_isone
+@pytest.mark.skipif(not EIA_DIR.is_dir(), reason=f"the EIA's own files are not at {EIA_DIR} (set FEDV2G_SHARED)")
+def test_packaged_file_is_the_eia_files_trimmed(tmp_path):
+    from common.trim_prices import OUT_NAME, trim
+
+    trim(price_files_in(EIA_DIR), tmp_path / OUT_NAME)
+    assert (tmp_path / OUT_NAME).read_bytes() == (PACKAGED_DIR / OUT_NAME).read_bytes()
+    full = load_price_files(price_files_in(EIA_DIR))
+    packaged = load_price_files(price_files_in(PACKAGED_DIR))
+    i = full.day_index(packaged.first_date)
+    np.testing.assert_array_equal(full.usd_per_mwh[i:i + packaged.n_days], packaged.usd_per_mwh)
+
+
+def test_default_prices_are_the_packaged_file(monkeypatch):
+    monkeypatch.delenv("FEDV2G_PRICE_DIR", raising=False)
+    for source in ("auto", "isone"):
+        prices = load_prices(PriceConfig(source=source))
+        assert not prices.report.synthetic and Path(prices.report.source) == PACKAGED_DIR
+
+
+def test_truncated_price_file_names_the_file_and_line(tmp_path):
+    lines = next(PACKAGED_DIR.glob("*.csv")).read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "prices.csv").write_text("".join(lines[:6000]))  # ends in March 2022
+    with pytest.raises(PriceFormatError, match=r"prices\.csv:6000: prices cover 2021-06-27 \.\. 2022-03-"):
+        load_prices(PriceConfig(data_dir=cut))
+    (cut / "prices.csv").write_text("".join(lines[:6000]) + lines[6000][:9])  # cut inside a line
+    with pytest.raises(PriceFormatError, match=r"prices\.csv:6001: cannot read time/price"):
+        load_prices(PriceConfig(data_dir=cut))
+
+
+def test_price_file_without_the_hub_column_names_it(tmp_path):
+    text = next(PACKAGED_DIR.glob("*.csv")).read_text().replace("Internal Hub LMP", "Internal Hub Price")
+    (tmp_path / "prices.csv").write_text(text)
+    with pytest.raises(PriceFormatError, match=r"prices\.csv:4: no column 'Internal Hub LMP'"):
+        load_prices(PriceConfig(data_dir=tmp_path))
+
+
+def test_price_centres(real):
+    from common.prices import price_centre
+
+    flat = real.flat()
+    window = real.usd_per_mwh[real.day_index(dt.date(2021, 7, 1)):real.day_index(dt.date(2022, 6, 30)) + 1]
+    np.testing.assert_allclose(price_centre(real, PriceConfig(centre="window-mean")), window.mean())
+    np.testing.assert_array_equal(price_centre(real, PriceConfig(centre="none")), 0.0)
+    daily = price_centre(real, PriceConfig(centre="daily-mean")).reshape(-1, 24)
+    np.testing.assert_allclose(daily, np.repeat(real.usd_per_mwh.mean(axis=1, keepdims=True), 24, axis=1))
+    rolling = price_centre(real, PriceConfig(centre="rolling-24h"))
+    assert rolling[100] == pytest.approx(flat[77:101].mean()) and rolling[0] == flat[0]
+    # the state's and eq. (11)'s xi is (price - centre) / scale at every station
+    cfg = PriceConfig(centre="window-mean", station_noise_usd_per_mwh=0.0, station_offset_max_h=0)
+    table, _ = station_price_table(real, dt.date(2021, 8, 2), 24, 3, cfg, np.random.default_rng(0))
+    start = real.day_index(dt.date(2021, 8, 2)) * 24
+    np.testing.assert_allclose(table[0, 47:], (flat[start:start + 24] - window.mean()) / 100.0)
+
+
 def test_embedded_synthetic_calibration_matches_real_files(real):
     cal = calibrate(real, dt.date(2021, 7, 1), dt.date(2022, 6, 30))
     for f in dataclasses.fields(CALIBRATION):
@@ -195,12 +245,12 @@ def test_station_prices_offset_and_noise(tmp_path):
     days = [(f"07/{d:02d}/2021", H24) for d in range(1, 8)]
     p = write_isone(tmp_path / "w.csv", days, price=lambda n, k: float(24 * n + k))  # price = hour index
     prices = load_price_files([p])
-    cfg = PriceConfig(station_noise_usd_per_mwh=0.0, history_hours=48)
+    cfg = PriceConfig(station_noise_usd_per_mwh=0.0, history_hours=48, centre="none")
     table, off = station_price_table(prices, dt.date(2021, 7, 4), 24, 6, cfg, np.random.default_rng(1))
     assert table.shape == (6, 48 + 24 - 1) and np.all(np.abs(off) <= 4)
     h0 = 3 * 24 - 47  # column 0 is hour -47 relative to 00:00 of 4 July
     np.testing.assert_allclose(table * 100, h0 + off[:, None] + np.arange(71)[None, :])
-    noisy, off2 = station_price_table(prices, dt.date(2021, 7, 4), 24, 6, PriceConfig(),
+    noisy, off2 = station_price_table(prices, dt.date(2021, 7, 4), 24, 6, PriceConfig(centre="none"),
                                       np.random.default_rng(1))
     dev = noisy * 100 - (h0 + off2[:, None] + np.arange(71)[None, :])
     assert np.abs(dev).max() <= 10.0 and np.abs(dev).max() > 5.0

@@ -5,16 +5,20 @@ All actions of a slot go to the grid in ONE call (one batched solve of N + 1 sce
 `FleetParallelEnv` is its PettingZoo ParallelEnv face; client.envs.ev_env.EVEnv is the one-EV
 gymnasium face of the same class.
 
-Modelling choices (also in the report to the lead):
+Modelling choices (docs/modeling-choices.md gives each reading of the paper and its alternative):
 * State (53 floats, float32): 48 normalised past prices xi_{t-47..t} of the station the EV is at (the
   destination station while driving), then (t_d - t)/24 clipped to [0, 2], (t_x - t)/24 clipped to
   [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session.
 * Action a_t in [-0.2, 1.0] SoC/h. NaN/inf raise ValueError; finite out-of-range values are clipped
   (BatteryConfig.out_of_range_action). While driving the applied rate is 0. The part of a rate that
   would leave SoC outside [0, 1] is cut (neither paid nor delivered). info has requested and applied.
-* Anxiety is judged at the end of the slot, tau = t + 1, on SoC_{t+1}: time anxiety (12) while
-  t_x <= tau < t_d, range anxiety (13) at tau = t_d. The power reward (11) uses the applied rate and
-  the slot's normalised price xi_t; the grid reward (16) the grid's g_t and g_i,t for the slot.
+* Anxiety (RewardConfig.anxiety_judged): 'slot-start' judges eqs. (12)-(13) at t on SoC_t, as the paper
+  writes them (time anxiety while t_x <= t < t_d, range anxiety at t = t_d on the SoC the EV leaves
+  with, in the reward of the slot it leaves in); 'slot-end' at tau = t + 1 on SoC_{t+1}. The power
+  reward (11) uses the applied rate and the slot's normalised price xi_t; the grid reward (16) the
+  grid's g_t and g_i,t for the slot.
+* reset(options={"carry": True}) continues the EV's life from the previous episode (the continuous
+  test): its SoC and its overnight home session go on into the new episode.
 * Randomness: EV k of the fleet draws its sessions and initial SoC from Generator([seed, k]); the
   world (price day, station offsets and noise) from Generator([seed, WORLD]). So EV k is the same EV
   whether simulated in the fleet or alone (EVEnv(ev_index=k)), and one seed gives one episode.
@@ -32,7 +36,7 @@ from pettingzoo import ParallelEnv
 
 from client.envs.grid_link import GridLink, GridReply, InProcessGridLink
 from common import ev_model as em
-from common.drivers import assign_buses, kind_of_ev, sample_sessions, slot_tables
+from common.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slot_tables
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
@@ -91,8 +95,9 @@ class FleetEnv:
 
     # ------------------------------------------------------------------ episode setup
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> NDArray[np.float32]:
-        """Start an episode; options may carry 'scenario' (OneDay / WeekdayTrip), 'date' (a weekday) and
-        'episode' (its number on the grid's clock; default: the previous one + 1)."""
+        """Start an episode; options may carry 'scenario' (OneDay / WeekdayTrip), 'date' (a weekday),
+        'episode' (its number on the grid's clock; default: the previous one + 1) and 'carry' (True: the
+        EVs' SoC and overnight home session go on from the episode that just ended)."""
         cfg = self.config
         options = options or {}
         scenario = options.get("scenario", self.scenario)
@@ -114,9 +119,14 @@ class FleetEnv:
         H = cfg.prices.history_hours
         # (n_stations, L, H): the state's price window of each station at each slot, as a view.
         self._windows = np.lib.stride_tricks.sliding_window_view(table, H, axis=1)
+        carry = None
+        if options.get("carry"):
+            if self._t != self.n_slots or self.n_slots == 0:
+                raise RuntimeError("reset(carry=True) continues an episode that has ended; step it to its end first")
+            carry = Carry.from_episode(self.sessions, self.n_slots, self._soc)
         ev_rngs = [np.random.default_rng([seed, int(k)]) for k in self.ev_indices]
         kinds = [cfg.drivers.kinds[int(k)] for k in self.kind]
-        sess, self._soc = sample_sessions(ev_rngs, kinds, cfg.drivers, n_days)
+        sess, self._soc = sample_sessions(ev_rngs, kinds, cfg.drivers, n_days, carry)
         plugged, idx = slot_tables(sess, L)
         take = lambda a: np.take_along_axis(a, idx, axis=1).T.copy()  # noqa: E731  (L, n) per slot
         ta, td, tx, b1, b2 = (take(x) for x in (sess.t_a, sess.t_d, sess.t_x, sess.beta1, sess.beta2))
@@ -124,6 +134,10 @@ class FleetEnv:
         slots = np.arange(L)[:, None]
         self._plugged = plugged.T.copy()
         self._td, self._tx, self._b1 = td, tx, b1
+        # Range anxiety judged at slot start falls at t = t_d, where the tables already hold the next
+        # session: the session of the slot before (none before slot 0, and no departure is at 00:00).
+        self._td_prev = np.vstack([np.full((1, self.n), -1), td[:-1]])
+        self._b1_prev = np.vstack([np.zeros((1, self.n)), b1[:-1]])
         self._bus = self.station_bus_ids[station]  # (L, n) MATPOWER id of the (destination) station
         self._xi = table[station, slots + H - 1]  # (L, n) the slot's own normalised price
         # SoC^x (eq. (10)) of each slot's session at the slot's end tau = t + 1 (judged in eq. (12)).
@@ -137,6 +151,7 @@ class FleetEnv:
         obs[:, :, H + 1] = np.clip((tx[col] - tt) / 24.0, -1.0, 1.0)
         sx = em.expected_soc(tt, ta[col], td[col], b1[col], b2[col])
         obs[:, :, H + 3] = np.where((tt >= tx[col]) & (tt < td[col]), sx, 0.0)
+        self._sx_start = obs[:L, :, H + 3].astype(np.float64)  # SoC^x_t on [t_x, t_d), judged at slot start
         obs[:, :, H + 4] = b1[col]
         self._obs = obs
         self._pending_power = np.zeros((L, self.n))
@@ -180,10 +195,14 @@ class FleetEnv:
         tau = t + 1
         r_p = em.power_reward(self._xi[t], a, plugged)
         # Tables are per slot: for a driving slot they hold the next session, whose t_x and t_d lie
-        # after tau, so (12) and (13) give 0 there by construction.
-        td = self._td[t]
-        r_ta = em.time_anxiety_reward(tau, self._tx[t], td, self._sx_end[t], soc_next)
-        r_ra = em.range_anxiety_reward(tau, td, self._b1[t], soc_next)
+        # after the slot, so (12) and (13) give 0 there by construction.
+        if w.anxiety_judged == "slot-start":
+            r_ta = em.time_anxiety_reward(t, self._tx[t], self._td[t], self._sx_start[t], soc)
+            r_ra = em.range_anxiety_reward(t, self._td_prev[t], self._b1_prev[t], soc)
+        else:
+            td = self._td[t]
+            r_ta = em.time_anxiety_reward(tau, self._tx[t], td, self._sx_end[t], soc_next)
+            r_ra = em.range_anxiety_reward(tau, td, self._b1[t], soc_next)
         r_a = em.anxiety_reward(r_ta, r_ra, w.kappa_ta, w.kappa_ra)
         r_g = np.zeros(self.n) if self.episode_batching else em.grid_reward(reply.g_mw, reply.g_i_mw, a)
         r = em.sum_reward(r_p, r_a, r_g, w.lambda_p, w.lambda_a, w.lambda_g)
