@@ -64,9 +64,13 @@ services:
       - "${FEDV2G_PRICE_SOURCE:-auto}"
       - --price-dir
       - /var/lib/fedv2g/prices
+      - --world
+      - "${FEDV2G_WORLD:-table-i}"
       - --secret-file
       - /var/lib/fedv2g/grid/grid.secret
-    volumes: ["grid-secret:/var/lib/fedv2g/grid:ro", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - grid-secret:/var/lib/fedv2g/grid:ro
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
     expose: ["50151"]
     depends_on:
       credentials:
@@ -116,7 +120,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-0:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-0:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -143,7 +147,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-1:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-1:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -170,7 +174,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-2:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-2:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -197,7 +201,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-3:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-3:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -224,7 +228,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-4:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-4:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -251,7 +255,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-5:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-5:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -278,7 +282,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-6:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-6:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -305,7 +309,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-7:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-7:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -332,7 +336,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-8:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-8:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -359,7 +363,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-9:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-9:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -386,7 +390,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-10:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-10:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -413,7 +417,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-11:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-11:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -440,7 +444,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-12:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-12:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -467,7 +471,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-13:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-13:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -494,7 +498,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-14:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-14:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -521,7 +525,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-15:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-15:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -548,7 +552,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-16:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-16:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -575,7 +579,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-17:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-17:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -602,7 +606,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-18:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-18:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -629,7 +633,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-19:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-19:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -656,7 +660,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-20:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-20:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -683,7 +687,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-21:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-21:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -710,7 +714,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-22:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-22:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -737,7 +741,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-23:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-23:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -764,7 +768,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-24:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-24:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -791,7 +795,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-25:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-25:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -818,7 +822,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-26:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-26:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -845,7 +849,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-27:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-27:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -872,7 +876,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-28:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-28:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -899,7 +903,7 @@ services:
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-29:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./runs/prices}:/var/lib/fedv2g/prices:ro"]
+    volumes: ["ev-29:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -918,7 +922,7 @@ services:
       - /app
       - fedv2g
       - --run-config
-      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" world=\"${FEDV2G_WORLD:-table-i}\" reward-scale=${FEDV2G_REWARD_SCALE:-1.0} num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
       - --stream
     environment:
       FEDV2G_SUPERLINK: superlink:9091

@@ -3,7 +3,8 @@
     python -m bench.readings [--worlds NAME ...] [--seeds 0] [--no-train] [--out docs/sensitivity]
 
 Each world is the `alternative` preset with one reading switched to the paper's side, then the `paper`
-preset with every reading on the paper's side (common.ev_config.WORLD_PRESETS). For each world: the
+preset with every reading on the paper's side and `table-i`, the default, which tests on independent
+days (common.ev_config.WORLD_PRESETS). For each world: the
 random policy, always-charge-at-maximum and the README's main job (fedsac, quick profile) per seed,
 evaluated on the world's 100 held-out weekdays with its own test protocol. One JSON file per world
 and seed goes into --out (a world already there is not run again, so a stopped run resumes, and two
@@ -29,14 +30,16 @@ from common.ev_config import world_config  # noqa: E402
 # (name, what it switches, world overrides on the alternative preset); "paper" is the paper preset.
 WORLDS: list[tuple[str, str, dict[str, Any]]] = [
     ("alternative", "every reading on its alternative side", {}),
-    ("onset-window", "anxiety onset t_x = t_d - d, d from [1,4] / [1,2] / [2,4] h", {"drivers": {"anxiety_onset": "window"}}),
+    ("onset-window", "anxiety onset t_x = t_d - d, d from [1,4] / [1,2] / [2,4] h",
+     {"drivers": {"anxiety_onset": "window"}}),
     ("no-idle-band", "no pile minimum rate (min_rate = 0)", {"battery": {"min_rate": 0.0}}),
     ("anxiety-slot-start", "anxiety judged at t on SoC_t", {"reward": {"anxiety_judged": "slot-start"}}),
     ("centre-window", "xi = (price - window mean) / 100", {"prices": {"centre": "window-mean"}}),
     ("centre-rolling", "xi = (price - mean of the last 24 h) / 100", {"prices": {"centre": "rolling-24h"}}),
     ("test-chronological", "the first 100 weekdays are the test days", {"prices": {"test_days": "chronological"}}),
     ("test-continuous", "one uninterrupted 100-weekday test", {"test_protocol": "continuous"}),
-    ("paper", "every reading on the paper's side (the default world)", {"preset": "paper"}),
+    ("paper", "every reading on the paper's side, the test one continuous simulation", {"preset": "paper"}),
+    ("table-i", "the paper's readings, the test on independent days (the default world)", {"preset": "table-i"}),
 ]
 # The paper's Table I (a): sum, power, anxiety, grid.
 PAPER_ROWS = {

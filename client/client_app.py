@@ -35,7 +35,7 @@ app = ClientApp()
 
 def world_for(cfg: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
     """The EV world of a run: the fleet size comes from the run (one SuperNode per EV)."""
-    base = base or EVWorldConfig()
+    base = base or EVWorldConfig(preset=cfg.world)
     world = base.with_prices(**cfg.price_overrides())
     return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": cfg.num_evs})})
 
@@ -102,7 +102,8 @@ def train(msg: Message, context: Context) -> Message:
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
     root_cert, client_cert = grid_tls(context.node_config)
-    loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts)
+    loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts,
+                      reward_scale=cfg.reward_scale)
     sums, grid_r, power, anxiety = [], [], [], []
     with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token, root_certificates=root_cert,
                         client_cert=client_cert, episode_wire=cfg.episode_wire) as link:

@@ -124,19 +124,22 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
     )
 
 
-def markdown_table(reports: dict[str, EvalReport]) -> str:
-    """Table I (a) and (b) of the paper, for the given policies."""
+def markdown_table(reports: dict[str, EvalReport], reference: str | None = None) -> str:
+    """Table I (a) and (b) of the paper, for the given policies; with `reference` (the name of a `sac`
+    report), (b) gives each policy's decline of sigma_g against it, 1 - sigma_g / sigma_g(sac)."""
     lines = ["(a) Cumulative average test rewards", "",
              "| | sum reward | power reward | anxiety reward | grid reward |", "|---|---|---|---|---|"]
     for name, r in reports.items():
         lines.append(f"| {name} | {r.sum:.1f} | {r.power:.1f} | {r.anxiety:.1f} | {r.grid:.1f} |")
+    ref = reports[reference].sigma_g_mw if reference is not None else None
     lines += ["", "(b) Power change on the RDN", "",
-              "| | sigma_g (MW) | mean g_t (MW) | min V (pu) | max V (pu) | voltage violation slots "
-              "| limit violation slots |",
-              "|---|---|---|---|---|---|---|"]
+              "| | sigma_g (MW) | " + ("decline vs sac | " if ref is not None else "") + "mean g_t (MW) | min V (pu) "
+              "| max V (pu) | voltage violation slots | limit violation slots |",
+              "|---|---|---|---|---|---|---|" + ("---|" if ref is not None else "")]
     for name, r in reports.items():
-        lines.append(f"| {name} | {r.sigma_g_mw:.4f} | {r.mean_g_mw:.4f} | {r.v_min_pu:.4f} | {r.v_max_pu:.4f} "
-                     f"| {r.voltage_violation_slots} | {r.limit_violation_slots} |")
+        decline = f" {100.0 * (1.0 - r.sigma_g_mw / ref):.1f} % |" if ref else ""
+        lines.append(f"| {name} | {r.sigma_g_mw:.4f} |{decline} {r.mean_g_mw:.4f} | {r.v_min_pu:.4f} "
+                     f"| {r.v_max_pu:.4f} | {r.voltage_violation_slots} | {r.limit_violation_slots} |")
     days = next(iter(reports.values()))
     lines += ["", f"{days.days} held-out weekdays {days.first_day} .. {days.last_day}; prices: {days.price_source}"
               + (" (SYNTHETIC, calibrated to ISO-NE Jul 2021 - Jun 2022)" if days.price_source == "synthetic" else "")]

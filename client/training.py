@@ -73,6 +73,13 @@ class LoopConfig(BaseModel):
         "keep eq. (17)'s scale. Eq. (17)'s weights give per-slot rewards of tens, which a critic fits only "
         "after thousands of Adam steps; a smaller scale brings the values into its reach sooner",
     )
+    n_step: int = Field(
+        1, ge=1, le=24,
+        description="transitions of n slots: the reward summed over the next n slots of the episode, discounted, "
+        "and the state n slots on (fewer at the episode's end); 1 is Algorithm 1's one-step target. A larger n "
+        "carries a penalty that lands hours after its cause (an empty battery's anxiety at departure) back "
+        "to the action in fewer updates",
+    )
     learning_starts: int = Field(
         512, ge=1, le=1_000_000,
         description="transitions per EV before learning starts; until then actions are uniform random "
@@ -106,6 +113,25 @@ def warmup_actions(run_seed: int, episode: int, ev_indices: np.ndarray, n_slots:
     seed = episode_seed(run_seed, episode)
     return np.stack([np.random.default_rng([seed, _WARMUP_STREAM, int(k)]).uniform(low, high, n_slots)
                      for k in ev_indices], axis=1)
+
+
+def n_step_transitions(steps: list[tuple[np.ndarray, ...]], rewards: list[np.ndarray], n: int,
+                       gamma: float) -> list[tuple[np.ndarray, ...]]:
+    """(obs, action, reward, next obs, no-bootstrap weight) per slot for an n-step target.
+
+    The reward is sum_{k<m} gamma^k r_{t+k} over the m = min(n, L - t) slots left in the episode, the next
+    obs the one m slots on. The agents' target r + gamma (1 - d) V(s') then needs gamma^m (1 - terminated)
+    in front of V: d = 1 - gamma^(m - 1) (1 - terminated), which is `terminated` itself when m = 1.
+    """
+    L = len(steps)
+    out = []
+    for t in range(L):
+        m = min(n, L - t)
+        r = sum(gamma**k * rewards[t + k] for k in range(m))
+        terminated = steps[t + m - 1][5]
+        done = 1.0 - gamma ** (m - 1) * (1.0 - terminated)
+        out.append((steps[t][0], steps[t][1], r, steps[t + m - 1][4], done))
+    return out
 
 
 def run_episode(
@@ -154,10 +180,11 @@ def run_episode(
         if loop.day_end == "terminate":
             last = steps[-1]
             steps[-1] = (*last[:5], np.ones_like(last[5]))
-        for o, a, r_rest, r_grid, o2, d in steps:
+        rewards = [(r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale
+                   for _, _, r_rest, r_grid, _, _ in steps]
+        for o, a, r_learn, o2, d in n_step_transitions(steps, rewards, loop.n_step, agent.config.gamma):
             # The action the policy chose: what the battery could not take (SoC bounds, driving) is
             # part of the environment's response to it, as a clipped action is in SB3.
-            r_learn = (r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale
             agent.replay.add(o, a.astype(np.float32), r_learn.astype(np.float32), o2, d.astype(np.float32))
     if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
         for _ in range(loop.gradient_steps_per_episode):

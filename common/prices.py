@@ -487,7 +487,8 @@ def price_centre(prices: DailyPrices, cfg: PriceConfig) -> NDArray[np.float64]:
         i0 = max(0, (first - prices.first_date).days)
         i1 = min(prices.n_days, (last - prices.first_date).days + 1)
         if i1 <= i0:
-            raise ValueError(f"prices {prices.first_date} .. {prices.dates[-1]} hold no day of the window {first} .. {last}")
+            raise ValueError(f"prices {prices.first_date} .. {prices.dates[-1]} hold no day of the window "
+                             f"{first} .. {last}")
         return np.full_like(flat, prices.usd_per_mwh[i0:i1].mean())
     if cfg.centre == "daily-mean":
         return np.repeat(prices.usd_per_mwh.mean(axis=1), 24)

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 RUN_CONFIG_FILE = "run-config.json"
 # Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
 RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
-                "init-alpha", "num-evs", "price-source")
+                "init-alpha", "reward-scale", "num-evs", "price-source", "world")
 
 
 class FlowerRunConfig(BaseModel):
@@ -37,6 +37,10 @@ class FlowerRunConfig(BaseModel):
     batch_size: int = Field(512, ge=1, description="mini-batch per EV and update")
     init_alpha: float = Field(1.0, gt=0.0, description="SAC's initial temperature (algorithms on SAC only); the "
                               "local engine's quick profile uses 0.02, docs/modeling-choices.md says why")
+    reward_scale: float = Field(1.0, gt=0.0, le=1.0, description="factor on the reward the EVs learn from "
+                                "(client.training.LoopConfig.reward_scale); reported rewards keep eq. (17)'s scale")
+    world: Literal["table-i", "paper", "alternative"] = Field(
+        "table-i", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
     grid_address: str = Field("127.0.0.1:50151", description="host:port of the grid service")
     grid_spawn: bool = Field(False, description="the ServerApp starts the grid service itself (simulation)")

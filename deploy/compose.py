@@ -32,8 +32,8 @@ APP = "/app"  # the repository inside the image
 DATA = "/var/lib/fedv2g"  # every other path a container uses lives below this
 GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
 # The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
-# CSV files; with none there, price-source "auto" falls back to the synthetic year (all alike).
-PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./runs/prices}}:{DATA}/prices:ro"
+# CSV files, by default the ISO-NE prices shipped with the project (common/data/isone).
+PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/data/isone}}:{DATA}/prices:ro"
 OUT_MOUNT = f"./runs/compose:{DATA}/out"
 MAX_EVS = 1000
 
@@ -53,7 +53,7 @@ ENV_KEYS = {
     "batch-size": "FEDV2G_BATCH_SIZE", "init-alpha": "FEDV2G_INIT_ALPHA", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
     "first-slot-deadline-s": "FEDV2G_FIRST_SLOT_DEADLINE_S", "resume": "FEDV2G_RESUME",
     "price-source": "FEDV2G_PRICE_SOURCE", "episode-batching": "FEDV2G_EPISODE_BATCHING",
-    "episode-wire": "FEDV2G_EPISODE_WIRE",
+    "episode-wire": "FEDV2G_EPISODE_WIRE", "world": "FEDV2G_WORLD", "reward-scale": "FEDV2G_REWARD_SCALE",
 }
 
 Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
@@ -97,7 +97,7 @@ def services(evs: int) -> dict[str, Yaml]:
                     "--solver", "${FEDV2G_SOLVER:-sweep}", "--seed", _env("seed", d),
                     "--deadline", _env("slot-deadline-s", d), "--first-deadline", _env("first-slot-deadline-s", d),
                     "--price-source", _env("price-source", d), "--price-dir", f"{DATA}/prices",
-                    "--secret-file", f"{DATA}/grid/grid.secret"],
+                    "--world", _env("world", d), "--secret-file", f"{DATA}/grid/grid.secret"],
         "volumes": [f"grid-secret:{DATA}/grid:ro", PRICES_MOUNT],
         "expose": [str(GRID_PORT)],
         "depends_on": completed,

@@ -249,7 +249,7 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",
                   secret_file: str | Path | None = None, price_source: str | None = None,
-                  price_dir: str | Path | None = None) -> list[str]:
+                  price_dir: str | Path | None = None, world: str | None = None) -> list[str]:
     """The `fedv2g grid serve` command line for `config`: how a launcher starts this service."""
     import sys
 
@@ -263,6 +263,8 @@ def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.
         cmd += ["--price-source", price_source]
     if price_dir:
         cmd += ["--price-dir", str(price_dir)]
+    if world:
+        cmd += ["--world", world]
     return cmd
 
 

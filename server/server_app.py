@@ -85,7 +85,7 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
     grid_cfg = GridServiceConfig(n_evs=cfg.num_evs, world_seed=cfg.seed, slot_deadline_s=cfg.slot_deadline_s,
                                  first_slot_deadline_s=cfg.first_slot_deadline_s)
     cmd = serve_command(grid_cfg, host=host, port=int(port), secret_file=cfg.grid_secret_file or None,
-                        price_source=cfg.price_source, price_dir=cfg.price_dir or None)
+                        price_source=cfg.price_source, price_dir=cfg.price_dir or None, world=cfg.world)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_file = (out / "grid.log").open("a")

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared"))
-ISONE_DIR = SHARED / "data" / "isone"
 
 
 @pytest.fixture(scope="session")
@@ -35,11 +32,3 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
-
-
-def requires_isone() -> pytest.MarkDecorator:
-    return pytest.mark.skipif(
-        not ISONE_DIR.is_dir(),
-        reason=f"real ISO-NE price files not found at {ISONE_DIR} (../shared is absent in a fresh clone; "
-        "set FEDV2G_SHARED to the folder that holds data/isone)",
-    )

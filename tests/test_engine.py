@@ -134,3 +134,25 @@ def test_resume_takes_the_last_round_by_number(tmp_path):
         (tmp_path / name).touch()
     found = numbered_files(tmp_path, "round-*.pt")
     assert [r for r, _ in found] == [10, 999, 1000] and found[-1][1].name == "round-1000.pt"
+
+
+def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_path):
+    sac = tmp_path / "sac"
+    LocalEngine(small_config(algo="sac", rounds=1), sac, progress=False).train()
+
+    def fedv2g(*args):
+        return subprocess.run([sys.executable, "-m", "fedv2g", "evaluate", "--days", "3", "--no-baselines", *args],
+                              capture_output=True, text=True, timeout=300)
+
+    done = fedv2g("--checkpoint", str(uninterrupted / "checkpoints" / "round-002.pt"),
+                  "--against", str(sac / "checkpoints" / "round-000.pt"), "--out", str(tmp_path / "eval"))
+    assert done.returncode == 0, done.stderr
+    doc = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    fed, ref = doc["fedsac"], doc["sac (--against)"]
+    assert fed["sigma_g_decline"] == pytest.approx(1 - fed["sigma_g_mw"] / ref["sigma_g_mw"])
+    assert ref["sigma_g_decline"] == 0.0
+    assert "decline vs sac" in (tmp_path / "eval" / "table.md").read_text()
+    # only a sac run is Table I (b)'s reference
+    done = fedv2g("--checkpoint", str(sac / "checkpoints" / "round-000.pt"),
+                  "--against", str(uninterrupted / "checkpoints" / "round-002.pt"))
+    assert done.returncode == 2 and "Table I (b) compares against 'sac'" in done.stderr

@@ -13,8 +13,11 @@ from client.envs import EVEnv, FleetEnv, FleetParallelEnv, InProcessGridLink, On
 from common import ev_model as em
 from common.ev_config import BatteryConfig, EVWorldConfig, PriceConfig
 
-# Synthetic prices keep these tests independent of ../shared; the price tests cover the real files.
+# Synthetic prices keep these tests apart from the price files; the price tests cover the real ones.
 CFG = EVWorldConfig(prices=PriceConfig(source="synthetic"))
+# The hand checks of one slot's rewards judge anxiety at the slot's end (tests/test_ev_readings.py checks
+# both readings of eqs. (12)-(13) against the sessions).
+SLOT_END = CFG.model_copy(update={"reward": CFG.reward.model_copy(update={"anxiety_judged": "slot-end"})})
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +89,13 @@ def test_ev_alone_is_the_same_ev_as_in_the_fleet(grid, fleet):
     assert trunc
 
 
-def test_rewards_are_the_equations_of_the_slot(fleet):
-    env = fleet
+@pytest.fixture(scope="module")
+def fleet_slot_end(grid):
+    return FleetEnv(SLOT_END, grid=grid)
+
+
+def test_rewards_are_the_equations_of_the_slot(fleet_slot_end):
+    env = fleet_slot_end
     env.reset(seed=4)
     rng = np.random.default_rng(0)
     w = CFG.reward
@@ -119,8 +127,8 @@ def test_rewards_are_the_equations_of_the_slot(fleet):
         np.testing.assert_allclose(info["r_range_anxiety"], np.where(leaving, -(gap**2), 0.0))
 
 
-def test_time_anxiety_hand_checked_slot(fleet):
-    env = fleet
+def test_time_anxiety_hand_checked_slot(fleet_slot_end):
+    env = fleet_slot_end
     env.reset(seed=4)
     # find an EV and slot inside [t_x, t_d) at the slot's end, and check eq. (12) from eq. (10) by hand
     for t in range(24):
@@ -226,7 +234,7 @@ def test_real_prices_label(grid):
 def test_request_below_the_piles_minimum_is_idle():
     from common.ev_config import BatteryConfig, EVWorldConfig
 
-    env = FleetEnv(CFG)
+    env = FleetEnv(CFG.model_copy(update={"battery": BatteryConfig(min_rate=0.05)}))
     env.reset(seed=4)
     t = next(t for t in range(24) if env._plugged[t].sum() >= 2 and (env._soc[env._plugged[t]] < 0.9).all()
              or t == 23)

@@ -24,7 +24,8 @@ def test_default_world_is_the_table_i_preset_and_presets_differ_where_they_say()
     assert EVWorldConfig() == world_config("table-i") and EVWorldConfig().preset == "table-i"
     paper, table_i, alt = (world_config(n) for n in ("paper", "table-i", "alternative"))
     assert paper.test_protocol == "continuous" and table_i.test_protocol == "independent-days"
-    assert paper.model_dump(exclude={"preset", "test_protocol"}) == table_i.model_dump(exclude={"preset", "test_protocol"})
+    same = {"preset", "test_protocol"}
+    assert paper.model_dump(exclude=same) == table_i.model_dump(exclude=same)
     assert (alt.drivers.anxiety_onset, alt.battery.min_rate, alt.reward.anxiety_judged, alt.prices.centre,
             alt.prices.test_days, alt.test_protocol) == ("stay", 0.05, "slot-end", "none", "random", "independent-days")
     # a field beside the preset overrides that reading alone, and a dumped world reads back the same
@@ -37,7 +38,7 @@ def test_default_world_is_the_table_i_preset_and_presets_differ_where_they_say()
 def test_unknown_preset_or_reading_is_a_clear_error():
     with pytest.raises(ValidationError, match="unknown world preset 'papr'; choose one of table-i, paper, alternative"):
         world_config("papr")
-    with pytest.raises(ValidationError, match=r"prices\.centre\n.*'none', 'window-mean', 'daily-mean' or 'rolling-24h'"):
+    with pytest.raises(ValidationError, match=r"prices\.centre\n.*'none', 'window-mean', 'daily-mean' or 'rolling-24h"):
         world_config("paper", prices={"centre": "median"})
     with pytest.raises(ValidationError, match=r"drivers\.anxiety_onset"):
         world_config("paper", drivers={"anxiety_onset": "sometimes"})

@@ -60,6 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--config", type=Path, default=None,
                        help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
                        "power limits of eq. (8)")
+    serve.add_argument("--world", default=None,
+                       help="world preset of the EVs (table-i, paper, alternative): its test days decide the "
+                       "training days the grid draws from (overrides --config's preset)")
     serve.add_argument("--price-source", choices=("auto", "isone", "synthetic"), default=None,
                        help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
     serve.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
@@ -168,8 +171,10 @@ def run_serve(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
-        world_cfg = (EVWorldConfig.model_validate_json(args.config.read_text()) if args.config
-                     else EVWorldConfig())
+        world_data = json.loads(args.config.read_text()) if args.config else {}
+        if args.world:
+            world_data["preset"] = args.world
+        world_cfg = EVWorldConfig.model_validate(world_data)
         b = world_cfg.battery  # eq. (8)'s limits follow the EVs' battery and charger
         p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
         config = GridServiceConfig(

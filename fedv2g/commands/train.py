@@ -40,8 +40,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--no-baselines", action="store_true", help="evaluate the checkpoint only")
     ev.add_argument("--out", type=Path, default=None, help="folder for eval.json, table.md and plots")
+    ev.add_argument("--against", type=Path, default=None,
+                    help="a `sac` run's checkpoint (no grid reward): Table I (b)'s decline of sigma_g against it")
     ev.add_argument("--device", default="cpu")
     ev.set_defaults(func=run_evaluate)
+
+
+def sigma_g_decline(sigma_g: float, sigma_g_sac: float) -> float:
+    """Table I (b)'s decline ratio: 1 - sigma_g / sigma_g of SAC without the grid reward."""
+    return 1.0 - sigma_g / sigma_g_sac if sigma_g_sac > 0 else float("nan")
 
 
 def _fail(command: str, exc: BaseException) -> int:
@@ -85,10 +92,12 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device)
+    return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device,
+                     against=args.against)
 
 
-def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str) -> int:
+def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str,
+              against: Path | None = None) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table
@@ -110,15 +119,28 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
                                           f"the world has {env.ev_indices.tolist()}")
         trace: list[float] = []
         reports = {algo: evaluate(env, agent, days, trace=trace)}
+        reference = None
+        if against is not None:
+            ref_agent, ref_cfg = agent_from_checkpoint(against, device)
+            if ref_cfg.algo != "sac":
+                raise ValueError(f"--against {against}: a {ref_cfg.algo!r} run; Table I (b) compares against 'sac' "
+                                 "(SAC without the grid reward)")
+            if ref_cfg.world != world:
+                raise ValueError(f"--against {against} was trained in another world than {checkpoint}")
+            reference = "sac (--against)"
+            reports[reference] = evaluate(env, ref_agent, days)
     except (ValueError, OSError, CheckpointMismatchError) as exc:
         return _fail("evaluate", exc)
     if baselines:
         reports["random"] = evaluate(env, RandomPolicy(seed=seed), days)
         reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
     out.mkdir(parents=True, exist_ok=True)
-    doc = {name: r.as_dict() for name, r in reports.items()}
+    doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
+    if reference is not None:
+        for name, r in reports.items():
+            doc[name]["sigma_g_decline"] = sigma_g_decline(r.sigma_g_mw, reports[reference].sigma_g_mw)
     (out / "eval.json").write_text(json.dumps(doc, indent=2))
-    table = markdown_table(reports)
+    table = markdown_table(reports, reference=reference)
     (out / "table.md").write_text(table + "\n")
     plot_power_change(trace, out / "power_change.png", f"{algo}: g_t on {days} held-out weekdays")
     if as_json:
