@@ -86,12 +86,15 @@ class TrainConfig(BaseModel):
 
 
 PROFILES: dict[str, dict[str, Any]] = {
-    # About 3 minutes on 2 CPU cores, evaluation included. About 600 updates leave the temperature
-    # where it starts (alpha's Adam moves log alpha ~1e-4 per step), so the quick profile starts it
-    # at 0.02 instead of SAC's 1: with alpha 1 the policy stays near-uniform and its mean charges on
-    # arrival (docs/modeling-choices.md, "The quick profile's initial temperature").
-    "quick": {"rounds": 3, "episodes_per_round": 40, "agent": {"init_alpha": 0.02},
-              "loop": {"gradient_steps_per_episode": 6, "learning_starts": 512}},
+    # About 3 minutes on 2 CPU cores, evaluation included; every departure from the paper's settings
+    # is measured in docs/modeling-choices.md ("Learning on the quick budget"). Batch 128 (paper 512)
+    # with 12 gradient steps per episode gives three times the updates of 6 x 512 in the same CPU time,
+    # enough to carry the fleet through the collapse that follows its warm-up; the warm-up is 128
+    # transitions (6 episodes) of random actions. The ~1,400 updates leave the temperature where it
+    # starts (alpha's Adam moves log alpha ~2e-4 per step), so it starts at 0.02 instead of SAC's 1:
+    # with alpha 1 the policy stays near-uniform and its mean charges on arrival.
+    "quick": {"rounds": 3, "episodes_per_round": 40, "agent": {"init_alpha": 0.02, "batch_size": 128},
+              "loop": {"gradient_steps_per_episode": 12, "learning_starts": 128}},
     # The paper's budget: 6 rounds x 5000 episodes (§IV.B), one gradient step per slot.
     "paper": {"rounds": 6, "episodes_per_round": 5000, "loop": {"gradient_steps_per_episode": 24,
                                                                "learning_starts": 512}},

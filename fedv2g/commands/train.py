@@ -19,6 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--profile", default="quick", help="quick (about 3 min on 2 cores) or paper (6 x 5000)")
     train.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields to override")
     train.add_argument("--seed", type=int, default=None)
+    train.add_argument("--world", default=None,
+                       help="world preset: table-i (default), paper or alternative (docs/modeling-choices.md)")
     train.add_argument("--rounds", type=int, default=None)
     train.add_argument("--episodes-per-round", type=int, default=None)
     train.add_argument("--out", type=Path, default=Path("runs/fedsac-quick"), help="run folder")
@@ -70,6 +72,9 @@ def run_train(args: argparse.Namespace) -> int:
                            ("eval_days", args.eval_days)):
             if value is not None:
                 overrides[key] = value
+        if args.world is not None:  # the preset, under any single readings the --config file sets
+            given = overrides.get("world")
+            overrides["world"] = {**given, "preset": args.world} if isinstance(given, dict) else args.world
         config = build_config(args.profile, overrides)
         if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not args.resume:
             raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
