@@ -13,7 +13,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Each module defines register(subparsers); imported lazily per module so that `fedv2g grid ...`
 # does not pay for importing torch.
-COMMAND_MODULES: tuple[str, ...] = ("grid", "data", "train", "launch")
+COMMAND_MODULES: tuple[str, ...] = ("grid", "data", "train", "launch", "experiment")
 
 
 def build_parser() -> argparse.ArgumentParser:

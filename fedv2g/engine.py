@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -165,7 +166,8 @@ class LocalEngine:
             writer.writerows(rows)
 
     # ------------------------------------------------------------------ the run
-    def train(self) -> list[EpisodeMetrics]:
+    def train(self, on_episode: Callable[[EpisodeMetrics], None] | None = None) -> list[EpisodeMetrics]:
+        """Run the remaining rounds; `on_episode` is called after each episode (an outer progress bar)."""
         cfg, spec = self.config, self.spec
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(cfg.model_dump_json(indent=2))
@@ -197,6 +199,8 @@ class LocalEngine:
                         for key in ("sum", "power", "anxiety", "grid"):
                             board.add_scalar(f"reward/{key}", getattr(m, key), episode)
                     history.append(m)
+                    if on_episode is not None:
+                        on_episode(m)
                     bar.update(1)
                     bar.set_postfix(round=rnd, sum=f"{m.sum:.1f}", grid=f"{m.grid:.1f}")
                 if spec.federated:

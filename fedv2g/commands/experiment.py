@@ -1,0 +1,47 @@
+"""`fedv2g experiment run` and `fedv2g experiment table`: the algorithms on the same seeds, Table I over seeds."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    exp = subparsers.add_parser("experiment", help="train and compare the algorithms over seeds (Table I)")
+    sub = exp.add_subparsers(dest="experiment_command", required=True, metavar="ACTION")
+    run = sub.add_parser("run", help="train and evaluate every (algorithm, seed) not yet finished, then the tables",
+                         description="Resumable: a finished run is never redone, a stopped one resumes from its "
+                         "last round, a changed setting is refused naming it.")
+    run.add_argument("--profile", default="study", help="study (about 2.5 h on 2 cores for 5 x 3 runs) or tiny")
+    run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    run.add_argument("--algos", nargs="+", default=None, help="a subset of sac sac-marl ddpg-marl td3-marl fedsac")
+    run.add_argument("--out", type=Path, default=Path("results/study"))
+    run.add_argument("--device", default="cpu")
+    run.add_argument("--no-progress", action="store_true")
+    run.set_defaults(func=run_experiment)
+    table = sub.add_parser("table", help="write table.md and table.json from the finished runs in --out")
+    table.add_argument("--out", type=Path, default=Path("results/study"))
+    table.set_defaults(func=run_table)
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    from client.training import ALGOS
+    from fedv2g import experiment
+
+    try:
+        experiment.run_experiment(args.profile, args.seeds, args.algos or list(ALGOS), args.out,
+                                  progress=not args.no_progress, device=args.device)
+    except (ValueError, OSError) as exc:
+        print(f"fedv2g experiment run: error: {exc}", file=sys.stderr)
+        return 2
+    return run_table(args)
+
+
+def run_table(args: argparse.Namespace) -> int:
+    from fedv2g import experiment
+
+    md, js = experiment.write_tables(args.out)
+    print(md.read_text())
+    print(f"tables: {md}, {js}")
+    return 0

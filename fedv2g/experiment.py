@@ -1,0 +1,218 @@
+"""Experiments: the five algorithms on the same seeds, worlds and days, and Table I over seeds (§IV.E).
+
+    fedv2g experiment run --profile study --seeds 0 1 2 --out results/study [--algos fedsac sac-marl]
+    fedv2g experiment table --out results/study
+
+A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the profile's settings, then the
+held-out evaluation of its last round (deterministic policy, the world's test protocol). Every run keeps
+its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eval.json); a finished run
+(one with eval.json) is never redone, a stopped one resumes from its last round, and a changed setting
+is refused naming it (the experiment's settings are recorded in `<out>/experiment.json`). The random and
+always-charge references are evaluated once per seed on the same days.
+
+The table gives mean ± 95 % confidence interval over seeds (Student's t with n - 1 degrees of freedom)
+for every reward component and sigma_g, sigma_g's decline against `sac` (Table I (b)), and Welch's t
+test of fedsac against sac-marl on the seeds' test sums.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from client.training import ALGOS
+from fedv2g.engine import PROFILES, LocalEngine, TrainConfig, build_config
+
+EXPERIMENT_FILE = "experiment.json"
+COMPONENTS = ("sum", "power", "anxiety", "grid", "sigma_g_mw")
+# The paper's Table I: (a) sum, power, anxiety, grid; (b) sigma_g in 1e-2 (of its own unit) and decline.
+PAPER_TABLE_I = {
+    "ddpg-marl": {"sum": -5855, "power": -211, "anxiety": -4136, "grid": -1508, "sigma_g": 12.41, "decline": 75.96},
+    "td3-marl": {"sum": -4763, "power": 396, "anxiety": -3698, "grid": -1461, "sigma_g": 12.29, "decline": 76.2},
+    "sac-marl": {"sum": -4412, "power": 519, "anxiety": -3790, "grid": -1141, "sigma_g": 9.19, "decline": 82.2},
+    "fedsac": {"sum": -3720, "power": 550, "anxiety": -3227, "grid": -1043, "sigma_g": 8.63, "decline": 83.28},
+    "sac": {"sigma_g": 51.63, "decline": 0.0},
+}
+# Profiles of an experiment: TrainConfig overrides on top of the local engine's `quick` profile.
+EXPERIMENT_PROFILES: dict[str, dict[str, Any]] = {
+    # For the tests: a 4-EV fleet, two episodes, three test days.
+    "tiny": {"rounds": 2, "episodes_per_round": 1, "eval_days": 3, "world": {"fleet": {"n_evs": 4}},
+             "agent": {"batch_size": 16}, "loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}},
+    # The study on 2 cores: quick's learning settings over the paper's six federated rounds.
+    "study": {"rounds": 6, "episodes_per_round": 50},
+}
+
+
+def run_config(profile: str, algo: str, seed: int, device: str = "cpu") -> TrainConfig:
+    if profile not in EXPERIMENT_PROFILES:
+        raise ValueError(f"unknown experiment profile {profile!r}; choose one of {', '.join(EXPERIMENT_PROFILES)}")
+    return build_config("quick", {**EXPERIMENT_PROFILES[profile], "algo": algo, "seed": seed, "device": device})
+
+
+def _settings(profile: str) -> dict[str, Any]:
+    """What an experiment's runs are made of: a resumed experiment must keep it."""
+    base = run_config(profile, "fedsac", 0).model_dump(mode="json", exclude={"algo", "seed", "device", "torch_threads"})
+    return {"profile": profile, "quick": PROFILES["quick"], "train": base}
+
+
+def check_settings(out: Path, profile: str) -> None:
+    """Record the experiment's settings, or refuse a resume that changes them, naming each change."""
+    path = out / EXPERIMENT_FILE
+    now = _settings(profile)
+    if path.exists():
+        saved = json.loads(path.read_text())
+        changed = sorted(_diff(saved, now))
+        if changed:
+            raise ValueError(f"{out} holds an experiment with other settings: {'; '.join(changed)}; "
+                             "use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(now, indent=1))
+
+
+def _diff(a: Any, b: Any, where: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _diff(a.get(k), b.get(k), f"{where}.{k}" if where else k)]
+    return [] if a == b else [f"{where} = {a!r} in the experiment, {b!r} now"]
+
+
+def run_dir(out: Path, algo: str, seed: int) -> Path:
+    return out / "runs" / f"{algo}-seed{seed}"
+
+
+def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out: Path, *,
+                   progress: bool = True, device: str = "cpu") -> list[dict[str, Any]]:
+    """Train and evaluate every (algorithm, seed) not yet finished; returns every run's evaluation."""
+    from tqdm.auto import tqdm
+
+    from client.envs.fleet_env import FleetEnv
+    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+
+    unknown = [a for a in algos if a not in ALGOS]
+    if unknown:
+        raise ValueError(f"unknown algorithms {unknown}; choose from {', '.join(ALGOS)}")
+    out = Path(out)
+    check_settings(out, profile)
+    todo = [(a, s) for s in seeds for a in algos if not (run_dir(out, a, s) / "eval.json").exists()]
+    episodes = {(a, s): _episodes_left(run_config(profile, a, s, device), run_dir(out, a, s)) for a, s in todo}
+    bar = tqdm(total=sum(episodes.values()), desc=f"experiment {profile}", unit="ep", disable=not progress,
+               dynamic_ncols=True)
+    try:
+        for algo, seed in todo:
+            cfg = run_config(profile, algo, seed, device)
+            folder = run_dir(out, algo, seed)
+            engine = LocalEngine(cfg, folder, progress=False)
+            engine.resume()
+            bar.set_postfix(run=f"{algo} seed {seed}")
+            t0 = time.perf_counter()
+            engine.train(on_episode=lambda _m: bar.update(1))
+            report = evaluate(engine.env, engine.agent, cfg.eval_days).as_dict()
+            (folder / "eval.json").write_text(json.dumps({**report, "algo": algo, "seed": seed,
+                                                          "train_s": round(time.perf_counter() - t0, 1)}, indent=1))
+        for seed in seeds:  # the references, once per seed, on the same days and world
+            path = out / "runs" / f"references-seed{seed}.json"
+            if not path.exists():
+                cfg = run_config(profile, "fedsac", seed, device)
+                env = FleetEnv(cfg.world)
+                refs = {"random": evaluate(env, RandomPolicy(seed=seed), cfg.eval_days),
+                        "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
+                path.write_text(json.dumps({k: v.as_dict() for k, v in refs.items()}, indent=1))
+    finally:
+        bar.close()
+    return collect(out)
+
+
+def _episodes_left(cfg: TrainConfig, folder: Path) -> int:
+    done = len(list((folder / "checkpoints").glob("round-*.pt"))) if folder.exists() else 0
+    return max(0, cfg.rounds - done) * cfg.episodes_per_round
+
+
+def collect(out: Path) -> list[dict[str, Any]]:
+    """Every finished run's evaluation, and the references as algos 'random' and 'always-max'."""
+    rows = [json.loads(p.read_text()) for p in sorted((Path(out) / "runs").glob("*/eval.json"))]
+    for p in sorted((Path(out) / "runs").glob("references-seed*.json")):
+        seed = int(p.stem.rsplit("seed", 1)[1])
+        rows += [{**r, "algo": name, "seed": seed} for name, r in json.loads(p.read_text()).items()]
+    return rows
+
+
+def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """Mean and the half-width of its confidence interval (Student's t, n - 1 degrees of freedom)."""
+    from scipy import stats
+
+    n = len(values)
+    m = sum(values) / n
+    if n < 2:
+        return m, float("nan")
+    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
+    return m, float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n)
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per algorithm: mean and CI of each component over seeds, sigma_g's decline against sac, Welch's test."""
+    from scipy import stats
+
+    by: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in rows:
+        by.setdefault(r["algo"], {})[int(r["seed"])] = r
+    sac = by.get("sac", {})
+    table: dict[str, Any] = {}
+    for algo, runs in by.items():
+        seeds = sorted(runs)
+        entry: dict[str, Any] = {"seeds": seeds}
+        for k in COMPONENTS:
+            m, h = mean_ci([runs[s][k] for s in seeds])
+            entry[k] = {"mean": m, "ci95": h}
+        paired = [s for s in seeds if s in sac]
+        if paired:
+            m, h = mean_ci([100.0 * (1.0 - runs[s]["sigma_g_mw"] / sac[s]["sigma_g_mw"]) for s in paired])
+            entry["sigma_g_decline_pct"] = {"mean": m, "ci95": h, "seeds": paired}
+        table[algo] = entry
+    test = None
+    if len(by.get("fedsac", {})) >= 2 and len(by.get("sac-marl", {})) >= 2:
+        a = [r["sum"] for r in by["fedsac"].values()]
+        b = [r["sum"] for r in by["sac-marl"].values()]
+        t, p = stats.ttest_ind(a, b, equal_var=False)
+        test = {"test": "Welch's t on the seeds' test sums, fedsac vs sac-marl", "t": float(t), "p": float(p),
+                "n": [len(a), len(b)]}
+    return {"algorithms": table, "fedsac_vs_sac_marl": test}
+
+
+ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", "random", "always-max")
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    algos = sorted(summary["algorithms"], key=lambda a: ORDER.index(a) if a in ORDER else len(ORDER))
+
+    def cell(e: dict[str, float], fmt: str = ".1f") -> str:
+        return f"{e['mean']:{fmt}} ± {e['ci95']:{fmt}}" if not math.isnan(e["ci95"]) else f"{e['mean']:{fmt}}"
+
+    lines = ["(a) Cumulative test rewards per EV (mean ± 95 % CI over seeds; the paper's Table I in brackets)", "",
+             "| | seeds | sum | power | anxiety | grid |", "|---|---|---|---|---|---|"]
+    for a in algos:
+        e, p = summary["algorithms"][a], PAPER_TABLE_I.get(a, {})
+        paper = {k: f" ({p[k]})" if k in p else "" for k in ("sum", "power", "anxiety", "grid")}
+        lines.append(f"| {a} | {len(e['seeds'])} | " + " | ".join(cell(e[k]) + paper[k] for k in
+                                                                   ("sum", "power", "anxiety", "grid")) + " |")
+    lines += ["", "(b) Standard deviation of the power change g_t and its decline against sac", "",
+              "| | sigma_g (MW) | decline vs sac (%) | the paper: sigma_g (1e-2), decline |", "|---|---|---|---|"]
+    for a in algos:
+        e, p = summary["algorithms"][a], PAPER_TABLE_I.get(a, {})
+        decline = cell(e["sigma_g_decline_pct"]) if "sigma_g_decline_pct" in e else ""
+        paper = f"{p['sigma_g']}, {p['decline']} %" if "sigma_g" in p else ""
+        lines.append(f"| {a} | {cell(e['sigma_g_mw'], '.4f')} | {decline} | {paper} |")
+    test = summary["fedsac_vs_sac_marl"]
+    if test:
+        lines += ["", f"{test['test']}: t = {test['t']:.2f}, p = {test['p']:.3g} (n = {test['n'][0]}, {test['n'][1]})."]
+    return "\n".join(lines)
+
+
+def write_tables(out: Path) -> tuple[Path, Path]:
+    summary = summarise(collect(out))
+    md, js = Path(out) / "table.md", Path(out) / "table.json"
+    md.write_text(markdown(summary) + "\n")
+    js.write_text(json.dumps(summary, indent=1))
+    return md, js

@@ -1,0 +1,74 @@
+"""`fedv2g experiment`: two algorithms x two seeds end to end, a stop in the middle and the resume, tables."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+
+from fedv2g.experiment import mean_ci, summarise
+
+CMD = [sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "tiny", "--seeds", "0", "1",
+       "--algos", "sac-marl", "fedsac", "--no-progress"]
+
+
+def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    proc = subprocess.Popen([*CMD, "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    first = out / "runs" / "sac-marl-seed0" / "eval.json"
+    deadline = time.monotonic() + 300
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert first.exists(), proc.communicate()[1][-2000:]
+    os.killpg(proc.pid, signal.SIGKILL)  # a stop in the middle: the next run has started, none after it ended
+    proc.wait()
+    assert not (out / "table.md").exists()
+    stamp = first.stat().st_mtime_ns
+    done = subprocess.run([*CMD, "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert first.stat().st_mtime_ns == stamp  # the finished run was not redone
+    for algo in ("sac-marl", "fedsac"):
+        for seed in (0, 1):
+            run = out / "runs" / f"{algo}-seed{seed}"
+            assert json.loads((run / "eval.json").read_text())["days"] == 3
+            assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["round-000.pt", "round-001.pt"]
+    table = json.loads((out / "table.json").read_text())
+    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max"}
+    assert table["algorithms"]["fedsac"]["seeds"] == [0, 1] and 0 <= table["fedsac_vs_sac_marl"]["p"] <= 1
+    assert "Welch's t" in (out / "table.md").read_text()
+    # a changed setting is refused, naming it
+    settings = json.loads((out / "experiment.json").read_text())
+    settings["train"]["episodes_per_round"] = 7
+    (out / "experiment.json").write_text(json.dumps(settings))
+    done = subprocess.run([*CMD, "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "train.episodes_per_round = 7 in the experiment, 1 now" in done.stderr
+
+
+def test_summary_confidence_intervals_decline_and_welch() -> None:
+    m, h = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and h == pytest.approx(4.302653 * 1.0 / math.sqrt(3), rel=1e-6)  # t(0.975, 2) * sd / sqrt(n)
+    rows = [{"algo": a, "seed": s, "sum": v, "power": 0.0, "anxiety": 0.0, "grid": v, "sigma_g_mw": g}
+            for a, s, v, g in [("sac", 0, -50.0, 0.5), ("sac", 1, -52.0, 0.4), ("fedsac", 0, -30.0, 0.1),
+                               ("fedsac", 1, -32.0, 0.1), ("sac-marl", 0, -40.0, 0.2), ("sac-marl", 1, -41.0, 0.2)]]
+    s = summarise(rows)
+    assert s["algorithms"]["fedsac"]["sigma_g_decline_pct"]["mean"] == pytest.approx((80.0 + 75.0) / 2)
+    assert s["algorithms"]["sac"]["sigma_g_decline_pct"]["mean"] == 0.0
+    assert s["fedsac_vs_sac_marl"]["t"] > 0 and s["fedsac_vs_sac_marl"]["p"] < 0.05
+
+
+def test_unknown_experiment_profile_or_algorithm_is_a_clear_error(tmp_path: Path) -> None:
+    bad = subprocess.run([sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "huge", "--out",
+                          str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown experiment profile 'huge'" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "fedv2g", "experiment", "run", "--algos", "a2c", "--out",
+                          str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown algorithms ['a2c']" in bad.stderr
