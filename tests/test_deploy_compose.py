@@ -169,8 +169,12 @@ class LocalCompose:
         out = {}
         for spec in self.services[name].get("volumes", []):
             source, target = spec.split(":")[:2]
-            out[target] = (self.tmp / "binds" / source.strip("./").replace("/", "_") if source.startswith((".", "/"))
-                           else self.tmp / "volumes" / source)
+            if spec.endswith(":ro") and source.startswith(".") and (REPO / source).is_dir():
+                out[target] = REPO / source  # a read-only bind of the project's own files (the prices)
+            elif source.startswith((".", "/")):
+                out[target] = self.tmp / "binds" / source.strip("./").replace("/", "_")
+            else:
+                out[target] = self.tmp / "volumes" / source
         return out
 
     def root(self, name: str) -> Path:
@@ -301,8 +305,9 @@ def test_every_ev_took_part_with_its_own_token(local_run):
 
 @pytest.mark.slow
 def test_grid_reads_prices_from_the_mounted_folder(local_run):
-    # The folder is empty here, so "auto" gives the synthetic year rather than any files found elsewhere.
-    assert "fedv2g.grid prices: SYNTHETIC prices" in local_run["logs"]["grid"]
+    # By default the project's packaged ISO-NE prices are mounted at the grid's and every EV's price folder.
+    log = local_run["logs"]["grid"]
+    assert "fedv2g.grid prices: real prices from" in log and "var/lib/fedv2g/prices: 1 file(s)" in log, log[:2000]
 
 
 @pytest.mark.slow
