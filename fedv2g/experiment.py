@@ -109,7 +109,10 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
             bar.set_postfix(run=f"{algo} seed {seed}")
             t0 = time.perf_counter()
             engine.train(on_episode=lambda _m: bar.update(1))
-            report = evaluate(engine.env, engine.agent, cfg.eval_days).as_dict()
+            trace: list[float] = []
+            report = evaluate(engine.env, engine.agent, cfg.eval_days, trace=trace).as_dict()
+            (folder / "g_test.json").write_text(json.dumps([round(g, 7) for g in trace]))  # Fig. 10
+            # eval.json last: its presence marks the run finished
             (folder / "eval.json").write_text(json.dumps({**report, "algo": algo, "seed": seed,
                                                           "train_s": round(time.perf_counter() - t0, 1)}, indent=1))
         for seed in seeds:  # the references, once per seed, on the same days and world
@@ -216,3 +219,104 @@ def write_tables(out: Path) -> tuple[Path, Path]:
     md.write_text(markdown(summary) + "\n")
     js.write_text(json.dumps(summary, indent=1))
     return md, js
+
+
+# ---------------------------------------------------------------- figures (paper Figs. 6, 10, 11)
+
+ALGO_COLOURS = {"fedsac": "tab:red", "sac-marl": "tab:blue", "td3-marl": "tab:green", "ddpg-marl": "tab:purple",
+                "sac": "tab:gray"}
+
+
+def _curves(out: Path, algo: str, key: str) -> tuple[Any, Any, list[int]]:
+    """(episodes, (seeds, episodes) array of `key` per episode, round starts) of an algorithm's finished runs."""
+    import csv
+
+    import numpy as np
+
+    runs = sorted(p.parent for p in (Path(out) / "runs").glob(f"{algo}-seed*/eval.json"))
+    series, rounds = [], []
+    for run in runs:
+        with (run / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        series.append([float(r[key]) for r in rows])
+        rounds = [i for i in range(1, len(rows)) if rows[i]["round"] != rows[i - 1]["round"]]
+    if not series:
+        return None, None, []
+    n = min(len(s) for s in series)
+    return np.arange(n), np.array([s[:n] for s in series]), rounds
+
+
+def _band(ax: Any, x: Any, ys: Any, colour: str, label: str, window: int) -> None:
+    """Mean over seeds (smoothed) with a band of +- one standard deviation over seeds."""
+    from fedv2g.plots import smooth
+
+    mean = smooth(ys.mean(axis=0), window)
+    sd = smooth(ys.std(axis=0), window)
+    xs = x[len(x) - len(mean):]
+    ax.plot(xs, mean, color=colour, lw=1.5, label=f"{label} ({len(ys)} seeds)")
+    ax.fill_between(xs, mean - sd, mean + sd, color=colour, alpha=0.2, lw=0)
+
+
+def write_figures(out: Path, fig_dir: Path | None = None) -> list[Path]:
+    """Fig. 6 (fedsac's reward components over training, rounds marked), Fig. 10 (the fleet's hourly power
+    change on the test days per algorithm), Fig. 11 (every algorithm's training curve); PNG and PDF."""
+    import numpy as np
+
+    from fedv2g.plots import _pyplot
+
+    plt = _pyplot()
+    fig_dir = Path(fig_dir or Path(out) / "figures")
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        for ext in ("png", "pdf"):
+            fig.savefig(fig_dir / f"{name}.{ext}", dpi=130)
+            written.append(fig_dir / f"{name}.{ext}")
+        plt.close(fig)
+
+    x, _, rounds = _curves(out, "fedsac", "sum")
+    if x is not None:
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+        for ax, key in zip(axes.ravel(), ("power", "anxiety", "grid", "sum"), strict=True):
+            x, ys, rounds = _curves(out, "fedsac", key)
+            _band(ax, x, ys, ALGO_COLOURS["fedsac"], "fedsac", max(1, len(x) // 40))
+            for r in rounds:
+                ax.axvline(r, color="0.6", ls=":", lw=0.8)
+            ax.set_title(f"{key} reward per episode (mean over EVs)")
+        for ax in axes[1]:
+            ax.set_xlabel("episode (dotted: FedAvg between rounds)")
+        save(fig, "fig6_fedsac_reward_components")
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    drawn = False
+    for algo, colour in ALGO_COLOURS.items():
+        x, ys, rounds = _curves(out, algo, "sum")
+        if x is not None:
+            _band(ax, x, ys, colour, algo, max(1, len(x) // 40))
+            drawn = True
+    if drawn:
+        ax.set_xlabel("episode")
+        ax.set_ylabel("sum reward per episode (mean over EVs)")
+        ax.set_title("Training curves (smoothed mean over seeds, band: one standard deviation)")
+        ax.legend(fontsize=8)
+        save(fig, "fig11_training_curves")
+    else:
+        plt.close(fig)
+
+    traces = {}
+    for algo in ALGO_COLOURS:
+        path = Path(out) / "runs" / f"{algo}-seed0" / "g_test.json"
+        if path.exists():
+            traces[algo] = np.array(json.loads(path.read_text()))
+    if traces:
+        fig, axes = plt.subplots(len(traces), 1, figsize=(10, 1.8 * len(traces) + 0.6), sharex=True, sharey=True,
+                                 squeeze=False)
+        for ax, (algo, g) in zip(axes[:, 0], traces.items(), strict=True):
+            ax.bar(np.arange(len(g)), g, width=1.0, color=np.where(g >= 0, "tab:red", "tab:green"))
+            ax.set_ylabel("g_t (MW)")
+            ax.set_title(f"{algo}, seed 0: sigma_g = {g.std():.4f} MW", fontsize=9)
+        axes[-1, 0].set_xlabel("hour of the test (100 held-out weekdays)")
+        save(fig, "fig10_power_change")
+    return written

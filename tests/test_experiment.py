@@ -45,6 +45,13 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
     assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max"}
     assert table["algorithms"]["fedsac"]["seeds"] == [0, 1] and 0 <= table["fedsac_vs_sac_marl"]["p"] <= 1
     assert "Welch's t" in (out / "table.md").read_text()
+    assert len(json.loads((out / "runs" / "fedsac-seed0" / "g_test.json").read_text())) == 3 * 24
+    figs = subprocess.run([sys.executable, "-m", "fedv2g", "experiment", "figures", "--out", str(out)], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert figs.returncode == 0, figs.stderr[-2000:]
+    for name in ("fig6_fedsac_reward_components", "fig10_power_change", "fig11_training_curves"):
+        for ext in ("png", "pdf"):
+            assert (out / "figures" / f"{name}.{ext}").stat().st_size > 1000
     # a changed setting is refused, naming it
     settings = json.loads((out / "experiment.json").read_text())
     settings["train"]["episodes_per_round"] = 7

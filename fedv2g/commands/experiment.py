@@ -23,6 +23,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     table = sub.add_parser("table", help="write table.md and table.json from the finished runs in --out")
     table.add_argument("--out", type=Path, default=Path("results/study"))
     table.set_defaults(func=run_table)
+    figures = sub.add_parser("figures", help="Figs. 6, 10 and 11 (PNG and PDF) from the finished runs in --out")
+    figures.add_argument("--out", type=Path, default=Path("results/study"))
+    figures.add_argument("--figures", type=Path, default=None, help="folder for the figures (default: OUT/figures)")
+    figures.set_defaults(func=run_figures)
 
 
 def run_experiment(args: argparse.Namespace) -> int:
@@ -44,4 +48,12 @@ def run_table(args: argparse.Namespace) -> int:
     md, js = experiment.write_tables(args.out)
     print(md.read_text())
     print(f"tables: {md}, {js}")
+    return 0
+
+
+def run_figures(args: argparse.Namespace) -> int:
+    from fedv2g import experiment
+
+    for path in experiment.write_figures(args.out, args.figures):
+        print(path)
     return 0
