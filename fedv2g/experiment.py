@@ -112,6 +112,7 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
             trace: list[float] = []
             report = evaluate(engine.env, engine.agent, cfg.eval_days, trace=trace).as_dict()
             (folder / "g_test.json").write_text(json.dumps([round(g, 7) for g in trace]))  # Fig. 10
+            (folder / "trip.json").write_text(json.dumps(trip_trace(engine.env, engine.agent)))  # Figs. 7-9
             # eval.json last: its presence marks the run finished
             (folder / "eval.json").write_text(json.dumps({**report, "algo": algo, "seed": seed,
                                                           "train_s": round(time.perf_counter() - t0, 1)}, indent=1))
@@ -126,6 +127,24 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     finally:
         bar.close()
     return collect(out)
+
+
+def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
+    """The five-weekday trip of §IV.C with the deterministic policy: for the first EV of each driver kind,
+    its requested and applied rate, the normalised price it sees, its SoC and whether it is plugged in."""
+    from common.scenarios import WeekdayTrip
+
+    obs = env.reset(seed=seed, options={"scenario": WeekdayTrip()})
+    first = {int(k): int(i) for i, k in reversed(list(enumerate(env.kind)))}
+    keys = ("a_applied", "price_norm", "soc", "plugged")
+    rows: dict[int, dict[str, list[float]]] = {k: {key: [] for key in keys} for k in first}
+    for _ in range(env.n_slots):
+        obs, _, _, _, info = env.step(policy.act(obs, deterministic=True).reshape(-1))
+        for kind, i in first.items():
+            for key in keys:
+                rows[kind][key].append(float(info[key][i]))
+    return {"start": str(env.start_date), "slots": env.n_slots,
+            "evs": {f"kind {kind + 1}": {"ev": first[kind], **rows[kind]} for kind in sorted(first)}}
 
 
 def _episodes_left(cfg: TrainConfig, folder: Path) -> int:
@@ -258,8 +277,10 @@ def _band(ax: Any, x: Any, ys: Any, colour: str, label: str, window: int) -> Non
 
 
 def write_figures(out: Path, fig_dir: Path | None = None) -> list[Path]:
-    """Fig. 6 (fedsac's reward components over training, rounds marked), Fig. 10 (the fleet's hourly power
-    change on the test days per algorithm), Fig. 11 (every algorithm's training curve); PNG and PDF."""
+    """Fig. 6 (fedsac's reward components over training, rounds marked), Figs. 7-9 (fedsac's five-weekday
+    trip, one EV of each driver kind: rate against the normalised price, and SoC), Fig. 10 (the fleet's
+    hourly power change on the test days per algorithm), Fig. 11 (every algorithm's training curve);
+    PNG and PDF."""
     import numpy as np
 
     from fedv2g.plots import _pyplot
@@ -304,6 +325,28 @@ def write_figures(out: Path, fig_dir: Path | None = None) -> list[Path]:
         save(fig, "fig11_training_curves")
     else:
         plt.close(fig)
+
+    trip_path = Path(out) / "runs" / "fedsac-seed0" / "trip.json"
+    if trip_path.exists():
+        trip = json.loads(trip_path.read_text())
+        for n, (kind, ev) in enumerate(trip["evs"].items(), start=7):
+            fig, (top, bottom) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+            hours = np.arange(trip["slots"])
+            rate = np.array(ev["a_applied"])
+            top.bar(hours, rate, width=0.9, color=np.where(rate >= 0, "tab:red", "tab:green"))
+            top.set_ylabel("rate a_t (SoC/h)")
+            twin = top.twinx()
+            twin.plot(hours, ev["price_norm"], color="k", lw=1.0)
+            twin.set_ylabel("normalised price xi_t")
+            top.set_title(f"fedsac, seed 0: the five-weekday trip from {trip['start']}, {kind} driver (EV {ev['ev']})")
+            bottom.plot(hours, ev["soc"], color="tab:blue")
+            bottom.fill_between(hours, 0, 1, where=~np.array(ev["plugged"], dtype=bool), color="0.9", step="mid",
+                                label="driving")
+            bottom.set_ylim(0, 1.02)
+            bottom.set_ylabel("SoC")
+            bottom.set_xlabel("hour from Monday 00:00")
+            bottom.legend(loc="lower right", fontsize=8)
+            save(fig, f"fig{n}_trip_{kind.replace(' ', '')}")
 
     traces = {}
     for algo in ALGO_COLOURS:

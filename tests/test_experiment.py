@@ -49,7 +49,8 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
     figs = subprocess.run([sys.executable, "-m", "fedv2g", "experiment", "figures", "--out", str(out)], cwd=REPO,
                           capture_output=True, text=True, timeout=300)
     assert figs.returncode == 0, figs.stderr[-2000:]
-    for name in ("fig6_fedsac_reward_components", "fig10_power_change", "fig11_training_curves"):
+    for name in ("fig6_fedsac_reward_components", "fig7_trip_kind1", "fig8_trip_kind2", "fig10_power_change",
+                 "fig11_training_curves"):
         for ext in ("png", "pdf"):
             assert (out / "figures" / f"{name}.{ext}").stat().st_size > 1000
     # a changed setting is refused, naming it
