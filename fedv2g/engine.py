@@ -142,7 +142,8 @@ class LocalEngine:
     def resume(self) -> int:
         """Load the last round's checkpoint; returns the next round to run (0 when there is none)."""
         done = [path for _, path in numbered_files(self.out / "checkpoints", "round-*.pt")]
-        if not done:
+        if not done:  # nothing to continue from: the run starts again, without a stopped start's rows
+            self._truncate_metrics(0)
             return 0
         state = load_checkpoint(done[-1])
         saved = TrainConfig.model_validate(state["train_config"])
