@@ -12,10 +12,9 @@ import torch
 
 from client.agents.base import Agent, BatchedAgent, CheckpointMismatchError, agent_seed
 from client.agents.config import AgentConfig, DDPGConfig, SACConfig, TD3Config, parse_agent_config
-from client.agents.ddpg import DDPGAgent
 from client.agents.replay import Batch, ReplayBuffer
 from client.agents.sac import SACAgent
-from client.agents.td3 import TD3Agent
+from client.agents.td3 import DDPGAgent, TD3Agent
 
 __all__ = [
     "Agent",
