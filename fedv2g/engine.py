@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from client.agents import BatchedAgent, make_agent, parse_agent_config
+from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent, parse_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.training import EpisodeMetrics, LoopConfig, algo_spec, run_episode
 from common.ev_config import EVWorldConfig
@@ -83,7 +83,12 @@ class TrainConfig(BaseModel):
         return v
 
     def agent_config(self) -> Any:
-        return parse_agent_config({"algo": algo_spec(self.algo).agent.model_fields["algo"].default, **self.agent})
+        """The algorithm's agent config from `agent`. A field of another algorithm's agent (SAC's temperature
+        for DDPG and TD3) is left out, so that one profile serves all five; a field of none is an error."""
+        model = algo_spec(self.algo).agent
+        others = {f for m in (SACConfig, DDPGConfig, TD3Config) for f in m.model_fields} - set(model.model_fields)
+        fields = {k: v for k, v in self.agent.items() if k not in others}
+        return parse_agent_config({"algo": model.model_fields["algo"].default, **fields})
 
 
 PROFILES: dict[str, dict[str, Any]] = {

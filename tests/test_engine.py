@@ -156,3 +156,14 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
     done = fedv2g("--checkpoint", str(sac / "checkpoints" / "round-000.pt"),
                   "--against", str(uninterrupted / "checkpoints" / "round-002.pt"))
     assert done.returncode == 2 and "Table I (b) compares against 'sac'" in done.stderr
+
+
+@pytest.mark.parametrize("algo", ["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"])
+def test_every_algorithm_builds_on_every_profile(algo):
+    # SAC's temperature in a profile is left out of DDPG's and TD3's agents; a field of no agent is an error
+    for profile in ("quick", "paper"):
+        agent = build_config(profile, {"algo": algo}).agent_config()
+        assert agent.batch_size == (128 if profile == "quick" else 512)
+        assert hasattr(agent, "init_alpha") == (algo in ("sac", "sac-marl", "fedsac"))
+    with pytest.raises(ValidationError, match="bogus"):
+        build_config("quick", {"algo": algo, "agent": {"bogus": 1}}).agent_config()
