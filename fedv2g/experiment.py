@@ -88,8 +88,7 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     """Train and evaluate every (algorithm, seed) not yet finished; returns every run's evaluation."""
     from tqdm.auto import tqdm
 
-    from client.envs.fleet_env import FleetEnv
-    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+    from client.evaluation import evaluate
 
     unknown = [a for a in algos if a not in ALGOS]
     if unknown:
@@ -98,6 +97,8 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     check_settings(out, profile)
     todo = [(a, s) for s in seeds for a in algos if not (run_dir(out, a, s) / "eval.json").exists()]
     episodes = {(a, s): _episodes_left(run_config(profile, a, s, device), run_dir(out, a, s)) for a, s in todo}
+    for seed in seeds:  # the references first, once per seed, on the same days and world
+        write_references(profile, seed, out, device)
     bar = tqdm(total=sum(episodes.values()), desc=f"experiment {profile}", unit="ep", disable=not progress,
                dynamic_ncols=True)
     try:
@@ -116,17 +117,26 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
             # eval.json last: its presence marks the run finished
             (folder / "eval.json").write_text(json.dumps({**report, "algo": algo, "seed": seed,
                                                           "train_s": round(time.perf_counter() - t0, 1)}, indent=1))
-        for seed in seeds:  # the references, once per seed, on the same days and world
-            path = out / "runs" / f"references-seed{seed}.json"
-            if not path.exists():
-                cfg = run_config(profile, "fedsac", seed, device)
-                env = FleetEnv(cfg.world)
-                refs = {"random": evaluate(env, RandomPolicy(seed=seed), cfg.eval_days),
-                        "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
-                path.write_text(json.dumps({k: v.as_dict() for k, v in refs.items()}, indent=1))
+
     finally:
         bar.close()
     return collect(out)
+
+
+def write_references(profile: str, seed: int, out: Path, device: str = "cpu") -> Path:
+    """The random and always-charge policies on the experiment's test days, once per seed."""
+    from client.envs.fleet_env import FleetEnv
+    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+
+    path = Path(out) / "runs" / f"references-seed{seed}.json"
+    if not path.exists():
+        cfg = run_config(profile, "fedsac", seed, device)
+        env = FleetEnv(cfg.world)
+        refs = {"random": evaluate(env, RandomPolicy(seed=seed), cfg.eval_days),
+                "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({k: v.as_dict() for k, v in refs.items()}, indent=1))
+    return path
 
 
 def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
