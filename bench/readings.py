@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.evaluation import ConstantPolicy, RandomPolicy, evaluate  # noqa: E402
 from common.ev_config import world_config  # noqa: E402
+from fedv2g.experiment import PAPER_TABLE_I  # noqa: E402
 
 # (name, what it switches, world overrides on the alternative preset); "paper" is the paper preset.
 WORLDS: list[tuple[str, str, dict[str, Any]]] = [
@@ -41,13 +42,8 @@ WORLDS: list[tuple[str, str, dict[str, Any]]] = [
     ("paper", "every reading on the paper's side, the test one continuous simulation", {"preset": "paper"}),
     ("table-i", "the paper's readings, the test on independent days (the default world)", {"preset": "table-i"}),
 ]
-# The paper's Table I (a): sum, power, anxiety, grid.
-PAPER_ROWS = {
-    "DDPG-MARL (paper)": (-5855, -211, -4136, -1508),
-    "TD3-MARL (paper)": (-4763, 396, -3698, -1461),
-    "SAC-MARL (paper)": (-4412, 519, -3790, -1141),
-    "FedSAC (paper)": (-3720, 550, -3227, -1043),
-}
+# The paper's Table I (a) rows (values: fedv2g.experiment.PAPER_TABLE_I), under the paper's names.
+PAPER_NAMES = {"ddpg-marl": "DDPG-MARL", "td3-marl": "TD3-MARL", "sac-marl": "SAC-MARL", "fedsac": "FedSAC"}
 COMPONENTS = ("sum", "power", "anxiety", "grid")
 
 
@@ -85,8 +81,9 @@ def table(results: list[dict[str, Any]]) -> str:
             cells = " | ".join(f"{r[k]:.1f}" for k in COMPONENTS)
             lines.append(f"| {res['world']} | {what[res['world']]} | {policy} (seed {res['seed']}) | {cells} "
                          f"| {r['sigma_g_mw']:.4f} |")
-    for policy, vals in PAPER_ROWS.items():
-        lines.append(f"| paper's Table I | | {policy} | " + " | ".join(str(v) for v in vals) + " | |")
+    for algo, name in PAPER_NAMES.items():
+        vals = (PAPER_TABLE_I[algo][k] for k in COMPONENTS)
+        lines.append(f"| paper's Table I | | {name} (paper) | " + " | ".join(str(v) for v in vals) + " | |")
     return "\n".join(lines)
 
 

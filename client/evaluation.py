@@ -72,6 +72,11 @@ class EvalReport:
         return asdict(self)
 
 
+def sigma_g_decline(sigma_g: float, sigma_g_sac: float) -> float:
+    """Table I (b)'s decline ratio: 1 - sigma_g / sigma_g of SAC without the grid reward (NaN if that is 0)."""
+    return 1.0 - sigma_g / sigma_g_sac if sigma_g_sac > 0 else float("nan")
+
+
 def test_days(env: FleetEnv, days: int) -> list[dt.date]:
     pool = list(env.split.test)
     if not 1 <= days <= len(pool):
@@ -137,7 +142,7 @@ def markdown_table(reports: dict[str, EvalReport], reference: str | None = None)
               "| max V (pu) | voltage violation slots | limit violation slots |",
               "|---|---|---|---|---|---|---|" + ("---|" if ref is not None else "")]
     for name, r in reports.items():
-        decline = f" {100.0 * (1.0 - r.sigma_g_mw / ref):.1f} % |" if ref else ""
+        decline = f" {100.0 * sigma_g_decline(r.sigma_g_mw, ref):.1f} % |" if ref is not None else ""
         lines.append(f"| {name} | {r.sigma_g_mw:.4f} |{decline} {r.mean_g_mw:.4f} | {r.v_min_pu:.4f} "
                      f"| {r.v_max_pu:.4f} | {r.voltage_violation_slots} | {r.limit_violation_slots} |")
     days = next(iter(reports.values()))

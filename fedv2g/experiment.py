@@ -187,6 +187,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per algorithm: mean and CI of each component over seeds, sigma_g's decline against sac, Welch's test."""
     from scipy import stats
 
+    from client.evaluation import sigma_g_decline
+
     by: dict[str, dict[int, dict[str, Any]]] = {}
     for r in rows:
         by.setdefault(r["algo"], {})[int(r["seed"])] = r
@@ -200,7 +202,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             entry[k] = {"mean": m, "ci95": h}
         paired = [s for s in seeds if s in sac]
         if paired:
-            m, h = mean_ci([100.0 * (1.0 - runs[s]["sigma_g_mw"] / sac[s]["sigma_g_mw"]) for s in paired])
+            m, h = mean_ci([100.0 * sigma_g_decline(runs[s]["sigma_g_mw"], sac[s]["sigma_g_mw"]) for s in paired])
             entry["sigma_g_decline_pct"] = {"mean": m, "ci95": h, "seeds": paired}
         table[algo] = entry
     test = None

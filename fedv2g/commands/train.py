@@ -48,11 +48,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.set_defaults(func=run_evaluate)
 
 
-def sigma_g_decline(sigma_g: float, sigma_g_sac: float) -> float:
-    """Table I (b)'s decline ratio: 1 - sigma_g / sigma_g of SAC without the grid reward."""
-    return 1.0 - sigma_g / sigma_g_sac if sigma_g_sac > 0 else float("nan")
-
-
 def _fail(command: str, exc: BaseException) -> int:
     print(f"fedv2g {command}: error: {exc}", file=sys.stderr)
     return 2
@@ -105,7 +100,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
               against: Path | None = None) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
-    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table
+    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table, sigma_g_decline
     from fedv2g.engine import agent_from_checkpoint
     from fedv2g.global_model import agent_from_global_round, is_global_round
     from fedv2g.plots import plot_power_change
