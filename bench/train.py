@@ -2,13 +2,18 @@
 
 Both use the paper's networks (actor 4 x 128 with mu / log sigma heads, twin critics 3 x 128 on [s, a]),
 batch 512 per agent, replay sampling included, on the same threads, measured in the same run:
-warm-up, then the median of ``--reps`` interleaved repetitions. Also reports the achieved GFLOP/s of our
-update (matmul FLOPs of forward + backward, counted by torch's FlopCounterMode on one update) against
-this machine's float32 matmul rate (torch.mm of two square matrices).
+warm-up, then the median of ``--reps`` interleaved repetitions. Our update runs twice side by side: with
+the hand-batched eager kernels (``torch.baddbmm`` per layer, what training uses) and with every network
+through ``torch.compile`` (``BatchedAgent.compile_networks``). Also reports the achieved GFLOP/s of the
+eager update (matmul FLOPs of forward + backward, counted by torch's FlopCounterMode on one update)
+against this machine's float32 matmul rate measured in the same run on two shapes: ``torch.mm`` of two
+2048 x 2048 matrices (``matmul_gflops``, the machine's peak) and ``torch.bmm`` of the update's own hidden
+layer, (chunk, batch, 128) x (chunk, 128, 128) (``bmm_gflops``, the peak for this work's shapes).
 
-    python bench/train.py [--agents 30] [--batch 512] [--reps 7] [--threads 2] [--device cpu]
+    python bench/train.py [--agents 30] [--batch 512] [--reps 7] [--threads 2] [--device cpu] [--no-compile]
 
-Last output line: one JSON object (update_30_ms, sb3_30_ms, speedup_vs_sb3, gflops, matmul_gflops, ...).
+Last output line: one JSON object (update_30_ms, update_30_compiled_ms, sb3_30_ms, speedup_vs_sb3, gflops,
+matmul_gflops, fraction_of_matmul_peak, bmm_gflops, fraction_of_bmm_peak, ...).
 """
 
 from __future__ import annotations
@@ -117,6 +122,16 @@ def matmul_gflops(device: torch.device, size: int = 2048, reps: int = 7) -> floa
     return 2.0 * size**3 / statistics.median(times) / 1e9
 
 
+def bmm_gflops(device: torch.device, chunk: int, batch: int, width: int = 128, reps: int = 21) -> float:
+    """Measured float32 torch.bmm rate of (chunk, batch, width) x (chunk, width, width): one hidden layer."""
+    x = torch.randn(chunk, batch, width, device=device)
+    w = torch.randn(chunk, width, width, device=device)
+    for _ in range(3):
+        torch.bmm(x, w)
+    times = [_timed(lambda: torch.bmm(x, w), device) for _ in range(reps)]
+    return 2.0 * chunk * batch * width * width / statistics.median(times) / 1e9
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agents", type=int, default=30)
@@ -125,16 +140,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (this machine: 2 cores)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     rng = np.random.default_rng(0)
 
     ours = build_ours(args.agents, args.batch, device, rng)
+    compiled = None if args.no_compile else build_ours(args.agents, args.batch, device, rng).compile_networks()
     sb3 = build_sb3(args.batch, device, rng)
 
     def ours_step() -> None:
         ours.update(ours.sample_batch())
+
+    def compiled_step() -> None:
+        assert compiled is not None
+        compiled.update(compiled.sample_batch())
+
+    compile_s = 0.0
+    if compiled is not None:
+        t0 = time.perf_counter()
+        compiled_step()  # the first call compiles
+        compile_s = time.perf_counter() - t0
 
     def sb3_steps() -> None:
         sb3.train(gradient_steps=args.agents, batch_size=args.batch)
@@ -142,23 +169,35 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.warmup):
         ours_step()
         sb3_steps()
-    t_ours, t_sb3, c_ours, c_sb3 = [], [], [], []
-    for _ in range(args.reps):  # interleaved, so load changes hit both alike
+        if compiled is not None:
+            compiled_step()
+    t_ours, t_sb3, c_ours, c_sb3, t_comp = [], [], [], [], []
+    mm_rates: list[float] = []  # the peaks, measured between the updates so that load hits all alike
+    bmm_rates: list[float] = []
+    for _ in range(args.reps):  # interleaved, so load changes hit all alike
         wall, cpu = _timed_both(ours_step, device)
         t_ours.append(wall)
         c_ours.append(cpu)
+        if compiled is not None:
+            t_comp.append(_timed(compiled_step, device))
         wall, cpu = _timed_both(sb3_steps, device)
         t_sb3.append(wall)
         c_sb3.append(cpu)
+        mm_rates.append(matmul_gflops(device, reps=3))
+        bmm_rates.append(bmm_gflops(device, min(ours.chunk_size, args.agents), args.batch, reps=5))
 
     counter = FlopCounterMode(display=False)
     with counter:
         ours_step()
     flops = counter.get_total_flops()
     ours_s, sb3_s = statistics.median(t_ours), statistics.median(t_sb3)
-    mm = matmul_gflops(device)
+    mm, bmm = statistics.median(mm_rates), statistics.median(bmm_rates)
+    comp_s = statistics.median(t_comp) if t_comp else float("nan")
     result = {
         "update_30_ms": round(ours_s * 1e3, 2),
+        "update_30_compiled_ms": round(comp_s * 1e3, 2),
+        "compiled_vs_eager": round(ours_s / comp_s, 3),
+        "compile_s": round(compile_s, 1),
         "sb3_30_ms": round(sb3_s * 1e3, 2),
         "speedup_vs_sb3": round(sb3_s / ours_s, 3),
         "gflops": round(flops / ours_s / 1e9, 1),
@@ -167,6 +206,11 @@ def main(argv: list[str] | None = None) -> int:
         "sb3_30_cpu_ms": round(statistics.median(c_sb3) * 1e3, 1),
         "cpu_time_speedup_vs_sb3": round(statistics.median(c_sb3) / statistics.median(c_ours), 3),
         "fraction_of_matmul_peak": round(flops / ours_s / 1e9 / mm, 3),
+        "matmul_shape": "torch.mm 2048x2048 @ 2048x2048 float32",
+        "bmm_gflops": round(bmm, 1),
+        "fraction_of_bmm_peak": round(flops / ours_s / 1e9 / bmm, 3),
+        "bmm_shape": f"torch.bmm ({min(ours.chunk_size, args.agents)}, {args.batch}, 128) @ "
+                     f"({min(ours.chunk_size, args.agents)}, 128, 128) float32",
         "update_gflop": round(flops / 1e9, 3),
         "agents": args.agents,
         "batch": args.batch,
@@ -182,7 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     print(f"ours: one update of {args.agents} agents: {result['update_30_ms']} ms (median of {args.reps})")
     print(f"SB3:  {args.agents} updates: {result['sb3_30_ms']} ms -> speedup {result['speedup_vs_sb3']}x")
-    print(f"ours: {result['update_gflop']} GFLOP/update, {result['gflops']} GFLOP/s; mm peak {result['matmul_gflops']}")
+    print(f"ours compiled (torch.compile): {result['update_30_compiled_ms']} ms, first call {result['compile_s']} s")
+    print(f"ours: {result['update_gflop']} GFLOP/update, {result['gflops']} GFLOP/s; mm peak {result['matmul_gflops']}"
+          f" ({result['fraction_of_matmul_peak']}), bmm of the layer {result['bmm_gflops']}"
+          f" ({result['fraction_of_bmm_peak']})")
     print(json.dumps(result))
     return 0
 

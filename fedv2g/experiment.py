@@ -99,6 +99,7 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     episodes = {(a, s): _episodes_left(run_config(profile, a, s, device), run_dir(out, a, s)) for a, s in todo}
     for seed in seeds:  # the references first, once per seed, on the same days and world
         write_references(profile, seed, out, device)
+    write_clairvoyant(profile, out)
     bar = tqdm(total=sum(episodes.values()), desc=f"experiment {profile}", unit="ep", disable=not progress,
                dynamic_ncols=True)
     try:
@@ -139,6 +140,24 @@ def write_references(profile: str, seed: int, out: Path, device: str = "cpu") ->
     return path
 
 
+CLAIRVOYANT_FILE = "clairvoyant.json"
+
+
+def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
+    """The clairvoyant reference (fedv2g.clairvoyant) on the experiment's test days: once, since the test
+    days, drivers and prices do not depend on the run seed."""
+    from client.envs.fleet_env import FleetEnv
+    from fedv2g.clairvoyant import reference_report
+
+    path = Path(out) / "runs" / CLAIRVOYANT_FILE
+    if not path.exists():
+        cfg = run_config(profile, "fedsac", 0)
+        report = reference_report(FleetEnv(cfg.world), cfg.eval_days, sweeps=sweeps)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report, indent=1))
+    return path
+
+
 def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
     """The five-weekday trip of §IV.C with the deterministic policy: for the first EV of each driver kind,
     its requested and applied rate, the normalised price it sees, its SoC and whether it is plugged in."""
@@ -168,6 +187,9 @@ def collect(out: Path) -> list[dict[str, Any]]:
     for p in sorted((Path(out) / "runs").glob("references-seed*.json")):
         seed = int(p.stem.rsplit("seed", 1)[1])
         rows += [{**r, "algo": name, "seed": seed} for name, r in json.loads(p.read_text()).items()]
+    clairvoyant = Path(out) / "runs" / CLAIRVOYANT_FILE
+    if clairvoyant.exists():  # one row: the test world is the same for every seed
+        rows.append({**json.loads(clairvoyant.read_text()), "algo": "clairvoyant", "seed": 0})
     return rows
 
 
@@ -205,6 +227,19 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             m, h = mean_ci([100.0 * sigma_g_decline(runs[s]["sigma_g_mw"], sac[s]["sigma_g_mw"]) for s in paired])
             entry["sigma_g_decline_pct"] = {"mean": m, "ci95": h, "seeds": paired}
         table[algo] = entry
+    ref = by.get("clairvoyant", {}).get(0)
+    random = by.get("random", {})
+    if ref is not None:
+        from fedv2g.clairvoyant import place
+
+        for algo, runs in by.items():
+            paired = [s for s in sorted(runs) if s in random]
+            if paired and algo != "random":
+                m, h = mean_ci([place(runs[s]["sum"], random[s]["sum"], ref["sum"]) for s in paired])
+                table[algo]["place"] = {"mean": m, "ci95": h, "seeds": paired}
+        table["clairvoyant"]["upper_bound_sum"] = ref["upper_bound_sum"]
+        m, h = mean_ci([place(ref["upper_bound_sum"], random[s]["sum"], ref["sum"]) for s in sorted(random)])
+        table["clairvoyant"]["upper_bound_place"] = {"mean": m, "ci95": h}
     test = None
     if len(by.get("fedsac", {})) >= 2 and len(by.get("sac-marl", {})) >= 2:
         a = [r["sum"] for r in by["fedsac"].values()]
@@ -215,7 +250,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"algorithms": table, "fedsac_vs_sac_marl": test}
 
 
-ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", "random", "always-max")
+ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", "random", "always-max", "clairvoyant")
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -224,13 +259,21 @@ def markdown(summary: dict[str, Any]) -> str:
     def cell(e: dict[str, float], fmt: str = ".1f") -> str:
         return f"{e['mean']:{fmt}} ± {e['ci95']:{fmt}}" if not math.isnan(e["ci95"]) else f"{e['mean']:{fmt}}"
 
-    lines = ["(a) Cumulative test rewards per EV (mean ± 95 % CI over seeds; the paper's Table I in brackets)", "",
-             "| | seeds | sum | power | anxiety | grid |", "|---|---|---|---|---|---|"]
+    lines = ["(a) Cumulative test rewards per EV (mean ± 95 % CI over seeds; the paper's Table I in brackets); "
+             "place: the test sum between the random fleet (0) and the clairvoyant schedule (1)", "",
+             "| | seeds | sum | power | anxiety | grid | place |", "|---|---|---|---|---|---|---|"]
     for a in algos:
         e, p = summary["algorithms"][a], PAPER_TABLE_I.get(a, {})
         paper = {k: f" ({p[k]})" if k in p else "" for k in ("sum", "power", "anxiety", "grid")}
+        where = cell(e["place"], ".3f") if "place" in e else ""
         lines.append(f"| {a} | {len(e['seeds'])} | " + " | ".join(cell(e[k]) + paper[k] for k in
-                                                                   ("sum", "power", "anxiety", "grid")) + " |")
+                                                                   ("sum", "power", "anxiety", "grid"))
+                     + f" | {where} |")
+    ref = summary["algorithms"].get("clairvoyant")
+    if ref and "upper_bound_sum" in ref:
+        lines += ["", f"clairvoyant: a feasible schedule scored exactly (a lower bound on the best sum); no schedule "
+                  f"earns more than {ref['upper_bound_sum']:.1f} (the grid-free relaxation, an upper bound; "
+                  f"place {cell(ref['upper_bound_place'], '.3f')})."]
     lines += ["", "(b) Standard deviation of the power change g_t and its decline against sac", "",
               "| | sigma_g (MW) | decline vs sac (%) | the paper: sigma_g (1e-2), decline |", "|---|---|---|---|"]
     for a in algos:

@@ -42,7 +42,11 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
             assert json.loads((run / "eval.json").read_text())["days"] == 3
             assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["round-000.pt", "round-001.pt"]
     table = json.loads((out / "table.json").read_text())
-    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max"}
+    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max", "clairvoyant"}
+    ref = table["algorithms"]["clairvoyant"]
+    assert ref["place"]["mean"] == 1.0 and ref["upper_bound_place"]["mean"] >= 1.0
+    assert table["algorithms"]["always-max"]["sum"]["mean"] <= ref["upper_bound_sum"]
+    assert "place" in table["algorithms"]["fedsac"]
     assert table["algorithms"]["fedsac"]["seeds"] == [0, 1] and 0 <= table["fedsac_vs_sac_marl"]["p"] <= 1
     assert "Welch's t" in (out / "table.md").read_text()
     assert len(json.loads((out / "runs" / "fedsac-seed0" / "g_test.json").read_text())) == 3 * 24

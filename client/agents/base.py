@@ -152,6 +152,7 @@ class BatchedAgent:
         )
         self.nets = nn.ModuleDict()
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
+        self._compiled: dict[str, Any] | None = None
 
     # ---------------------------------------------------------------- acting
     def _obs_tensor(self, obs: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -175,7 +176,21 @@ class BatchedAgent:
 
     def call(self, net: str, params: ChunkParams, *args: torch.Tensor) -> Any:
         """Run network ``net`` on a chunk with the chunk's parameter views."""
+        if self._compiled is not None:
+            return self._compiled[net](params[net], *args)
         return torch.func.functional_call(self.nets[net], params[net], args)
+
+    def compile_networks(self) -> BatchedAgent:
+        """Run every network of the update through ``torch.compile`` (Inductor) instead of eager kernels.
+
+        Same arithmetic up to float rounding. Off by default: bench/train measures both side by side and
+        eager is the faster on this CPU (the update is bmm-bound and Inductor's kernels do not beat them).
+        """
+        def compiled(module: nn.Module) -> Any:
+            return torch.compile(lambda p, *a: torch.func.functional_call(module, p, a), dynamic=False)
+
+        self._compiled = {name: compiled(module) for name, module in self.nets.items()}
+        return self
 
     def store_grads(self, loss: torch.Tensor, params: ChunkParams, nets: Sequence[str], sl: slice) -> None:
         """d loss / d (chunk views of ``nets``) written into rows ``sl`` of each parameter's .grad."""

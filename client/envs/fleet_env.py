@@ -27,6 +27,7 @@ Modelling choices (docs/modeling-choices.md gives each reading of the paper and 
 from __future__ import annotations
 
 import datetime as dt
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -43,6 +44,21 @@ from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, worl
 
 OBS_DIM_EXTRA = 5  # t_d, t_x, SoC, SoC^x, SoC^d
 REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
+
+
+@dataclass(frozen=True)
+class DayProblem:
+    """Everything an episode holds in advance, for a planner that knows the future (the clairvoyant
+    reference): arrays (L, n) per slot and EV, as step() reads them; anxiety as judged at slot start."""
+
+    soc0: NDArray[np.float64]  # (n,) SoC at slot 0
+    plugged: NDArray[np.bool_]  # parked (t_a <= t < t_d) in slot t
+    price_norm: NDArray[np.float64]  # xi_t of eq. (11) at the EV's station
+    bus: NDArray[np.int64]  # MATPOWER bus id of the (destination) station
+    time_anxiety: NDArray[np.bool_]  # t_x <= t < t_d: eq. (12) judges SoC_t against soc_x
+    soc_x: NDArray[np.float64]  # SoC^x_t (eq. (10)) where time_anxiety
+    range_anxiety: NDArray[np.bool_]  # t = t_d of the session just ended: eq. (13) judges SoC_t
+    soc_d: NDArray[np.float64]  # SoC^d of that session where range_anxiety
 
 
 def observation_space(history_hours: int = 48) -> gym.spaces.Box:
@@ -240,6 +256,18 @@ class FleetEnv:
         return {"g_mw": g, "g_i_mw": g_i, "r_grid": r_g, "r_sum_grid": self.config.reward.lambda_g * r_g,
                 "v_min_pu": np.array([r.v_min_pu for r in replies]),
                 "v_max_pu": np.array([r.v_max_pu for r in replies])}
+
+    def day_problem(self) -> DayProblem:
+        """The episode just reset, as a planner with perfect foresight sees it (before any step)."""
+        if self._t != 0:
+            raise RuntimeError("day_problem() right after reset(), before the first step")
+        if self.config.reward.anxiety_judged != "slot-start":
+            raise ValueError("day_problem() describes anxiety judged at slot start (reward.anxiety_judged)")
+        t = np.arange(self.n_slots)[:, None]
+        return DayProblem(
+            soc0=self._soc.copy(), plugged=self._plugged.copy(), price_norm=self._xi.copy(), bus=self._bus.copy(),
+            time_anxiety=(t >= self._tx) & (t < self._td), soc_x=self._sx_start.copy(),
+            range_anxiety=t == self._td_prev, soc_d=self._b1_prev.copy())
 
     @property
     def slot(self) -> int:

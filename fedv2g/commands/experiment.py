@@ -20,6 +20,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     run.add_argument("--device", default="cpu")
     run.add_argument("--no-progress", action="store_true")
     run.set_defaults(func=run_experiment)
+    ref = sub.add_parser("reference", help="the clairvoyant reference on the test days (runs/clairvoyant.json)",
+                         description="A planner that knows each test day in advance: a feasible schedule scored "
+                         "exactly (MILP coordinate ascent, HiGHS) and the grid-free upper bound (fedv2g.clairvoyant).")
+    ref.add_argument("--profile", default="study", help="study or tiny")
+    ref.add_argument("--out", type=Path, default=Path("results/study"))
+    ref.set_defaults(func=run_reference)
     table = sub.add_parser("table", help="write table.md and table.json from the finished runs in --out")
     table.add_argument("--out", type=Path, default=Path("results/study"))
     table.set_defaults(func=run_table)
@@ -40,6 +46,14 @@ def run_experiment(args: argparse.Namespace) -> int:
         print(f"fedv2g experiment run: error: {exc}", file=sys.stderr)
         return 2
     return run_table(args)
+
+
+def run_reference(args: argparse.Namespace) -> int:
+    from fedv2g import experiment
+
+    path = experiment.write_clairvoyant(args.profile, args.out)
+    print(path.read_text())
+    return 0
 
 
 def run_table(args: argparse.Namespace) -> int:

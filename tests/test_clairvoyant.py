@@ -1,0 +1,75 @@
+"""The clairvoyant reference: its upper bound bounds every schedule, its plan is scored by the environment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from client.envs.fleet_env import FleetEnv
+from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+from common.ev_config import world_config
+from common.scenarios import OneDay
+from fedv2g.clairvoyant import TANGENTS, ClairvoyantPolicy, plan_day, plan_ev, reference_report
+
+DAYS = 2
+
+
+@pytest.fixture(scope="module")
+def env() -> FleetEnv:
+    return FleetEnv(world_config("table-i", fleet={"n_evs": 6}))
+
+
+def _first_test_day(env: FleetEnv, k: int = 0):
+    return env.reset(seed=10_000 + k, options={"scenario": OneDay("test", date=env.split.test[k])})
+
+
+def test_grid_free_plan_earns_its_program_value(env: FleetEnv) -> None:
+    """The LP's objective is what the environment pays the LP's own schedule, less the grid reward:
+    the program models eqs. (5), (11)-(14) as the environment computes them (up to the tangents' error)."""
+    _first_test_day(env)
+    problem = env.day_problem()
+    plans = [plan_ev(problem, i, env.config) for i in range(env.n)]
+    rates = np.stack([p.rate for p in plans], axis=1)
+    w = env.config.reward
+    earned = np.zeros(env.n)
+    for t in range(env.n_slots):
+        _, _, _, _, info = env.step(rates[t])
+        earned += w.lambda_p * info["r_power"] + w.lambda_a * info["r_anxiety"]
+        assert np.allclose(info["a_applied"], rates[t], atol=1e-6), "the plan leaves SoC's bounds"
+        assert not info["driving_shortfall"].any()
+    value = np.array([p.objective for p in plans])
+    # Tangents h apart under-estimate gap^2 by at most h^2 / 4 in each judged slot.
+    h = TANGENTS[1] - TANGENTS[0]
+    slack = w.lambda_a * (w.kappa_ta * problem.time_anxiety.sum(0) + w.kappa_ra * problem.range_anxiety.sum(0))
+    assert np.all(value >= earned - 1e-7)
+    assert np.all(value - earned <= slack * h**2 / 4 + 1e-7)
+
+
+def test_upper_bound_bounds_every_policy_and_the_plan_beats_random(env: FleetEnv) -> None:
+    report = reference_report(env, DAYS, sweeps=2)
+    others = {"random": evaluate(env, RandomPolicy(seed=0), DAYS).sum,
+              "always-max": evaluate(env, ConstantPolicy(1.0), DAYS).sum,
+              "idle": evaluate(env, ConstantPolicy(0.0), DAYS).sum}
+    for name, value in others.items():
+        assert value <= report["upper_bound_sum"], name
+    assert report["sum"] <= report["upper_bound_sum"] + 1e-6
+    assert report["sum"] > max(others.values())
+
+
+def test_coordination_lowers_the_grid_penalty(env: FleetEnv) -> None:
+    """Rounds of coordinate ascent trade the grid-free schedule's concurrent charging for a spread one."""
+    _first_test_day(env)
+    problem = env.day_problem()
+    alone, coordinated = plan_day(problem, env.config, sweeps=0), plan_day(problem, env.config, sweeps=2)
+    charging = lambda r: (r > 0).sum(axis=1)  # noqa: E731  EVs charging in each slot
+    assert charging(coordinated.rates).max() < charging(alone.rates).max()
+
+
+def test_refuses_what_it_does_not_model() -> None:
+    continuous = FleetEnv(world_config("paper", fleet={"n_evs": 2}))
+    with pytest.raises(ValueError, match="independent-days"):
+        ClairvoyantPolicy(continuous)
+    slot_end = FleetEnv(world_config("table-i", fleet={"n_evs": 2}, reward={"anxiety_judged": "slot-end"}))
+    slot_end.reset(seed=1)
+    with pytest.raises(ValueError, match="slot start"):
+        slot_end.day_problem()
