@@ -24,7 +24,7 @@ from flwr.clientapp import ClientApp
 from client.agents import make_agent, parse_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.remote_grid import RemoteGridLink
-from client.training import LoopConfig, algo_spec, run_episode
+from client.training import LoopConfig, algo_spec, first_global_model, run_episode
 from common.drivers import assign_buses
 from common.ev_config import EVWorldConfig
 from common.model_wire import from_records, to_records
@@ -97,8 +97,11 @@ def train(msg: Message, context: Context) -> Message:
         agent.load_state_dict(torch.load(previous, map_location="cpu", weights_only=False))
     if "global" in msg.content.array_records:
         arrays = from_records(msg.content.array_records["global"], msg.content.config_records["global-layout"])
-        # The first global model replaces the EV's own initial weights, target critics included.
+        # A global model that is the EV's first replaces its own initial weights, target critics included.
         agent.set_federated_arrays(arrays, sync_targets=first_round)
+    elif spec.federated and first_round:
+        # Round 0: the server holds no model yet; every EV starts from the fleet's first global model.
+        agent.set_federated_arrays(first_global_model(agent_config_for(cfg), cfg.seed), sync_targets=True)
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
     root_cert, client_cert = grid_tls(context.node_config)

@@ -19,8 +19,9 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config
+from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent
 from client.envs.fleet_env import FleetEnv
+from common.algorithms import ALGORITHMS, algorithm
 from common.scenarios import episode_seed
 
 _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams
@@ -28,29 +29,28 @@ _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the 
 
 @dataclass(frozen=True)
 class AlgoSpec:
-    """What an algorithm name means (§IV.D-E)."""
+    """What an algorithm name means (§IV.D-E, common.algorithms) and its agent's config model."""
 
     agent: type[SACConfig] | type[DDPGConfig] | type[TD3Config]
     grid_reward: bool  # learns from eq. (16)
     federated: bool  # FedAvg of actor and critics after every round
 
 
-ALGO_SPECS: dict[str, AlgoSpec] = {
-    "sac": AlgoSpec(SACConfig, grid_reward=False, federated=False),
-    "sac-marl": AlgoSpec(SACConfig, grid_reward=True, federated=False),
-    "ddpg-marl": AlgoSpec(DDPGConfig, grid_reward=True, federated=False),
-    "td3-marl": AlgoSpec(TD3Config, grid_reward=True, federated=False),
-    "fedsac": AlgoSpec(SACConfig, grid_reward=True, federated=True),
-}
-
-
-ALGOS: tuple[str, ...] = tuple(ALGO_SPECS)
+_AGENT_CONFIGS = {"sac": SACConfig, "ddpg": DDPGConfig, "td3": TD3Config}
+ALGO_SPECS: dict[str, AlgoSpec] = {name: AlgoSpec(_AGENT_CONFIGS[a.agent], a.grid_reward, a.federated)
+                                   for name, a in ALGORITHMS.items()}
 
 
 def algo_spec(algo: str) -> AlgoSpec:
-    if algo not in ALGO_SPECS:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGOS)}")
+    algorithm(algo)  # ValueError naming the choices
     return ALGO_SPECS[algo]
+
+
+def first_global_model(config: SACConfig | DDPGConfig | TD3Config, seed: int) -> dict[str, np.ndarray]:
+    """Algorithm 2, line 1: the global model every EV starts from, EV 0's initial actor and critics
+    (one agent's arrays, leading axis 1). Agent 0's weights depend on (seed, 0) alone, so the local
+    engine and each EV's ClientApp compute the same arrays."""
+    return make_agent(config, [0], seed).federated_arrays()
 
 
 class LoopConfig(BaseModel):

@@ -10,7 +10,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from common.algorithms import algorithm
 
 # The run config a ServerApp records in its out-dir, for a resumed run to be checked against.
 RUN_CONFIG_FILE = "run-config.json"
@@ -27,10 +29,8 @@ class FlowerRunConfig(BaseModel):
 
     num_server_rounds: int = Field(2, ge=1, le=10_000, description="federated rounds")
     episodes_per_round: int = Field(2, ge=1, le=1_000_000, description="episodes each EV runs per round")
-    # client.training.ALGO_SPECS says what each name means (a test keeps the two lists equal); named
-    # here too so that a bad name fails before any process of a run starts.
-    algo: Literal["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"] = Field(
-        "fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac (§IV.D-E)")
+    # Checked against common.algorithms so that a bad name fails before any process of a run starts.
+    algo: str = Field("fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac (§IV.D-E)")
     seed: int = Field(0, ge=0, description="run seed (agents, price days, drivers): as the local engine's")
     gradient_steps: int = Field(6, ge=0, description="gradient steps after each episode")
     learning_starts: int = Field(512, ge=1, description="transitions per EV before learning starts")
@@ -60,6 +60,12 @@ class FlowerRunConfig(BaseModel):
     price_source: str = Field("auto", pattern="^(auto|isone|synthetic)$",
                               description="EVs and grid: real ISO-NE files, the synthetic year, or auto")
     price_dir: str = Field("", description="EVs and grid: folder of ISO-NE price files; empty: the default search")
+
+    @field_validator("algo")
+    @classmethod
+    def _known_algorithm(cls, value: str) -> str:
+        algorithm(value)  # ValueError naming the five
+        return value
 
     @model_validator(mode="after")
     def _wire_needs_batching(self) -> FlowerRunConfig:

@@ -71,9 +71,11 @@ class EVPlan:
 
 
 def plan_ev(problem: DayProblem, i: int, world: EVWorldConfig, others_mw: NDArray[np.float64] | None = None,
-            others_sign: NDArray[np.float64] | None = None) -> EVPlan:
+            others_sign: NDArray[np.float64] | None = None, selfish: bool = False) -> EVPlan:
     """EV i's best schedule, alone (``others_mw`` None: the grid-free LP of the upper bound) or against the
-    other EVs' fixed powers ``others_mw`` (L, n) and signs (L, n) (column i ignored): the MILP step."""
+    other EVs' fixed powers ``others_mw`` (L, n) and signs (L, n) (column i ignored): the MILP step, which
+    counts what EV i's power does to the others' grid rewards too, unless ``selfish`` (EV i's own reward
+    only: its best response)."""
     b, w = world.battery, world.reward
     h, use = b.slot_hours, b.driving_consumption_per_h * b.slot_hours
     pc, pd = b.capacity_mwh / b.eta_c, b.capacity_mwh * b.eta_d  # MW per unit of charge / discharge rate
@@ -124,7 +126,7 @@ def plan_ev(problem: DayProblem, i: int, world: EVWorldConfig, others_mw: NDArra
             rows.add([(ZC + t, 1.0), (ZD + t, 1.0)], -np.inf, 1.0)
         col = n_vars + 2 * L
         for t in range(L):
-            if not plug[t]:
+            if not plug[t] or selfish:
                 continue
             for j in others:
                 sign = others_sign[t, j]
@@ -197,6 +199,46 @@ class ClairvoyantPolicy:
             self.upper_bounds.append(self.plan.upper_bound)
         assert self.plan is not None
         return self.plan.rates[self.env.slot].astype(np.float32)[:, None]
+
+
+def unilateral_gains(env: FleetEnv, policy: Any, days: int, seed: int = 10_000) -> dict[str, Any]:
+    """How far a fleet policy is from an equilibrium of eq. (17), on the first ``days`` test days.
+
+    The policy acts deterministically; then each EV in turn replaces its own day by its best response
+    (``plan_ev(selfish=True)``) to the others' recorded powers, and the environment scores the fleet
+    again. The others' actions stay as recorded: their states do not depend on another EV's rate (g_t
+    is not in the state). Returns per EV and day means of the deviating EV's own gain, of what the
+    deviation costs the others together, and the policy's own sum, all in eq. (17)'s units."""
+    from client.evaluation import test_days
+    from common.scenarios import OneDay
+
+    own, others, base = [], [], []
+    for k, day in enumerate(test_days(env, days)):
+        options = {"scenario": OneDay("test", date=day)}
+        obs = env.reset(seed=seed + k, options=options)
+        problem = env.day_problem()
+        rates, rewards = [], []
+        for _ in range(env.n_slots):
+            a = np.asarray(policy.act(obs, deterministic=True), dtype=np.float64).reshape(-1)
+            obs, r, _, _, info = env.step(a)
+            rates.append(info["a_applied"])
+            rewards.append(r)
+        rates_arr, total = np.array(rates), np.sum(rewards, axis=0)
+        base.append(float(total.mean()))
+        power = _power_mw(rates_arr, env.config)
+        for i in range(env.n):
+            deviated = rates_arr.copy()
+            deviated[:, i] = plan_ev(problem, i, env.config, power, np.sign(rates_arr), selfish=True).rate
+            env.reset(seed=seed + k, options=options)
+            again = np.zeros(env.n)
+            for t in range(env.n_slots):
+                again += env.step(deviated[t])[1]
+            gain = again - total
+            own.append(float(gain[i]))
+            others.append(float(np.delete(gain, i).sum()))
+    return {"days": days, "policy_sum_per_day": float(np.mean(base)),
+            "own_gain_per_day": float(np.mean(own)), "own_gain_max": float(np.max(own)),
+            "others_change_per_day": float(np.mean(others))}
 
 
 def place(value: float, random: float, reference: float) -> float:

@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent, parse_agent_config
 from client.envs.fleet_env import FleetEnv
-from client.training import EpisodeMetrics, LoopConfig, algo_spec, run_episode
+from client.training import EpisodeMetrics, LoopConfig, algo_spec, first_global_model, run_episode
 from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
 from common.run_config import numbered_files
@@ -188,8 +188,8 @@ class LocalEngine:
         bar = _progress(total, f"{cfg.algo}", self.progress)
         history: list[EpisodeMetrics] = []
         if spec.federated and self.next_round == 0:
-            # Algorithm 2, line 1: one global model to start from; EV 0's initial weights (targets too).
-            first = {k: v[:1] for k, v in self.agent.federated_arrays().items()}
+            # Algorithm 2, line 1: one global model to start from (targets too).
+            first = first_global_model(cfg.agent_config(), cfg.seed)
             self.agent.set_federated_arrays({k: np.repeat(v, self.agent.n_agents, axis=0) for k, v in first.items()},
                                             sync_targets=True)
         try:

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from client.training import ALGOS
+from common.algorithms import ALGOS
 from fedv2g.engine import PROFILES, LocalEngine, TrainConfig, build_config
 
 EXPERIMENT_FILE = "experiment.json"
@@ -155,6 +155,31 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
         report = reference_report(FleetEnv(cfg.world), cfg.eval_days, sweeps=sweeps)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(report, indent=1))
+    return path
+
+
+def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 10) -> Path:
+    """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of the references `random`
+    and `always-max`) on the first `days` test days: <out>/runs/deviation-<algo>-seed<S>.json."""
+    from client.envs.fleet_env import FleetEnv
+    from client.evaluation import ConstantPolicy, RandomPolicy
+    from fedv2g.clairvoyant import unilateral_gains
+
+    cfg = run_config(profile, "fedsac" if algo in ("random", "always-max") else algo, seed)
+    if algo == "random":
+        env, policy = FleetEnv(cfg.world), RandomPolicy(seed=seed)
+    elif algo == "always-max":
+        env, policy = FleetEnv(cfg.world), ConstantPolicy(1.0)
+    else:
+        folder = run_dir(out, algo, seed)
+        if not (folder / "eval.json").exists():
+            raise ValueError(f"{folder}: not a finished run")
+        engine = LocalEngine(cfg, folder, progress=False)
+        engine.resume()
+        env, policy = engine.env, engine.agent
+    report = {"algo": algo, "seed": seed, **unilateral_gains(env, policy, days)}
+    path = Path(out) / "runs" / f"deviation-{algo}-seed{seed}.json"
+    path.write_text(json.dumps(report, indent=1))
     return path
 
 

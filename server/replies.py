@@ -48,12 +48,12 @@ class RoundMetrics(BaseModel):
 
 
 def read_reply(
-    content: Any, *, num_evs: int, reference: Mapping[str, np.ndarray] | None
+    content: Any, *, num_evs: int, reference: Mapping[str, np.ndarray] | None, with_arrays: bool | None = None
 ) -> tuple[RoundMetrics, dict[str, np.ndarray] | None]:
-    """The metrics and (federated runs, `reference` given) the uploaded arrays of one reply.
+    """The metrics and (``with_arrays``, by default when `reference` is given) the uploaded arrays of one reply.
 
-    `reference`: the round's global arrays; every upload must hold the same names, shapes and
-    finite values. ValueError naming what is wrong otherwise.
+    `reference`: the round's global arrays; every upload must hold the same names and shapes. Uploaded
+    values must be finite. ValueError naming what is wrong otherwise.
     """
     if "metrics" not in content.metric_records:
         raise ValueError(f"no 'metrics' record (records: {sorted(content.metric_records)})")
@@ -63,7 +63,7 @@ def read_reply(
         raise ValueError(f"metrics: {exc}") from None
     if metrics.ev >= num_evs:
         raise ValueError(f"metrics: ev {metrics.ev} outside the run's EVs 0..{num_evs - 1}")
-    if reference is None:
+    if not (reference is not None if with_arrays is None else with_arrays):
         return metrics, None
     if "arrays" not in content.array_records or "arrays-layout" not in content.config_records:
         raise ValueError(f"EV {metrics.ev}: no 'arrays' and 'arrays-layout' records to average")
@@ -71,13 +71,37 @@ def read_reply(
         arrays = from_records(content.array_records["arrays"], content.config_records["arrays-layout"])
     except ValueError as exc:
         raise ValueError(f"EV {metrics.ev}: {exc}") from None
-    missing, extra = sorted(set(reference) - set(arrays)), sorted(set(arrays) - set(reference))
-    if missing or extra:
-        raise ValueError(f"EV {metrics.ev}: arrays differ from the global model's: missing {missing}, extra {extra}")
-    for name, ref in reference.items():
-        if arrays[name].shape != np.shape(ref):
-            raise ValueError(f"EV {metrics.ev}: array {name!r} has shape {arrays[name].shape}, "
-                             f"the global model's is {np.shape(ref)}")
-        if not np.all(np.isfinite(arrays[name])):
+    if reference is not None:
+        missing, extra = sorted(set(reference) - set(arrays)), sorted(set(arrays) - set(reference))
+        if missing or extra:
+            raise ValueError(f"EV {metrics.ev}: arrays differ from the global model's: missing {missing}, "
+                             f"extra {extra}")
+        for name, ref in reference.items():
+            if arrays[name].shape != np.shape(ref):
+                raise ValueError(f"EV {metrics.ev}: array {name!r} has shape {arrays[name].shape}, "
+                                 f"the global model's is {np.shape(ref)}")
+    for name, value in arrays.items():
+        if not np.all(np.isfinite(value)):
             raise ValueError(f"EV {metrics.ev}: array {name!r} holds non-finite values")
     return metrics, arrays
+
+
+Layout = tuple[tuple[str, tuple[int, ...]], ...]
+
+
+def layout_of(arrays: Mapping[str, np.ndarray]) -> Layout:
+    """Names and shapes of an upload, comparable between replies."""
+    return tuple(sorted((name, tuple(np.shape(a))) for name, a in arrays.items()))
+
+
+def fleet_layout(uploads: Mapping[int, Mapping[str, np.ndarray]]) -> Layout | None:
+    """The layout most uploads share (ties: the one of the lowest EV index); None without uploads.
+
+    Round 0 of a federated run has no global model on the server (each EV starts from the fleet's
+    first model, which it builds itself), so replies are checked against each other instead."""
+    counts: dict[Layout, list[int]] = {}
+    for ev in sorted(uploads):
+        counts.setdefault(layout_of(uploads[ev]), []).append(ev)
+    if not counts:
+        return None
+    return max(counts, key=lambda lay: (len(counts[lay]), -counts[lay][0]))

@@ -29,21 +29,16 @@ import numpy as np
 from flwr.app import ConfigRecord, Context, Message, RecordDict
 from flwr.serverapp import Grid, ServerApp
 
+from common.algorithms import algorithm
 from common.fedavg import fedavg
 from common.model_wire import to_records
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
-from server.replies import RoundMetrics, read_reply
+from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
 from server.sim_patch import widen_simulation_thread_pool
 
 log = logging.getLogger("fedv2g.server")
 app = ServerApp()
 widen_simulation_thread_pool()  # no effect outside the Simulation Engine's process
-
-
-def initial_global(cfg: FlowerRunConfig) -> dict[str, np.ndarray]:
-    from client.client_app import agent_for
-
-    return agent_for(cfg, 0).federated_arrays()
 
 
 def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: list[dict]) -> Path:
@@ -113,16 +108,14 @@ def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
-    from client.training import algo_spec
-
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     cfg = FlowerRunConfig.from_flower(context.run_config)
-    federated = algo_spec(cfg.algo).federated
+    federated = algorithm(cfg.algo).federated
     out = Path(cfg.out_dir)
     check_or_save_run_config(out, cfg)
+    # Before the first average there is no global model here: each EV starts round 0 from the fleet's
+    # first model (Algorithm 2, line 1), which it builds itself (client.training.first_global_model).
     start, global_arrays = last_round(out) if cfg.resume else (-1, None)
-    if global_arrays is None and federated:
-        global_arrays = initial_global(cfg)
     with spawned_grid(cfg):
         for rnd in range(start + 1, cfg.num_server_rounds):
             nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s)
@@ -133,7 +126,7 @@ def main(grid: Grid, context: Context) -> None:
             messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
-            good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None)
+            good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None, federated)
             rows = [metrics.row() for metrics, _ in good]
             if federated and good:
                 global_arrays = fedavg([arrays for _, arrays in good])
@@ -144,14 +137,17 @@ def main(grid: Grid, context: Context) -> None:
             _append_metrics(out / "metrics.csv", rnd, rows)
 
 
-def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: dict[str, np.ndarray] | None
-                   ) -> list[tuple[RoundMetrics, dict[str, np.ndarray] | None]]:
+def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: dict[str, np.ndarray] | None,
+                   federated: bool | None = None) -> list[tuple[RoundMetrics, dict[str, np.ndarray] | None]]:
     """The round's replies that FedAvg and the metrics can use, in EV order (as the local engine
     averages along its agent axis); each one left out is logged with the reason.
 
     Left out: an error reply, one that server.replies.read_reply refuses (missing or malformed
-    metrics, arrays of another name or shape), and a second reply for an EV already counted.
+    metrics, arrays of another name or shape than `reference`, non-finite values), a second reply for
+    an EV already counted, and in a federated round without a reference (round 0) arrays whose layout
+    is not the one most replies share. `federated` defaults to "a reference is given".
     """
+    federated = reference is not None if federated is None else federated
     good: dict[int, tuple[RoundMetrics, dict[str, np.ndarray] | None]] = {}
     for m in replies:
         node = m.metadata.src_node_id
@@ -160,7 +156,7 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
                         m.error.reason if m.has_error() else "no content")
             continue
         try:
-            metrics, arrays = read_reply(m.content, num_evs=num_evs, reference=reference)
+            metrics, arrays = read_reply(m.content, num_evs=num_evs, reference=reference, with_arrays=federated)
         except ValueError as exc:
             log.warning("round %d: node %s: reply left out: %s", rnd, node, exc)
             continue
@@ -168,6 +164,14 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
             log.warning("round %d: node %s: a second reply for EV %d left out", rnd, node, metrics.ev)
             continue
         good[metrics.ev] = (metrics, arrays)
+    if federated and reference is None:
+        shared = fleet_layout({ev: arrays for ev, (_, arrays) in good.items() if arrays is not None})
+        for ev in sorted(good):
+            arrays = good[ev][1]
+            if arrays is not None and layout_of(arrays) != shared:
+                log.warning("round %d: EV %d: reply left out: its arrays' names or shapes differ from those most "
+                            "EVs sent", rnd, ev)
+                del good[ev]
     return [good[ev] for ev in sorted(good)]
 
 

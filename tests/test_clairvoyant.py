@@ -73,3 +73,12 @@ def test_refuses_what_it_does_not_model() -> None:
     slot_end.reset(seed=1)
     with pytest.raises(ValueError, match="slot start"):
         slot_end.day_problem()
+
+
+def test_a_best_response_gains_against_a_fleet_that_always_charges(env: FleetEnv) -> None:
+    """Each EV's best response to the others' recorded powers earns it more than its recorded day."""
+    from fedv2g.clairvoyant import unilateral_gains
+
+    gains = unilateral_gains(env, ConstantPolicy(1.0), days=1)
+    assert gains["own_gain_per_day"] > 1.0
+    assert gains["policy_sum_per_day"] == pytest.approx(evaluate(env, ConstantPolicy(1.0), 1).sum)

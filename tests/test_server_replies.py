@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import logging
-import typing
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from flwr.app import ArrayRecord, Error, Message, MetricRecord, RecordDict
 from flwr.supercore.task_identity import TaskIdentity
 
-from client.training import ALGOS
+from client.training import ALGO_SPECS
+from common.algorithms import ALGOS
 from common.model_wire import to_records
 from common.run_config import FlowerRunConfig
 from server.replies import read_reply
@@ -83,6 +85,29 @@ def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplo
     assert "replied with an error: ClientApp raised" in text
 
 
+def test_round_zero_keeps_the_layout_most_evs_share_and_refuses_non_finite_values(caplog, run_identity):
+    """Round 0 of a federated run has no global model on the server: replies are checked against each other."""
+    sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
+    other = {"actor.w": np.zeros((1, 3, 3), np.float32), "q1.b": np.zeros((1, 4), np.float32)}
+    poisoned = {k: np.full_like(v, np.inf) for k, v in GLOBAL.items()}
+    replies = [Message(content=c, reply_to=sent) for c in
+               (content(ev=0, arrays=other), content(ev=1), content(ev=2), content(ev=3, arrays=poisoned))]
+    with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
+        good = usable_replies(0, replies, 4, None, federated=True)
+    assert [m.ev for m, _ in good] == [1, 2]
+    assert all(arrays is not None and arrays["actor.w"].shape == (1, 3, 2) for _, arrays in good)
+    assert "EV 0: reply left out: its arrays' names or shapes differ" in caplog.text
+    assert "EV 3: array 'actor.w' holds non-finite values" in caplog.text
+
+
+def test_the_server_app_loads_no_client_module():
+    """The ServerApp's process holds the shared floor and Flower, never the EV's training stack."""
+    probe = ("import sys, server.server_app; print(sorted(m for m in sys.modules "
+             "if m == 'client' or m.startswith('client.')), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.split() == ["[]", "False"]
+
+
 def test_without_federation_no_arrays_are_read():
     metrics, arrays = read_reply(RecordDict({"metrics": content(ev=1).metric_records["metrics"]}), num_evs=2,
                                  reference=None)
@@ -90,6 +115,8 @@ def test_without_federation_no_arrays_are_read():
 
 
 def test_the_run_config_names_the_same_algorithms_as_the_engine():
-    assert typing.get_args(FlowerRunConfig.model_fields["algo"].annotation) == ALGOS
+    assert tuple(ALGO_SPECS) == ALGOS
+    for name in ALGOS:
+        assert FlowerRunConfig.from_flower({"algo": name}).algo == name
     with pytest.raises(ValueError, match="algo"):
         FlowerRunConfig.from_flower({"algo": "ppo"})

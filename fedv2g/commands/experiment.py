@@ -10,7 +10,8 @@ from pathlib import Path
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     exp = subparsers.add_parser("experiment", help="train and compare the algorithms over seeds (Table I)")
     sub = exp.add_subparsers(dest="experiment_command", required=True, metavar="ACTION")
-    run = sub.add_parser("run", help="train and evaluate every (algorithm, seed) not yet finished, then the tables",
+    run = sub.add_parser("run", help="train and evaluate every (algorithm, seed) not yet finished, then the tables "
+                         "and figures",
                          description="Resumable: a finished run is never redone, a stopped one resumes from its "
                          "last round, a changed setting is refused naming it.")
     run.add_argument("--profile", default="study", help="study (about 2.5 h on 2 cores for 5 x 3 runs) or tiny")
@@ -26,6 +27,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ref.add_argument("--profile", default="study", help="study or tiny")
     ref.add_argument("--out", type=Path, default=Path("results/study"))
     ref.set_defaults(func=run_reference)
+    dev = sub.add_parser("deviation", help="each EV's best response to a finished run's fleet (runs/deviation-*.json)",
+                         description="How far a policy is from an equilibrium: each EV in turn replaces its day "
+                         "by its best response to the others' recorded powers (fedv2g.clairvoyant.unilateral_gains).")
+    dev.add_argument("--profile", default="study")
+    dev.add_argument("--out", type=Path, default=Path("results/study"))
+    dev.add_argument("--algo", required=True, help="a finished run's algorithm, or random / always-max")
+    dev.add_argument("--seed", type=int, default=0)
+    dev.add_argument("--days", type=int, default=10)
+    dev.set_defaults(func=run_deviation)
     table = sub.add_parser("table", help="write table.md and table.json from the finished runs in --out")
     table.add_argument("--out", type=Path, default=Path("results/study"))
     table.set_defaults(func=run_table)
@@ -36,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run_experiment(args: argparse.Namespace) -> int:
-    from client.training import ALGOS
+    from common.algorithms import ALGOS
     from fedv2g import experiment
 
     try:
@@ -45,13 +55,27 @@ def run_experiment(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"fedv2g experiment run: error: {exc}", file=sys.stderr)
         return 2
-    return run_table(args)
+    code = run_table(args)
+    args.figures = None
+    return code or run_figures(args)
 
 
 def run_reference(args: argparse.Namespace) -> int:
     from fedv2g import experiment
 
     path = experiment.write_clairvoyant(args.profile, args.out)
+    print(path.read_text())
+    return 0
+
+
+def run_deviation(args: argparse.Namespace) -> int:
+    from fedv2g import experiment
+
+    try:
+        path = experiment.write_deviation(args.profile, args.out, args.algo, args.seed, args.days)
+    except ValueError as exc:
+        print(f"fedv2g experiment deviation: error: {exc}", file=sys.stderr)
+        return 2
     print(path.read_text())
     return 0
 
