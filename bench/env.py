@@ -92,7 +92,8 @@ def main() -> int:
     grid = InProcessGridLink(cfg.fleet.case)
     env = FleetEnv(cfg, grid=grid)
     bare = FleetEnv(cfg, grid=_ZeroGrid(grid.station_bus_ids), prices=env.prices)
-    actions = np.random.default_rng(0).uniform(-0.2, 1.0, size=(8, 24, args.evs))
+    space = env.action_space
+    actions = np.random.default_rng(0).uniform(space.low[0], space.high[0], size=(8, 24, args.evs))
     run(env, 2, actions)  # warm-up
     sps, calls = run(env, args.episodes, actions)
     bare_sps, _ = run(bare, args.episodes, actions)

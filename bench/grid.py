@@ -19,6 +19,8 @@ import warnings
 
 import numpy as np
 
+from common.ev_config import BatteryConfig
+from common.ev_model import ev_power_mw
 from grid import sweep
 from grid.cases import read_case
 from grid.network import load_case
@@ -36,10 +38,12 @@ def median_ms(fn, reps: int) -> float:
 
 
 def slot_injections(net, rng: np.random.Generator, n_ev: int = 30) -> np.ndarray:
-    """A slot as the fleet solves it: 30 EVs at random stations, a in [-0.2, 1], 30 kWh, eta 0.98."""
+    """A slot as the fleet solves it: 30 EVs at random stations, rates uniform over the default battery's
+    [a_min, a_max], powers by eq. (6)."""
+    b = BatteryConfig()
     buses = net.index_of(rng.choice(net.station_bus_ids, n_ev))
-    a = rng.uniform(-0.2, 1.0, n_ev)
-    mw = np.where(a > 0, a * 0.03 / 0.98, a * 0.03 * 0.98)
+    a = rng.uniform(b.a_min, b.a_max, n_ev)
+    mw = ev_power_mw(a, b.capacity_mwh, b.eta_c, b.eta_d)
     inj = np.zeros((n_ev + 1, net.n_bus))
     np.add.at(inj[0], buses, mw)
     inj[1 + np.arange(n_ev), buses] = mw

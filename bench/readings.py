@@ -57,7 +57,7 @@ def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
     world = world_of(name)
     env = FleetEnv(world)
     rows: dict[str, Any] = {
-        "random": evaluate(env, RandomPolicy(seed=seed), 100).as_dict(),
+        "random": evaluate(env, RandomPolicy.over(env.action_space, seed), 100).as_dict(),
         "always-max": evaluate(env, ConstantPolicy(1.0), 100).as_dict(),
     }
     if train:

@@ -38,16 +38,21 @@ import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from client.agents import SACAgent, SACConfig  # noqa: E402
+from client.agents.config import space_fields  # noqa: E402
+from client.envs.fleet_env import world_spaces  # noqa: E402
+from common.ev_config import EVWorldConfig  # noqa: E402
 
-OBS_DIM, LOW, HIGH = 53, -0.2, 1.0
+OBS_SPACE, ACT_SPACE = world_spaces(EVWorldConfig())  # one EV's spaces, as training has them
+SHAPES = space_fields(OBS_SPACE, ACT_SPACE)
+OBS_DIM, LOW, HIGH = SHAPES["obs_dim"], SHAPES["action_low"], SHAPES["action_high"]
 FILL = 2_000  # transitions in each replay buffer before timing (>= batch)
 
 
 class _DummyEV(gym.Env):
     """Only the EV spaces: SB3 needs an env to build its SAC; it is never stepped while timing."""
 
-    observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
-    action_space = gym.spaces.Box(np.array([LOW], np.float32), np.array([HIGH], np.float32))
+    observation_space = OBS_SPACE
+    action_space = ACT_SPACE
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -77,7 +82,7 @@ def _timed_both(fn: Callable[[], object], device: torch.device) -> tuple[float, 
 
 
 def build_ours(n_agents: int, batch: int, device: torch.device, rng: np.random.Generator) -> SACAgent:
-    agent = SACAgent(SACConfig(batch_size=batch), n_agents, seed=0, device=device)
+    agent = SACAgent(SACConfig(batch_size=batch, **SHAPES), n_agents, seed=0, device=device)
     for _ in range(FILL):
         obs = rng.standard_normal((n_agents, OBS_DIM), dtype=np.float32)
         act = rng.uniform(LOW, HIGH, (n_agents, 1)).astype(np.float32)

@@ -22,7 +22,8 @@ from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
 from client.agents import make_agent, parse_agent_config
-from client.envs.fleet_env import FleetEnv
+from client.agents.config import space_fields
+from client.envs.fleet_env import FleetEnv, world_spaces
 from client.envs.remote_grid import RemoteGridLink
 from client.training import LoopConfig, algo_spec, first_global_model, run_episode
 from common.drivers import assign_buses
@@ -50,9 +51,11 @@ def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
 
 
 def agent_config_for(cfg: FlowerRunConfig):
-    """The agent config of every EV of the run (the algorithm's agent with the run's batch and temperature)."""
+    """The agent config of every EV of the run: the algorithm's agent with the run's batch and temperature,
+    its dimensions and action bounds from the world's spaces."""
     spec = algo_spec(cfg.algo)
-    fields: dict[str, object] = {"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size}
+    fields: dict[str, object] = {"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size,
+                                 **space_fields(*world_spaces(world_for(cfg)))}
     if "init_alpha" in spec.agent.model_fields:  # SAC; DDPG and TD3 have no temperature
         fields["init_alpha"] = cfg.init_alpha
     return parse_agent_config(fields)

@@ -10,6 +10,7 @@ import datetime as dt
 from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
+import gymnasium as gym
 import numpy as np
 
 from client.envs.fleet_env import FleetEnv
@@ -34,13 +35,18 @@ class ConstantPolicy:
 class RandomPolicy:
     """Uniform random rates in [low, high], seeded."""
 
-    low: float = -0.2
-    high: float = 1.0
+    low: float
+    high: float
     seed: int = 0
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
+
+    @classmethod
+    def over(cls, action_space: gym.spaces.Box, seed: int = 0) -> RandomPolicy:
+        """Uniform over an environment's action space."""
+        return cls(float(action_space.low.min()), float(action_space.high.max()), seed)
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         return self.rng.uniform(self.low, self.high, (len(obs), 1)).astype(np.float32)

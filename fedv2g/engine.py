@@ -21,7 +21,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent, parse_agent_config
-from client.envs.fleet_env import FleetEnv
+from client.agents.config import space_fields
+from client.envs.fleet_env import FleetEnv, world_spaces
 from client.training import EpisodeMetrics, LoopConfig, algo_spec, first_global_model, run_episode
 from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
@@ -83,12 +84,14 @@ class TrainConfig(BaseModel):
         return v
 
     def agent_config(self) -> Any:
-        """The algorithm's agent config from `agent`. A field of another algorithm's agent (SAC's temperature
-        for DDPG and TD3) is left out, so that one profile serves all five; a field of none is an error."""
+        """The algorithm's agent config from `agent`, with its dimensions and action bounds from the world's
+        spaces. A field of another algorithm's agent (SAC's temperature for DDPG and TD3) is left out, so
+        that one profile serves all five; a field of none is an error."""
         model = algo_spec(self.algo).agent
         others = {f for m in (SACConfig, DDPGConfig, TD3Config) for f in m.model_fields} - set(model.model_fields)
         fields = {k: v for k, v in self.agent.items() if k not in others}
-        return parse_agent_config({"algo": model.model_fields["algo"].default, **fields})
+        shapes = space_fields(*world_spaces(self.world))  # the environment's spaces fix these
+        return parse_agent_config({"algo": model.model_fields["algo"].default, **fields, **shapes})
 
 
 PROFILES: dict[str, dict[str, Any]] = {

@@ -1,18 +1,21 @@
 """Experiments: the five algorithms on the same seeds, worlds and days, and Table I over seeds (§IV.E).
 
     fedv2g experiment run --profile study --seeds 0 1 2 --out results/study [--algos fedsac sac-marl]
-    fedv2g experiment table --out results/study
+    fedv2g experiment table --out results/study        (run writes the tables and figures too)
+    fedv2g experiment figures --out results/study
 
 A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the profile's settings, then the
 held-out evaluation of its last round (deterministic policy, the world's test protocol). Every run keeps
 its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eval.json); a finished run
 (one with eval.json) is never redone, a stopped one resumes from its last round, and a changed setting
 is refused naming it (the experiment's settings are recorded in `<out>/experiment.json`). The random and
-always-charge references are evaluated once per seed on the same days.
+always-charge references are evaluated once per seed on the same days, the clairvoyant reference
+(fedv2g.clairvoyant) once, since the test days do not depend on the seed.
 
 The table gives mean ± 95 % confidence interval over seeds (Student's t with n - 1 degrees of freedom)
-for every reward component and sigma_g, sigma_g's decline against `sac` (Table I (b)), and Welch's t
-test of fedsac against sac-marl on the seeds' test sums.
+for every reward component and sigma_g, sigma_g's decline against `sac` (Table I (b)), Welch's t test
+of fedsac against sac-marl on the seeds' test sums, and each algorithm's place between the random fleet
+(0) and the clairvoyant schedule (1).
 """
 
 from __future__ import annotations
@@ -133,7 +136,7 @@ def write_references(profile: str, seed: int, out: Path, device: str = "cpu") ->
     if not path.exists():
         cfg = run_config(profile, "fedsac", seed, device)
         env = FleetEnv(cfg.world)
-        refs = {"random": evaluate(env, RandomPolicy(seed=seed), cfg.eval_days),
+        refs = {"random": evaluate(env, RandomPolicy.over(env.action_space, seed), cfg.eval_days),
                 "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({k: v.as_dict() for k, v in refs.items()}, indent=1))
@@ -166,10 +169,9 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
     from fedv2g.clairvoyant import unilateral_gains
 
     cfg = run_config(profile, "fedsac" if algo in ("random", "always-max") else algo, seed)
-    if algo == "random":
-        env, policy = FleetEnv(cfg.world), RandomPolicy(seed=seed)
-    elif algo == "always-max":
-        env, policy = FleetEnv(cfg.world), ConstantPolicy(1.0)
+    if algo in ("random", "always-max"):
+        env = FleetEnv(cfg.world)
+        policy = RandomPolicy.over(env.action_space, seed) if algo == "random" else ConstantPolicy(1.0)
     else:
         folder = run_dir(out, algo, seed)
         if not (folder / "eval.json").exists():

@@ -25,8 +25,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from common.ev_config import BatteryConfig
+from common.ev_model import power_limits_mw
 from grid.network import RadialNetwork
 from grid.power_change import PowerChange
+
+
+def _battery_limits_mw(b: BatteryConfig) -> tuple[float, float]:
+    return power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
 
 
 class GridServiceConfig(BaseModel):
@@ -45,10 +51,12 @@ class GridServiceConfig(BaseModel):
         "clients may still be starting (importing torch)",
     )
     ev_power_min_mw: float = Field(
-        -0.2 * 0.03 * 0.98, le=0, description="least power an EV may submit (eq. (8), V2G bound): -a_v2g C eta_d"
+        default_factory=lambda: _battery_limits_mw(BatteryConfig())[0], le=0,
+        description="least power an EV may submit (eq. (8), V2G bound): -a_v2g C eta_d; default: the default battery's",
     )
     ev_power_max_mw: float = Field(
-        1.0 * 0.03 / 0.98, ge=0, description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c"
+        default_factory=lambda: _battery_limits_mw(BatteryConfig())[1], ge=0,
+        description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c; default: the default battery's",
     )
     world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
 

@@ -47,7 +47,7 @@ def test_grid_free_plan_earns_its_program_value(env: FleetEnv) -> None:
 
 def test_upper_bound_bounds_every_policy_and_the_plan_beats_random(env: FleetEnv) -> None:
     report = reference_report(env, DAYS, sweeps=2)
-    others = {"random": evaluate(env, RandomPolicy(seed=0), DAYS).sum,
+    others = {"random": evaluate(env, RandomPolicy.over(env.action_space, 0), DAYS).sum,
               "always-max": evaluate(env, ConstantPolicy(1.0), DAYS).sum,
               "idle": evaluate(env, ConstantPolicy(0.0), DAYS).sum}
     for name, value in others.items():

@@ -167,3 +167,17 @@ def test_every_algorithm_builds_on_every_profile(algo):
         assert hasattr(agent, "init_alpha") == (algo in ("sac", "sac-marl", "fedsac"))
     with pytest.raises(ValidationError, match="bogus"):
         build_config("quick", {"algo": algo, "agent": {"bogus": 1}}).agent_config()
+
+
+def test_the_agents_shapes_come_from_the_worlds_spaces(tmp_path):
+    """A shorter price history and another discharge bound reach the agent without any other change."""
+    world = {"preset": "table-i", "prices": {"history_hours": 24}, "battery": {"a_min": -0.1},
+             "fleet": {"n_evs": 2}}
+    cfg = build_config("quick", {"algo": "fedsac", "world": world})
+    agent_cfg = cfg.agent_config()
+    assert (agent_cfg.obs_dim, agent_cfg.act_dim, agent_cfg.action_low, agent_cfg.action_high) == (29, 1, -0.1, 1.0)
+    engine = LocalEngine(cfg, tmp_path / "run", progress=False)
+    assert engine.agent.nets["actor"].trunk.layers[0].weight.shape == (2, 29, 128)
+    obs = engine.env.reset(seed=0)
+    a = engine.agent.act(obs)
+    assert obs.shape == (2, 29) and np.all((a >= -0.1) & (a <= 1.0))

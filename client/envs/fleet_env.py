@@ -69,8 +69,13 @@ def observation_space(history_hours: int = 48) -> gym.spaces.Box:
     return gym.spaces.Box(low, high, dtype=np.float32)
 
 
-def action_space(a_min: float = -0.2, a_max: float = 1.0) -> gym.spaces.Box:
+def action_space(a_min: float, a_max: float) -> gym.spaces.Box:
     return gym.spaces.Box(np.float32(a_min), np.float32(a_max), shape=(1,), dtype=np.float32)
+
+
+def world_spaces(world: EVWorldConfig) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """(observation space, action space) of one EV of the world: the source of the agents' shapes."""
+    return observation_space(world.prices.history_hours), action_space(world.battery.a_min, world.battery.a_max)
 
 
 class FleetEnv:
@@ -97,8 +102,7 @@ class FleetEnv:
         self.kind = kind_of_ev(n_fleet, cfg.drivers)[self.ev_indices]
         b = cfg.battery
         self.p_limits_mw = em.power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
-        self.observation_space = observation_space(cfg.prices.history_hours)
-        self.action_space = action_space(b.a_min, b.a_max)
+        self.observation_space, self.action_space = world_spaces(cfg)
         self._episode = -1
         self._t = -1
         self.n_slots = 0

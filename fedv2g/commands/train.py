@@ -132,7 +132,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     except (ValueError, OSError, CheckpointMismatchError) as exc:
         return _fail("evaluate", exc)
     if baselines:
-        reports["random"] = evaluate(env, RandomPolicy(seed=seed), days)
+        reports["random"] = evaluate(env, RandomPolicy.over(env.action_space, seed), days)
         reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
     out.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
