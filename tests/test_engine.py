@@ -152,6 +152,13 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
     assert fed["sigma_g_decline"] == pytest.approx(1 - fed["sigma_g_mw"] / ref["sigma_g_mw"])
     assert ref["sigma_g_decline"] == 0.0
     assert "decline vs sac" in (tmp_path / "eval" / "table.md").read_text()
+    # the same policies under the other test protocol: one simulation carried across the days
+    done = fedv2g("--checkpoint", str(uninterrupted / "checkpoints" / "round-002.pt"),
+                  "--against", str(sac / "checkpoints" / "round-000.pt"), "--out", str(tmp_path / "cont"),
+                  "--test-protocol", "continuous")
+    assert done.returncode == 0, done.stderr
+    cont = json.loads((tmp_path / "cont" / "eval.json").read_text())["fedsac"]
+    assert cont["days"] == 3 and cont["sum"] != fed["sum"]
     # only a sac run is Table I (b)'s reference
     done = fedv2g("--checkpoint", str(sac / "checkpoints" / "round-000.pt"),
                   "--against", str(uninterrupted / "checkpoints" / "round-002.pt"))

@@ -44,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--out", type=Path, default=None, help="folder for eval.json, table.md and plots")
     ev.add_argument("--against", type=Path, default=None,
                     help="a `sac` run's checkpoint (no grid reward): Table I (b)'s decline of sigma_g against it")
+    ev.add_argument("--test-protocol", choices=["continuous", "independent-days"], default=None,
+                    help="test the policy under this protocol instead of its world's (docs/modeling-choices.md)")
     ev.add_argument("--device", default="cpu")
     ev.set_defaults(func=run_evaluate)
 
@@ -93,11 +95,11 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device,
-                     against=args.against)
+                     against=args.against, test_protocol=args.test_protocol)
 
 
 def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str,
-              against: Path | None = None) -> int:
+              against: Path | None = None, test_protocol: str | None = None) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table, sigma_g_decline
@@ -113,6 +115,8 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             agent, cfg = agent_from_checkpoint(checkpoint, device)
             world, algo, seed = cfg.world, cfg.algo, cfg.seed
             out = out or checkpoint.parent.parent
+        if test_protocol is not None:
+            world = world.model_copy(update={"test_protocol": test_protocol})
         env = FleetEnv(world)
         if list(env.ev_indices) != list(agent.agent_ids):
             raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
@@ -125,7 +129,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             if ref_cfg.algo != "sac":
                 raise ValueError(f"--against {against}: a {ref_cfg.algo!r} run; Table I (b) compares against 'sac' "
                                  "(SAC without the grid reward)")
-            if ref_cfg.world != world:
+            if ref_cfg.world.model_copy(update={"test_protocol": world.test_protocol}) != world:
                 raise ValueError(f"--against {against} was trained in another world than {checkpoint}")
             reference = "sac (--against)"
             reports[reference] = evaluate(env, ref_agent, days)
