@@ -170,8 +170,14 @@ class BatchedAgent:
         """Slices of the agent axis, ``chunk_size`` agents each."""
         return [slice(i, min(i + self.chunk_size, self.n_agents)) for i in range(0, self.n_agents, self.chunk_size)]
 
+    def _whole(self, sl: slice) -> bool:
+        return sl.start == 0 and sl.stop == self.n_agents
+
     def chunk_params(self, sl: slice, nets: Sequence[str]) -> ChunkParams:
-        """Views of rows ``sl`` of the named networks' parameters, {net: {param name: view}}."""
+        """Views of rows ``sl`` of the named networks' parameters, {net: {param name: view}}; the
+        parameters themselves when the chunk is every agent."""
+        if self._whole(sl):
+            return {net: dict(self.nets[net].named_parameters()) for net in nets}
         return {net: {k: p[sl] for k, p in self.nets[net].named_parameters()} for net in nets}
 
     def call(self, net: str, params: ChunkParams, *args: torch.Tensor) -> Any:
@@ -197,7 +203,13 @@ class BatchedAgent:
         views = [v for net in nets for v in params[net].values()]
         grads = torch.autograd.grad(loss, views)
         full = [p for net in nets for _, p in self.nets[net].named_parameters()]
+        whole = self._whole(sl)
         for p, g in zip(full, grads, strict=True):
+            if whole:  # one chunk of every agent: the gradient is the .grad, copied only if it is a view
+                # (the fused Adam kernel reads .grad with the parameter's strides; the actor heads'
+                # gradients are column slices of one product's)
+                p.grad = g if g.stride() == p.stride() else g.contiguous()
+                continue
             if p.grad is None:
                 p.grad = torch.zeros_like(p)
             p.grad[sl].copy_(g)
