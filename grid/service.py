@@ -229,7 +229,8 @@ class GridServicer:
         await _check_decoded(request, context)
         w = self.world
         p50 = statistics.median(w.solve_ms[-1000:]) if w.solve_ms else 0.0
-        return pb.HealthReply(status="serving", episode=w.episode, slot=w.slot, joined=len(w.evs), solve_ms_p50=p50)
+        return pb.HealthReply(status="serving", episode=w.episode, slot=w.slot, joined=len(w.evs), solve_ms_p50=p50,
+                              connected=w.connected)
 
 
 def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:

@@ -159,6 +159,11 @@ class GridWorld:
         if self._members_open():
             self.members.append(ev_id)
 
+    @property
+    def connected(self) -> int:
+        """EVs whose broadcast stream is open."""
+        return len(self._listeners)
+
     def listen(self, ev_id: str, listener: Listener | None) -> None:
         """Where `ev_id`'s broadcasts go; None: its connection closed.
 

@@ -178,7 +178,9 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     stderr = proc.stderr.read() if proc.stderr else ""
     assert rc == 130, stderr
     assert "interrupted; every process it started is stopped" in stderr
-    time.sleep(0.5)
+    deadline = time.monotonic() + 10  # processes killed by the launcher may take a moment to be reaped
+    while _processes_of_run(out) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert _processes_of_run(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
 
 

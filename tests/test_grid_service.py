@@ -8,7 +8,7 @@ import threading
 import grpc
 import numpy as np
 import pytest
-from service_helpers import grid_service
+from service_helpers import grid_service, wait_until
 
 from client.envs.grid_link import GridReply
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
@@ -234,7 +234,7 @@ def _episode_zero_then_alone(target, vanish: str | None) -> tuple[float, list[st
         links["ev-g"]._run(drop())
         links["ev-g"]._call = None
     links["ev-g"].close()
-    time.sleep(0.3)  # the grid sees both streams end
+    wait_until(lambda: stub(target).Health(pb.HealthRequest(), timeout=2).connected == 0, "both streams end")
     again = RemoteGridLink(target, "ev-f", [10], ev_token(SECRET, "ev-f"), timeout_s=20)
     try:
         again.begin_episode(1, 24)

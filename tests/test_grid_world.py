@@ -66,8 +66,12 @@ def test_deadline_counts_missing_ev_idle_and_stops_waiting_for_it(net74):
         for e, tok in evs[:2]:
             world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.02)])
         assert world.slot == 0  # waiting for ev-2
-        await asyncio.sleep(0.7)  # first-slot deadline 0.5 s
+        t0 = asyncio.get_running_loop().time()
+        while world.slot == 0:  # until the first-slot deadline (0.5 s) closes the slot
+            assert asyncio.get_running_loop().time() - t0 < 10, "the first-slot deadline never closed the slot"
+            await asyncio.sleep(0.01)
         assert world.slot == 1 and results[0].idle == ["ev-2"]
+        assert asyncio.get_running_loop().time() - t0 >= 0.45
         # ev-2 is now absent: the next slot closes as soon as the two others are in, no deadline
         for e, tok in evs[:2]:
             world.submit(e, tok, 0, [(1, world.evs[e].bus_ids[0], 0.02)])
