@@ -20,6 +20,12 @@ LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
 BATCH = 16
 
 
+@pytest.fixture(scope="module")
+def local(tmp_path_factory) -> np.ndarray:
+    """The local engine's per-episode rewards, run once for every distributed schedule."""
+    return local_rewards(tmp_path_factory.mktemp("local-engine"))
+
+
 def local_rewards(tmp_path) -> np.ndarray:
     base = EVWorldConfig()
     world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
@@ -43,8 +49,7 @@ def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: 
 
 @pytest.mark.parametrize(("episode_batching", "episode_wire"), [(False, "batch"), (True, "batch"), (True, "slots")],
                          ids=["per-slot", "episode-batching", "planned-slot-by-slot"])
-def test_distributed_equals_local(tmp_path, episode_batching, episode_wire):
-    local = local_rewards(tmp_path)
+def test_distributed_equals_local(tmp_path, local, episode_batching, episode_wire):
     dist = distributed_rewards(tmp_path, episode_batching, episode_wire)
     assert local.shape == dist.shape == (EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
