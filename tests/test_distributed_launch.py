@@ -21,6 +21,8 @@ from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from fedv2g.launch import launch_local
 
+pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
+
 
 def _group_processes(pgid: int) -> list[tuple[int, str]]:
     out = []

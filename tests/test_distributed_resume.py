@@ -19,6 +19,8 @@ from common.ev_config import EVWorldConfig
 from fedv2g.engine import LocalEngine, TrainConfig
 from fedv2g.launch import launch_local
 
+pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
+
 EVS, EPISODES, ROUNDS = 3, 2, 2
 LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
 BATCH = 16

@@ -136,6 +136,7 @@ def test_resume_takes_the_last_round_by_number(tmp_path):
     assert [r for r, _ in found] == [10, 999, 1000] and found[-1][1].name == "round-1000.pt"
 
 
+@pytest.mark.slow
 def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_path):
     sac = tmp_path / "sac"
     LocalEngine(small_config(algo="sac", rounds=1), sac, progress=False).train()

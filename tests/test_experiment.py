@@ -20,6 +20,7 @@ CMD = [sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "tiny",
        "--algos", "sac-marl", "fedsac", "--no-progress"]
 
 
+@pytest.mark.slow
 def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tmp_path: Path) -> None:
     out = tmp_path / "study"
     proc = subprocess.Popen([*CMD, "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -13,9 +13,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from service_helpers import free_port
 
 from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, run_config_arg, wait_for_port
+
+pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
 EVS = 30
 
