@@ -37,21 +37,12 @@ from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.envs.grid_link import GridReply  # noqa: E402
 from client.envs.remote_grid import RemoteGridLink  # noqa: E402
 from client.training import LoopConfig, run_episode  # noqa: E402
-from common.drivers import assign_buses  # noqa: E402
 from common.ev_config import EVWorldConfig  # noqa: E402
-from grid.network import load_case  # noqa: E402
 
 
 def world_config(n_evs: int) -> EVWorldConfig:
     base = EVWorldConfig()
     return base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": n_evs})})
-
-
-def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
-    """EV k's home and office buses, as FleetEnv assigns them (what it may submit at)."""
-    stations = load_case(world.fleet.case).station_bus_ids
-    home, office = assign_buses(stations, world.fleet)
-    return [int(stations[home[k]]), int(stations[office[k]])]
 
 
 class TimedLink:
@@ -142,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     token = os.environ.get("FEDV2G_GRID_TOKEN", "")
     loop = LoopConfig()
     episodes = []
-    with RemoteGridLink(args.target, f"ev-{k}", ev_buses(world, k), token, timeout_s=600.0,
+    with RemoteGridLink(args.target, f"ev-{k}", None, token, timeout_s=600.0,
                         episode_wire="slots") as remote:
         link = TimedLink(remote)
         env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=args.schedule == "planned")  # type: ignore[arg-type]

@@ -26,7 +26,6 @@ from client.agents.config import space_fields
 from client.envs.fleet_env import FleetEnv, world_spaces
 from client.envs.remote_grid import RemoteGridLink
 from client.training import LoopConfig, algo_spec, first_global_model, run_episode
-from common.drivers import assign_buses
 from common.ev_config import EVWorldConfig
 from common.model_wire import from_records, to_records
 from common.run_config import FlowerRunConfig, numbered_files
@@ -39,15 +38,6 @@ def world_for(cfg: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorl
     base = base or EVWorldConfig(preset=cfg.world)
     world = base.with_prices(**cfg.price_overrides())
     return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": cfg.num_evs})})
-
-
-def ev_buses(world: EVWorldConfig, k: int) -> list[int]:
-    """EV k's home and office station buses, as the fleet env assigns them."""
-    from grid.network import load_case
-
-    stations = load_case(world.fleet.case).station_bus_ids
-    home, office = assign_buses(stations, world.fleet)
-    return [int(stations[home[k]]), int(stations[office[k]])]
 
 
 def agent_config_for(cfg: FlowerRunConfig):
@@ -111,9 +101,11 @@ def train(msg: Message, context: Context) -> Message:
     loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts,
                       reward_scale=cfg.reward_scale)
     sums, grid_r, power, anxiety = [], [], [], []
-    with RemoteGridLink(address, f"ev-{k}", ev_buses(world, k), token, root_certificates=root_cert,
+    # The grid assigns this EV its stations at Join (the EV never reads the network's case).
+    with RemoteGridLink(address, f"ev-{k}", None, token, root_certificates=root_cert,
                         client_cert=client_cert, episode_wire=cfg.episode_wire) as link:
         env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
+        check_same_stations(env, link.bus_ids)
         for e in range(first, first + episodes):
             m = run_episode(env, agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True, loop=loop)
             check_same_prices(env, link.episode_prices)
@@ -179,6 +171,14 @@ def save_state(state_dir: Path, rnd: int, state: dict, loaded: Path | None) -> N
 
 def _round_files(state_dir: Path) -> list[tuple[int, Path]]:
     return numbered_files(state_dir, "round-*.pt")
+
+
+def check_same_stations(env: FleetEnv, grid_buses: list[int]) -> None:
+    """The EV's environment must charge where the grid admitted it (the same fleet seed on both sides)."""
+    mine = [int(env.station_bus_ids[env.home[0]]), int(env.station_bus_ids[env.office[0]])]
+    if mine != list(grid_buses):
+        raise ValueError(f"EV {int(env.ev_indices[0])}: its world puts it at buses {mine}, the grid admitted it at "
+                         f"{list(grid_buses)}: give the grid the EVs' fleet config (fedv2g grid serve --config)")
 
 
 def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:

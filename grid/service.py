@@ -111,14 +111,14 @@ class GridServicer:
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         try:
-            self.world.join(request.ev_id, list(request.bus_ids), request.token)
+            buses = self.world.join(request.ev_id, list(request.bus_ids), request.token)
         except WorldError as exc:
             await _abort(context, exc)
         cfg = self.world.config
         return pb.JoinReply(
             case_name=self.world.network.name, station_bus_ids=self.world.network.station_bus_ids.tolist(),
             n_evs=cfg.n_evs, slots_per_episode=cfg.slots_per_episode, slot_deadline_s=cfg.slot_deadline_s,
-            world_seed=cfg.world_seed,
+            world_seed=cfg.world_seed, bus_ids=list(buses),
         )
 
     def _submit(self, request: Any, *, session_of: str | None = None) -> int:

@@ -18,6 +18,7 @@ import hashlib
 import hmac
 import logging
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,6 +60,8 @@ class GridServiceConfig(BaseModel):
         description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c; default: the default battery's",
     )
     world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
+    fleet_seed: int = Field(0, description="the EVs' FleetConfig.fleet_seed: which stations EV K is given at Join")
+    distinct_home_buses: bool = Field(True, description="the EVs' FleetConfig.distinct_home_buses")
 
     @model_validator(mode="after")
     def _limits(self) -> GridServiceConfig:
@@ -141,12 +144,15 @@ class GridWorld:
         if self.secret is not None and not hmac.compare_digest(ev_token(self.secret, ev_id), token):
             raise WorldError("PERMISSION_DENIED", f"the credential does not belong to EV {ev_id!r}")
 
-    def join(self, ev_id: str, bus_ids: list[int], token: str) -> None:
+    def join(self, ev_id: str, bus_ids: list[int], token: str) -> tuple[int, ...]:
+        """Admit `ev_id` at its stations `bus_ids`, or at the fleet's stations for EV K when it names none
+        (ev_id "ev-K": home and office as `common.drivers.assign_buses` gives them, so that an EV never
+        needs the network to know where it charges). Returns the EV's stations."""
         if not ev_id or len(ev_id) > 64 or not ev_id.isprintable():
             raise WorldError("INVALID_ARGUMENT", f"ev_id must be 1-64 printable characters, got {ev_id!r}")
         self.authenticate(ev_id, token)
         if not bus_ids:
-            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r} must name at least one station bus")
+            bus_ids = self.fleet_buses(ev_id)
         try:
             self.network.check_station_buses(np.asarray(bus_ids))
         except ValueError as exc:
@@ -154,10 +160,27 @@ class GridWorld:
         known = self.evs.get(ev_id)
         if known is not None:  # a restarted client rejoins
             known.bus_ids, known.absent, known.leaving = tuple(bus_ids), False, False
-            return
+            return known.bus_ids
         self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
         if self._members_open():
             self.members.append(ev_id)
+        return self.evs[ev_id].bus_ids
+
+    def fleet_buses(self, ev_id: str) -> list[int]:
+        """EV K's (home, office) station buses in the fleet of `n_evs` EVs (ev_id "ev-K")."""
+        from common.drivers import assign_buses
+        from common.ev_config import FleetConfig
+
+        m = re.fullmatch(r"ev-(\d{1,5})", ev_id)
+        if m is None or int(m.group(1)) >= self.config.n_evs:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r} names no station bus and is not ev-K of the fleet's "
+                             f"EVs 0..{self.config.n_evs - 1}, so the grid cannot assign its stations")
+        fleet = FleetConfig(n_evs=self.config.n_evs, case=self.config.case, fleet_seed=self.config.fleet_seed,
+                            distinct_home_buses=self.config.distinct_home_buses)
+        stations = self.network.station_bus_ids
+        home, office = assign_buses(stations, fleet)
+        k = int(m.group(1))
+        return [int(stations[home[k]]), int(stations[office[k]])]
 
     @property
     def connected(self) -> int:

@@ -269,3 +269,33 @@ def test_a_leaving_submission_with_actions_is_refused(service):
     assert code == grpc.StatusCode.PERMISSION_DENIED
     assert s.Submit(pb.Submission(ev_id="ev-h", token=ev_token(SECRET, "ev-h"), leaving=True), timeout=5).accepted == 0
     assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"
+
+
+def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(service, monkeypatch):
+    """An EV that names no station is given the fleet's (home, office) for its index; the EV's side of a
+    run (link and environment) works without reading the MATPOWER case."""
+    from client.client_app import check_same_stations
+    from client.envs.fleet_env import FleetEnv
+    from common.drivers import assign_buses
+    from common.ev_config import world_config
+    from grid import cases
+    from grid.network import load_case
+
+    stations = load_case("case74ds").station_bus_ids
+    world = world_config("table-i", fleet={"n_evs": 2})
+    home, office = assign_buses(stations, world.fleet)
+
+    def no_case(*args, **kwargs):
+        raise AssertionError("the EV read the MATPOWER case")
+
+    monkeypatch.setattr(cases, "read_case", no_case)
+    target, _ = service
+    with RemoteGridLink(target, "ev-1", None, ev_token(SECRET, "ev-1"), timeout_s=20) as link:
+        assert link.bus_ids == [int(stations[home[1]]), int(stations[office[1]])]
+        env = FleetEnv(world, grid=link, ev_indices=[1])
+        check_same_stations(env, link.bus_ids)
+        with pytest.raises(ValueError, match="the grid admitted it at"):
+            check_same_stations(env, link.bus_ids[::-1])
+    s = stub(target)
+    code, details = code_of(lambda: s.Join(pb.JoinRequest(ev_id="ev-9", token=ev_token(SECRET, "ev-9")), timeout=5))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "cannot assign its stations" in details

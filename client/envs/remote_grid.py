@@ -61,7 +61,7 @@ class RemoteGridLink:
         self,
         target: str,
         ev_id: str,
-        bus_ids: list[int],
+        bus_ids: list[int] | None = None,
         token: str = "",
         *,
         root_certificates: bytes | None = None,
@@ -90,11 +90,13 @@ class RemoteGridLink:
         self.slot_log: list[tuple[int, int, int]] | None = None
         self.episode_prices: np.ndarray | None = None
         try:
-            self.join = self._run(self._open(target, bus_ids, root_certificates, client_cert))
+            self.join = self._run(self._open(target, list(bus_ids or []), root_certificates, client_cert))
         except BaseException:
             self.close()
             raise
         self._station_bus_ids = np.asarray(self.join.station_bus_ids, dtype=np.int64)
+        # Where this EV charges: the stations it named, or those the grid assigned it (none named).
+        self.bus_ids = [int(b) for b in self.join.bus_ids]
 
     def _run(self, coro: Awaitable[T]) -> T:
         if self._thread is None:

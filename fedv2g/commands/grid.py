@@ -180,7 +180,8 @@ def run_serve(args: argparse.Namespace) -> int:
         config = GridServiceConfig(
             case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
             slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
-            ev_power_min_mw=p_min, ev_power_max_mw=p_max,
+            ev_power_min_mw=p_min, ev_power_max_mw=p_max, fleet_seed=world_cfg.fleet.fleet_seed,
+            distinct_home_buses=world_cfg.fleet.distinct_home_buses,
         )
         price_fields = {**({"source": args.price_source} if args.price_source else {}),
                         **({"data_dir": args.price_dir} if args.price_dir else {})}
