@@ -7,6 +7,7 @@ INTERNAL "Exception deserializing request!".
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import logging
@@ -20,6 +21,8 @@ from typing import Any
 import grpc
 from google.protobuf.message import DecodeError
 
+from common.ev_config import EVWorldConfig
+from common.ev_model import power_limits_mw
 from common.proto import grid_pb2 as pb
 from grid.network import load_case
 from grid.price_schedule import PriceSchedule
@@ -246,6 +249,52 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
         "Health": grpc.unary_unary_rpc_method_handler(servicer.Health, _safe(pb.HealthRequest), ser),
     }
     return grpc.method_handlers_generic_handler(SERVICE, handlers)
+
+
+def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `fedv2g grid serve`: what `serve_command` writes and `service_config` reads."""
+    d = GridServiceConfig.model_fields  # the defaults are the service config's
+    parser.add_argument("--case", default=d["case"].default)
+    parser.add_argument("--solver", choices=("sweep", "ipopt"), default=d["solver"].default)
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 in a container)")
+    parser.add_argument("--port", type=int, default=50151)
+    parser.add_argument("--evs", type=int, default=d["n_evs"].default, help="EVs of each episode")
+    parser.add_argument("--slots", type=int, default=d["slots_per_episode"].default,
+                        help="slots per episode (24: one day; 120: a 5-day trip)")
+    parser.add_argument("--deadline", type=float, default=d["slot_deadline_s"].default,
+                        help="seconds a slot waits for missing EVs")
+    parser.add_argument("--first-deadline", type=float, default=d["first_slot_deadline_s"].default,
+                        help="seconds an episode's first slot waits (clients may still be starting)")
+    parser.add_argument("--seed", type=int, default=d["world_seed"].default,
+                        help="run seed: picks each episode's price day")
+    parser.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
+                        "power limits of eq. (8)")
+    parser.add_argument("--world", default=None,
+                        help="world preset of the EVs (table-i, paper, alternative): its test days decide the "
+                        "training days the grid draws from (overrides --config's preset)")
+    parser.add_argument("--price-source", choices=("auto", "isone", "synthetic"), default=None,
+                        help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
+    parser.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
+    parser.add_argument("--secret-file", type=Path, default=None,
+                        help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id); none: open")
+    parser.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
+    parser.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
+    parser.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
+
+
+def service_config(args: argparse.Namespace, world: EVWorldConfig) -> GridServiceConfig:
+    """The service config of parsed `grid serve` options and the EVs' world (its battery gives eq. (8)'s
+    limits, its fleet the stations each EV is given at Join)."""
+    b = world.battery
+    p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
+    return GridServiceConfig(
+        case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
+        slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
+        ev_power_min_mw=p_min, ev_power_max_mw=p_max, fleet_seed=world.fleet.fleet_seed,
+        distinct_home_buses=world.fleet.distinct_home_buses,
+    )
 
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",

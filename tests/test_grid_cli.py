@@ -71,3 +71,24 @@ def test_serve_on_a_taken_port_is_a_clear_error():
         out = fedv2g("grid", "serve", "--port", str(port), "--price-source", "synthetic")
     assert out.returncode == 2, out.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_serve_command_and_its_parser_agree():
+    """The command a launcher builds is read back into the same service config by the same module."""
+    import argparse
+
+    from common.ev_config import EVWorldConfig
+    from grid.service import add_serve_arguments, serve_command, service_config
+    from grid.world import GridServiceConfig
+
+    config = GridServiceConfig(case="case33bw", solver="ipopt", n_evs=7, slots_per_episode=48, slot_deadline_s=2.5,
+                               first_slot_deadline_s=40.0, world_seed=3)
+    cmd = serve_command(config, port=50999, host="0.0.0.0", world="paper")
+    assert cmd[1:5] == ["-m", "fedv2g", "grid", "serve"]
+    parser = argparse.ArgumentParser()
+    add_serve_arguments(parser)
+    args = parser.parse_args(cmd[5:])
+    assert (args.host, args.port, args.world) == ("0.0.0.0", 50999, "paper")
+    assert service_config(args, EVWorldConfig()) == config
+    # the parser's defaults are the service config's
+    assert service_config(parser.parse_args([]), EVWorldConfig()) == GridServiceConfig()

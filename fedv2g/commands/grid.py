@@ -46,31 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the grid service (gRPC): the world clock of a distributed run",
         description="Serve the grid over gRPC: per-slot barrier, one batched solve per slot, broadcasts.",
     )
-    serve.add_argument("--case", default="case74ds")
-    serve.add_argument("--solver", choices=("sweep", "ipopt"), default="sweep")
-    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 in a container)")
-    serve.add_argument("--port", type=int, default=50151)
-    serve.add_argument("--evs", type=int, default=30, help="EVs of each episode")
-    serve.add_argument("--slots", type=int, default=24, help="slots per episode (24: one day; 120: a 5-day trip)")
-    serve.add_argument("--deadline", type=float, default=5.0, help="seconds a slot waits for missing EVs")
-    serve.add_argument("--first-deadline", type=float, default=180.0,
-                       help="seconds an episode's first slot waits (clients may still be starting)")
-    serve.add_argument("--seed", type=int, default=0, help="run seed: picks each episode's price day")
-    serve.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
-    serve.add_argument("--config", type=Path, default=None,
-                       help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
-                       "power limits of eq. (8)")
-    serve.add_argument("--world", default=None,
-                       help="world preset of the EVs (table-i, paper, alternative): its test days decide the "
-                       "training days the grid draws from (overrides --config's preset)")
-    serve.add_argument("--price-source", choices=("auto", "isone", "synthetic"), default=None,
-                       help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
-    serve.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
-    serve.add_argument("--secret-file", type=Path, default=None,
-                       help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id); none: open")
-    serve.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
-    serve.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
-    serve.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
+    from grid.service import add_serve_arguments  # the options serve_command writes, in one place
+
+    add_serve_arguments(serve)
     serve.set_defaults(func=run_serve)
 
     token = grid_sub.add_parser("token", help="print an EV's credential for a grid secret")
@@ -163,11 +141,9 @@ def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from common.ev_config import EVWorldConfig
-    from common.ev_model import power_limits_mw
     from common.scenarios import OneDay
     from grid.price_schedule import PriceSchedule
-    from grid.service import read_secret, serve
-    from grid.world import GridServiceConfig
+    from grid.service import read_secret, serve, service_config
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
@@ -175,14 +151,7 @@ def run_serve(args: argparse.Namespace) -> int:
         if args.world:
             world_data["preset"] = args.world
         world_cfg = EVWorldConfig.model_validate(world_data)
-        b = world_cfg.battery  # eq. (8)'s limits follow the EVs' battery and charger
-        p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
-        config = GridServiceConfig(
-            case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
-            slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
-            ev_power_min_mw=p_min, ev_power_max_mw=p_max, fleet_seed=world_cfg.fleet.fleet_seed,
-            distinct_home_buses=world_cfg.fleet.distinct_home_buses,
-        )
+        config = service_config(args, world_cfg)
         price_fields = {**({"source": args.price_source} if args.price_source else {}),
                         **({"data_dir": args.price_dir} if args.price_dir else {})}
         world_cfg = world_cfg.with_prices(**price_fields)
