@@ -50,6 +50,9 @@ class _ZeroGrid:
     def exchange(self, episode: int, slot: int, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> GridReply:
         return GridReply(0.0, np.zeros(ev_power_mw.size))
 
+    def exchange_episode(self, episode: int, ev_bus_ids: np.ndarray, ev_power_mw: np.ndarray) -> list[GridReply]:
+        return [self.exchange(episode, t, ev_bus_ids[t], ev_power_mw[t]) for t in range(len(ev_power_mw))]
+
 
 def run(env: FleetEnv, episodes: int, actions: np.ndarray) -> tuple[float, list[tuple[np.ndarray, np.ndarray]]]:
     calls = []

@@ -127,6 +127,9 @@ def env_step(k: int, n_evs: int) -> Callable[[], None]:
         def exchange(self, episode: int, slot: int, bus: Any, power: Any) -> GridReply:
             return GridReply(0.01, np.array([0.005]), 0.95, 1.0)
 
+        def exchange_episode(self, episode: int, bus: Any, power: Any) -> list[GridReply]:
+            return [self.exchange(episode, t, bus[t], power[t]) for t in range(len(power))]
+
     agent = make_agent(SACConfig(), [k], 0)
     actor = NumpyActor(agent)
     env = FleetEnv(world_config(n_evs), grid=ConstantGrid(), ev_indices=[k])  # type: ignore[arg-type]

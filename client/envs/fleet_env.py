@@ -109,9 +109,6 @@ class FleetEnv:
         # Episode batching: g_t is not in the state, so an episode's actions do not depend on the other
         # EVs; the grid is asked once, after the last slot, for every slot (settle_grid()).
         self.episode_batching = episode_batching
-        if episode_batching and not hasattr(self.grid, "exchange_episode"):
-            raise ValueError(f"episode_batching needs a grid link with exchange_episode(); {type(self.grid).__name__} "
-                             "has none")
 
     # ------------------------------------------------------------------ episode setup
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> NDArray[np.float32]:
@@ -253,7 +250,7 @@ class FleetEnv:
             raise RuntimeError("settle_grid() is for episode_batching environments")
         if self._t != self.n_slots:
             raise RuntimeError(f"settle_grid() after the episode's last slot; now at slot {self._t} of {self.n_slots}")
-        replies = self.grid.exchange_episode(self._episode, self._bus, self._pending_power)  # type: ignore[attr-defined]
+        replies = self.grid.exchange_episode(self._episode, self._bus, self._pending_power)
         g = np.array([r.g_mw for r in replies], dtype=np.float64)
         g_i = np.stack([np.asarray(r.g_i_mw, dtype=np.float64) for r in replies])
         r_g = em.grid_reward(g[:, None], g_i, self._pending_rate)

@@ -1,7 +1,7 @@
 """How an EV environment gets g_t and g_i,t (eq. (15)) for the powers it submits in a slot.
 
 `GridLink` is the protocol; `InProcessGridLink` solves in this process with grid.power_change.
-A remote link (the gRPC grid service) implements the same three members: the env submits its EVs'
+A remote link (the gRPC grid service) implements the same four members: the env submits its EVs'
 powers for (episode, slot) and receives g_t over all EVs of the world plus one g_i,t per submitted EV.
 """
 
@@ -43,6 +43,11 @@ class GridLink(Protocol):
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
                  ev_power_mw: NDArray[np.float64]) -> GridReply:
         """Submit the powers (+ = charging, MW) of the EVs at `ev_bus_ids` for one slot; get g_t, g_i,t."""
+        ...
+
+    def exchange_episode(self, episode: int, ev_bus_ids: NDArray[np.int64],
+                         ev_power_mw: NDArray[np.float64]) -> list[GridReply]:
+        """Every slot of an episode chosen in advance: (L, n) buses and powers -> one reply per slot."""
         ...
 
 
