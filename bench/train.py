@@ -177,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         if compiled is not None:
             compiled_step()
     t_ours, t_sb3, c_ours, c_sb3, t_comp = [], [], [], [], []
+    chunk = min(ours.chunk_size, args.agents)  # agents per update chunk: the shape of the layer's bmm
     mm_rates: list[float] = []  # the peaks, measured between the updates so that load hits all alike
     bmm_rates: list[float] = []
     for _ in range(args.reps):  # interleaved, so load changes hit all alike
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         t_sb3.append(wall)
         c_sb3.append(cpu)
         mm_rates.append(matmul_gflops(device, reps=3))
-        bmm_rates.append(bmm_gflops(device, min(ours.chunk_size, args.agents), args.batch, reps=5))
+        bmm_rates.append(bmm_gflops(device, chunk, args.batch, reps=5))
 
     counter = FlopCounterMode(display=False)
     with counter:
@@ -200,8 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     comp_s = statistics.median(t_comp) if t_comp else float("nan")
     result = {
         "update_30_ms": round(ours_s * 1e3, 2),
-        "update_30_compiled_ms": round(comp_s * 1e3, 2),
-        "compiled_vs_eager": round(ours_s / comp_s, 3),
+        "update_30_compiled_ms": round(comp_s * 1e3, 2) if t_comp else None,  # None: --no-compile
+        "compiled_vs_eager": round(ours_s / comp_s, 3) if t_comp else None,
         "compile_s": round(compile_s, 1),
         "sb3_30_ms": round(sb3_s * 1e3, 2),
         "speedup_vs_sb3": round(sb3_s / ours_s, 3),
@@ -214,8 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         "matmul_shape": "torch.mm 2048x2048 @ 2048x2048 float32",
         "bmm_gflops": round(bmm, 1),
         "fraction_of_bmm_peak": round(flops / ours_s / 1e9 / bmm, 3),
-        "bmm_shape": f"torch.bmm ({min(ours.chunk_size, args.agents)}, {args.batch}, 128) @ "
-                     f"({min(ours.chunk_size, args.agents)}, 128, 128) float32",
+        "bmm_shape": f"torch.bmm ({chunk}, {args.batch}, 128) @ ({chunk}, 128, 128) float32",
         "update_gflop": round(flops / 1e9, 3),
         "agents": args.agents,
         "batch": args.batch,

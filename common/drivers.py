@@ -55,6 +55,12 @@ def assign_buses(station_bus_ids: NDArray[np.integer], fleet: FleetConfig) -> tu
     return home.astype(np.int64), office.astype(np.int64)
 
 
+def ev_station_buses(station_bus_ids: NDArray[np.integer], fleet: FleetConfig, k: int) -> list[int]:
+    """EV k's (home, office) station buses as MATPOWER ids: where `assign_buses` puts it."""
+    home, office = assign_buses(station_bus_ids, fleet)
+    return [int(station_bus_ids[home[k]]), int(station_bus_ids[office[k]])]
+
+
 @dataclass(frozen=True)
 class Sessions:
     """Parking sessions of M EVs: S sessions each, alternating home, office, home, ... (arrays (M, S)).

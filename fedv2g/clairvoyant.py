@@ -34,6 +34,7 @@ from scipy import sparse
 from scipy.optimize import Bounds, LinearConstraint, milp
 
 from client.envs.fleet_env import DayProblem, FleetEnv
+from common import ev_model as em
 from common.ev_config import EVWorldConfig
 
 # Tangent points of gap^2 on [0, 1]: spacing h under-estimates gap^2 by at most h^2 / 4 (6e-5 here).
@@ -155,8 +156,9 @@ def plan_ev(problem: DayProblem, i: int, world: EVWorldConfig, others_mw: NDArra
 
 
 def _power_mw(rate: NDArray[np.float64], world: EVWorldConfig) -> NDArray[np.float64]:
+    """Eq. (6) for the world's battery."""
     b = world.battery
-    return np.where(rate > 0, rate * b.capacity_mwh / b.eta_c, rate * b.capacity_mwh * b.eta_d)
+    return em.ev_power_mw(rate, b.capacity_mwh, b.eta_c, b.eta_d)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from common.ev_config import BatteryConfig
+from common.drivers import ev_station_buses
+from common.ev_config import BatteryConfig, FleetConfig
 from common.ev_model import power_limits_mw
 from grid.network import RadialNetwork
 from grid.power_change import PowerChange
@@ -168,19 +169,13 @@ class GridWorld:
 
     def fleet_buses(self, ev_id: str) -> list[int]:
         """EV K's (home, office) station buses in the fleet of `n_evs` EVs (ev_id "ev-K")."""
-        from common.drivers import assign_buses
-        from common.ev_config import FleetConfig
-
         m = re.fullmatch(r"ev-(\d{1,5})", ev_id)
         if m is None or int(m.group(1)) >= self.config.n_evs:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r} names no station bus and is not ev-K of the fleet's "
                              f"EVs 0..{self.config.n_evs - 1}, so the grid cannot assign its stations")
         fleet = FleetConfig(n_evs=self.config.n_evs, case=self.config.case, fleet_seed=self.config.fleet_seed,
                             distinct_home_buses=self.config.distinct_home_buses)
-        stations = self.network.station_bus_ids
-        home, office = assign_buses(stations, fleet)
-        k = int(m.group(1))
-        return [int(stations[home[k]]), int(stations[office[k]])]
+        return ev_station_buses(self.network.station_bus_ids, fleet, int(m.group(1)))
 
     @property
     def connected(self) -> int:

@@ -276,14 +276,13 @@ def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(servic
     run (link and environment) works without reading the MATPOWER case."""
     from client.client_app import check_same_stations
     from client.envs.fleet_env import FleetEnv
-    from common.drivers import assign_buses
+    from common.drivers import ev_station_buses
     from common.ev_config import world_config
     from grid import cases
     from grid.network import load_case
 
     stations = load_case("case74ds").station_bus_ids
     world = world_config("table-i", fleet={"n_evs": 2})
-    home, office = assign_buses(stations, world.fleet)
 
     def no_case(*args, **kwargs):
         raise AssertionError("the EV read the MATPOWER case")
@@ -291,7 +290,7 @@ def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(servic
     monkeypatch.setattr(cases, "read_case", no_case)
     target, _ = service
     with RemoteGridLink(target, "ev-1", None, ev_token(SECRET, "ev-1"), timeout_s=20) as link:
-        assert link.bus_ids == [int(stations[home[1]]), int(stations[office[1]])]
+        assert link.bus_ids == ev_station_buses(stations, world.fleet, 1)
         env = FleetEnv(world, grid=link, ev_indices=[1])
         check_same_stations(env, link.bus_ids)
         with pytest.raises(ValueError, match="the grid admitted it at"):
