@@ -1,5 +1,6 @@
 # Written by `python deploy/compose.py --evs 30`: edit that script, not this file.
-# docker compose up   (run-config overrides: FEDV2G_ROUNDS=5 FEDV2G_EPISODES=4 docker compose up)
+# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.
+#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)
 services:
   credentials:
     build:
@@ -50,24 +51,12 @@ services:
       - "0.0.0.0"
       - --port
       - "50151"
-      - --evs
-      - "30"
       - --solver
       - "${FEDV2G_SOLVER:-sweep}"
-      - --seed
-      - "${FEDV2G_SEED:-0}"
-      - --deadline
-      - "${FEDV2G_SLOT_DEADLINE_S:-5.0}"
-      - --first-deadline
-      - "${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0}"
-      - --price-source
-      - "${FEDV2G_PRICE_SOURCE:-auto}"
-      - --price-dir
-      - /var/lib/fedv2g/prices
-      - --world
-      - "${FEDV2G_WORLD:-table-i}"
       - --secret-file
       - /var/lib/fedv2g/grid/grid.secret
+      - --run-config
+      - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} world=\"${FEDV2G_WORLD:-table-i}\" slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
     volumes:
       - grid-secret:/var/lib/fedv2g/grid:ro
       - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
@@ -922,7 +911,7 @@ services:
       - /app
       - fedv2g
       - --run-config
-      - "num-server-rounds=${FEDV2G_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} resume=${FEDV2G_RESUME:-false} price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" world=\"${FEDV2G_WORLD:-table-i}\" reward-scale=${FEDV2G_REWARD_SCALE:-1.0} num-evs=30 grid-address=\"grid:50151\" grid-spawn=false out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} world=\"${FEDV2G_WORLD:-table-i}\" slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
       - --stream
     environment:
       FEDV2G_SUPERLINK: superlink:9091

@@ -62,9 +62,9 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.grpc_tuning import client_env  # noqa: E402
+from common.run_config import FlowerRunConfig  # noqa: E402
 from fedv2g.launch import free_ports  # noqa: E402
-from grid.service import serve_command  # noqa: E402
-from grid.world import GridServiceConfig  # noqa: E402
+from grid.service import run_serve_command  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = {"unary_barrier_p50_ms": 23.0, "unary_barrier_p99_ms": 41.0}  # issue 5: 30 processes, no solve
@@ -150,9 +150,9 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     try:
         grid_log = tmp / "grid.log"
         logs.append(open(grid_log, "w"))  # noqa: SIM115 - closed in finally
-        grid_cfg = GridServiceConfig(n_evs=args.evs, solver=args.solver, world_seed=args.seed,
-                                     slot_deadline_s=args.deadline, first_slot_deadline_s=600)
-        grid_cmd = serve_command(grid_cfg, port=port, secret_file=secret_file)
+        run = FlowerRunConfig(num_evs=args.evs, seed=args.seed, slot_deadline_s=args.deadline,
+                              first_slot_deadline_s=600, grid_address=target)
+        grid_cmd = run_serve_command(run, solver=args.solver, secret_file=secret_file)
         grid = subprocess.Popen(grid_cmd, cwd=ROOT, env=env, stdout=logs[-1], stderr=subprocess.STDOUT,
                                 start_new_session=True)
         procs.append(grid)
@@ -255,10 +255,12 @@ def run_local(args: argparse.Namespace) -> float:
     from bench.distributed_ev import world_config
     from client.agents import SACConfig, make_agent
     from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
     from client.training import LoopConfig, run_episode
 
     torch.set_num_threads(1)
-    env = FleetEnv(world_config(args.evs))
+    world = world_config(args.evs)
+    env = FleetEnv(world, InProcessGridLink(world.fleet.case))
     agent = make_agent(SACConfig(), list(range(args.evs)), args.seed)
     times = []
     for e in range(args.warmup + args.episodes):

@@ -24,6 +24,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from client.envs.fleet_env import FleetEnv  # noqa: E402
+from client.envs.grid_link import InProcessGridLink  # noqa: E402
 from client.evaluation import ConstantPolicy, RandomPolicy, evaluate  # noqa: E402
 from common.ev_config import world_config  # noqa: E402
 from fedv2g.experiment import PAPER_TABLE_I  # noqa: E402
@@ -55,7 +56,7 @@ def world_of(name: str) -> Any:
 
 def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
     world = world_of(name)
-    env = FleetEnv(world)
+    env = FleetEnv(world, InProcessGridLink(world.fleet.case))
     rows: dict[str, Any] = {
         "random": evaluate(env, RandomPolicy.over(env.action_space, seed), 100).as_dict(),
         "always-max": evaluate(env, ConstantPolicy(1.0), 100).as_dict(),

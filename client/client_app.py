@@ -22,33 +22,19 @@ from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
 from client.agents import make_agent, parse_agent_config
-from client.agents.config import space_fields
-from client.envs.fleet_env import FleetEnv, world_spaces
+from client.envs.fleet_env import FleetEnv
 from client.envs.remote_grid import RemoteGridLink
 from client.training import LoopConfig, algo_spec, first_global_model, run_episode
-from common.ev_config import EVWorldConfig
+from common import task
 from common.model_wire import from_records, to_records
 from common.run_config import FlowerRunConfig, numbered_files
 
 app = ClientApp()
 
 
-def world_for(cfg: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
-    """The EV world of a run: the fleet size comes from the run (one SuperNode per EV)."""
-    base = base or EVWorldConfig(preset=cfg.world)
-    world = base.with_prices(**cfg.price_overrides())
-    return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": cfg.num_evs})})
-
-
 def agent_config_for(cfg: FlowerRunConfig):
-    """The agent config of every EV of the run: the algorithm's agent with the run's batch and temperature,
-    its dimensions and action bounds from the world's spaces."""
-    spec = algo_spec(cfg.algo)
-    fields: dict[str, object] = {"algo": spec.agent.model_fields["algo"].default, "batch_size": cfg.batch_size,
-                                 **space_fields(*world_spaces(world_for(cfg)))}
-    if "init_alpha" in spec.agent.model_fields:  # SAC; DDPG and TD3 have no temperature
-        fields["init_alpha"] = cfg.init_alpha
-    return parse_agent_config(fields)
+    """The agent config of every EV of the run, as the run's assembly (common.task) sets it."""
+    return parse_agent_config(task.agent_settings(cfg))
 
 
 def agent_for(cfg: FlowerRunConfig, k: int):
@@ -78,7 +64,7 @@ def train(msg: Message, context: Context) -> Message:
     cfg = FlowerRunConfig.from_flower(context.run_config)
     k, _ = ev_of_node(context.node_config, cfg.num_evs)
     torch.set_num_threads(1)  # one EV per process: many processes share the machine's cores
-    world = world_for(cfg)
+    world = task.world_config(cfg)
     spec = algo_spec(cfg.algo)
     agent = agent_for(cfg, k)
     conf = msg.content.config_records["config"]
@@ -98,8 +84,7 @@ def train(msg: Message, context: Context) -> Message:
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
     root_cert, client_cert = grid_tls(context.node_config)
-    loop = LoopConfig(gradient_steps_per_episode=cfg.gradient_steps, learning_starts=cfg.learning_starts,
-                      reward_scale=cfg.reward_scale)
+    loop = LoopConfig(**task.loop_settings(cfg))
     sums, grid_r, power, anxiety = [], [], [], []
     # The grid assigns this EV its stations at Join (the EV never reads the network's case).
     with RemoteGridLink(address, f"ev-{k}", None, token, root_certificates=root_cert,

@@ -6,6 +6,8 @@ Shared by the ServerApp and every ClientApp, so both read the same names with th
 from __future__ import annotations
 
 import json
+import re
+import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -98,12 +100,53 @@ class FlowerRunConfig(BaseModel):
     def to_flower(self) -> dict[str, Any]:
         return self.model_dump(by_alias=True)
 
+    def to_text(self) -> str:
+        """The whole run config in `flwr run --run-config` syntax (how a launcher hands it to a process)."""
+        return run_config_text(self.to_flower())
+
+    @classmethod
+    def from_text(cls, text: str) -> FlowerRunConfig:
+        """The run config of `flwr run --run-config` text: `key=value` pairs, TOML values; ValueError
+        naming what is wrong."""
+        return cls.from_flower(parse_run_config_text(text))
+
     @classmethod
     def from_flower(cls, run_config: Mapping[str, Any]) -> FlowerRunConfig:
         try:
             return cls.model_validate(dict(run_config))
         except ValidationError as exc:
             raise ValueError(f"run config (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
+
+
+def run_config_text(values: Mapping[str, Any]) -> str:
+    """`key=value ...` in `flwr run --run-config` syntax: TOML values (strings quoted, booleans lower case)."""
+
+    def toml(v: object) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            if '"' in v:
+                raise ValueError(f"run config value {v!r}: a double quote cannot pass through --run-config")
+            return f'"{v}"'
+        return repr(v)
+
+    return " ".join(f"{k}={toml(v)}" for k, v in values.items())
+
+
+# A pair of `flwr run --run-config` text: Flower's own pattern (flwr.common.config.parse_config_args).
+_PAIR = re.compile(r"(\S+?)=('[^']*'|\"[^\"]*\"|\S+)")
+
+
+def parse_run_config_text(text: str) -> dict[str, Any]:
+    """The pairs of `flwr run --run-config` text, read as Flower reads them (TOML values)."""
+    pairs = _PAIR.findall(text)
+    leftover = _PAIR.sub("", text).strip()
+    if leftover:
+        raise ValueError(f"run config text: {leftover[:80]!r} is not a key=value pair")
+    try:
+        return tomllib.loads("\n".join(f"{k} = {v}" for k, v in pairs))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"run config text: {exc}") from None
 
 
 def numbered_files(folder: Path, pattern: str) -> list[tuple[int, Path]]:

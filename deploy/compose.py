@@ -10,8 +10,10 @@ Services (one image, deploy/Dockerfile):
   supernode-K   one `flower-supernode` per EV, its node config built from its volume's token;
   run           submits the run (`flwr run /app fedv2g --run-config ... --stream`) and exits when it ends.
 
-Run-config values come from environment variables at `docker compose up` time (FEDV2G_ROUNDS, ...);
-their defaults are pyproject.toml's `[tool.flwr.app.config]`, so regenerate this file when those change.
+The grid and the run read one run-config text. Each key of pyproject.toml's `[tool.flwr.app.config]`
+that the stack does not fix (FIXED_KEYS) is overridable at `docker compose up` time by FEDV2G_ and its
+name in capitals (FEDV2G_NUM_SERVER_ROUNDS=5, FEDV2G_EPISODES_PER_ROUND=4, ...); its default is
+pyproject's, so regenerate this file when those change.
 Standard library only, so that any python3 on the host can run it.
 """
 
@@ -46,22 +48,22 @@ def _grpc_client_env() -> dict[str, str]:
     spec.loader.exec_module(module)
     return dict(module.CLIENT_ENV)
 
-# Run-config key -> environment variable that overrides it at `docker compose up` time.
-ENV_KEYS = {
-    "num-server-rounds": "FEDV2G_ROUNDS", "episodes-per-round": "FEDV2G_EPISODES", "algo": "FEDV2G_ALGO",
-    "seed": "FEDV2G_SEED", "gradient-steps": "FEDV2G_GRADIENT_STEPS", "learning-starts": "FEDV2G_LEARNING_STARTS",
-    "batch-size": "FEDV2G_BATCH_SIZE", "init-alpha": "FEDV2G_INIT_ALPHA", "slot-deadline-s": "FEDV2G_SLOT_DEADLINE_S",
-    "first-slot-deadline-s": "FEDV2G_FIRST_SLOT_DEADLINE_S", "resume": "FEDV2G_RESUME",
-    "price-source": "FEDV2G_PRICE_SOURCE", "episode-batching": "FEDV2G_EPISODE_BATCHING",
-    "episode-wire": "FEDV2G_EPISODE_WIRE", "world": "FEDV2G_WORLD", "reward-scale": "FEDV2G_REWARD_SCALE",
-}
+# Run-config keys that the compose stack fixes: where the services meet and keep their files.
+FIXED_KEYS = ("num-evs", "grid-address", "grid-spawn", "grid-secret-file", "out-dir", "state-dir", "price-dir")
+
+
+def env_var(key: str) -> str:
+    """The environment variable that overrides run-config key `key` at `docker compose up` time."""
+    return "FEDV2G_" + key.upper().replace("-", "_")
+
 
 Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
 
 
 def run_defaults() -> dict[str, object]:
+    """pyproject's run config, less the keys the stack fixes: each one is overridable (`env_var`)."""
     config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
-    return {key: config[key] for key in ENV_KEYS}
+    return {key: value for key, value in config.items() if key not in FIXED_KEYS}
 
 
 def _toml(value: object) -> str:
@@ -73,7 +75,7 @@ def _toml(value: object) -> str:
 def _env(key: str, defaults: dict[str, object]) -> str:
     """`${VAR:-default}`: the run-config value, overridable at `docker compose up` time."""
     value = defaults[key]
-    return f"${{{ENV_KEYS[key]}:-{value if isinstance(value, str) else _toml(value)}}}"
+    return f"${{{env_var(key)}:-{value if isinstance(value, str) else _toml(value)}}}"
 
 
 def _var(key: str, defaults: dict[str, object]) -> str:
@@ -82,22 +84,24 @@ def _var(key: str, defaults: dict[str, object]) -> str:
 
 
 def run_config(evs: int, defaults: dict[str, object]) -> str:
-    fixed = {"num-evs": evs, "grid-address": f"grid:{GRID_PORT}", "grid-spawn": False,
+    """The run config of the stack, in `flwr run --run-config` syntax: the grid service reads it as the
+    run's EVs do (common.task), so every setting reaches both from this one text."""
+    fixed = {"num-evs": evs, "grid-address": f"grid:{GRID_PORT}", "grid-spawn": False, "grid-secret-file": "",
              "out-dir": f"{DATA}/out", "state-dir": f"{DATA}/ev/state", "price-dir": f"{DATA}/prices"}
-    parts = [f"{k}={_var(k, defaults)}" for k in ENV_KEYS] + [f"{k}={_toml(v)}" for k, v in fixed.items()]
+    assert set(fixed) == set(FIXED_KEYS)
+    parts = [f"{k}={_var(k, defaults)}" for k in defaults] + [f"{k}={_toml(v)}" for k, v in fixed.items()]
     return " ".join(parts)
 
 
 def services(evs: int) -> dict[str, Yaml]:
     d = run_defaults()
+    run = run_config(evs, d)
     completed = {"credentials": {"condition": "service_completed_successfully"}}
     grid: Yaml = {
         "image": IMAGE, "pull_policy": "never",
-        "command": ["fedv2g", "grid", "serve", "--host", "0.0.0.0", "--port", str(GRID_PORT), "--evs", str(evs),
-                    "--solver", "${FEDV2G_SOLVER:-sweep}", "--seed", _env("seed", d),
-                    "--deadline", _env("slot-deadline-s", d), "--first-deadline", _env("first-slot-deadline-s", d),
-                    "--price-source", _env("price-source", d), "--price-dir", f"{DATA}/prices",
-                    "--world", _env("world", d), "--secret-file", f"{DATA}/grid/grid.secret"],
+        "command": ["fedv2g", "grid", "serve", "--host", "0.0.0.0", "--port", str(GRID_PORT),
+                    "--solver", "${FEDV2G_SOLVER:-sweep}", "--secret-file", f"{DATA}/grid/grid.secret",
+                    "--run-config", run],
         "volumes": [f"grid-secret:{DATA}/grid:ro", PRICES_MOUNT],
         "expose": [str(GRID_PORT)],
         "depends_on": completed,
@@ -146,7 +150,7 @@ def services(evs: int) -> dict[str, Yaml]:
     out["run"] = {
         "image": IMAGE, "pull_policy": "never",
         "command": ["bash", f"{APP}/deploy/entrypoint-run.sh", "flwr", "run", APP, "fedv2g",
-                    "--run-config", run_config(evs, d), "--stream"],
+                    "--run-config", run, "--stream"],
         "environment": {"FEDV2G_SUPERLINK": f"superlink:{LINK_PORT}", "FLWR_HOME": f"{DATA}/flwr"},
         "depends_on": {"superlink": {"condition": "service_started"}},
     }
@@ -159,7 +163,8 @@ def compose(evs: int) -> str:
     doc: dict[str, Yaml] = {"services": services(evs),
                             "volumes": {name: {} for name in ["grid-secret"] + [f"ev-{k}" for k in range(evs)]}}
     header = (f"# Written by `python deploy/compose.py --evs {evs}`: edit that script, not this file.\n"
-              "# docker compose up   (run-config overrides: FEDV2G_ROUNDS=5 FEDV2G_EPISODES=4 docker compose up)\n")
+              "# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.\n"
+              "#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)\n")
     return header + "\n".join(_yaml(doc, 0)) + "\n"
 
 

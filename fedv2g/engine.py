@@ -21,12 +21,13 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent, parse_agent_config
-from client.agents.config import space_fields
-from client.envs.fleet_env import FleetEnv, world_spaces
+from client.envs.fleet_env import FleetEnv
+from client.envs.grid_link import InProcessGridLink
 from client.training import EpisodeMetrics, LoopConfig, algo_spec, first_global_model, run_episode
 from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
 from common.run_config import numbered_files
+from common.spaces import space_fields, world_spaces
 
 CHECKPOINT_VERSION = 1
 METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
@@ -131,7 +132,8 @@ class LocalEngine:
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
         self.spec = algo_spec(config.algo)
-        self.env = FleetEnv(config.world, episode_batching=config.episode_batching)
+        self.env = FleetEnv(config.world, InProcessGridLink(config.world.fleet.case),
+                            episode_batching=config.episode_batching)
         self.agent: BatchedAgent = make_agent(config.agent_config(), list(self.env.ev_indices), config.seed,
                                               config.device)
         self.next_round = 0

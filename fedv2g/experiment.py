@@ -130,12 +130,13 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
 def write_references(profile: str, seed: int, out: Path, device: str = "cpu") -> Path:
     """The random and always-charge policies on the experiment's test days, once per seed."""
     from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
     from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
 
     path = Path(out) / "runs" / f"references-seed{seed}.json"
     if not path.exists():
         cfg = run_config(profile, "fedsac", seed, device)
-        env = FleetEnv(cfg.world)
+        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
         refs = {"random": evaluate(env, RandomPolicy.over(env.action_space, seed), cfg.eval_days),
                 "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -150,12 +151,14 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
     """The clairvoyant reference (fedv2g.clairvoyant) on the experiment's test days: once, since the test
     days, drivers and prices do not depend on the run seed."""
     from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
     from fedv2g.clairvoyant import reference_report
 
     path = Path(out) / "runs" / CLAIRVOYANT_FILE
     if not path.exists():
         cfg = run_config(profile, "fedsac", 0)
-        report = reference_report(FleetEnv(cfg.world), cfg.eval_days, sweeps=sweeps)
+        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
+        report = reference_report(env, cfg.eval_days, sweeps=sweeps)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(report, indent=1))
     return path
@@ -165,12 +168,13 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
     """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of the references `random`
     and `always-max`) on the first `days` test days: <out>/runs/deviation-<algo>-seed<S>.json."""
     from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
     from client.evaluation import ConstantPolicy, RandomPolicy
     from fedv2g.clairvoyant import unilateral_gains
 
     cfg = run_config(profile, "fedsac" if algo in ("random", "always-max") else algo, seed)
     if algo in ("random", "always-max"):
-        env = FleetEnv(cfg.world)
+        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
         policy = RandomPolicy.over(env.action_space, seed) if algo == "random" else ConstantPolicy(1.0)
     else:
         folder = run_dir(out, algo, seed)

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from client.agents import BatchedAgent, make_agent
+from client.agents import BatchedAgent, make_agent, parse_agent_config
 from client.training import algo_spec
+from common import task
 from common.ev_config import EVWorldConfig
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig
 
@@ -48,11 +49,10 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
         raise ValueError(f"{path} is not a global model file: {exc}") from None
     if not arrays:
         raise ValueError(f"{path} holds no arrays")
-    from client.client_app import agent_config_for, world_for  # as every EV of the run built them
-
-    agent = make_agent(agent_config_for(cfg), list(range(cfg.num_evs)), cfg.seed, device)
+    # built as every EV of the run built its agent (common.task)
+    agent = make_agent(parse_agent_config(task.agent_settings(cfg)), list(range(cfg.num_evs)), cfg.seed, device)
     if any(a.shape[:1] != (1,) for a in arrays.values()):
         raise ValueError(f"{path}: arrays must hold one model (a leading axis of 1), got shapes "
                          f"{ {k: a.shape for k, a in arrays.items()} }")
     agent.set_federated_arrays({k: np.repeat(a, cfg.num_evs, axis=0) for k, a in arrays.items()}, sync_targets=True)
-    return agent, world_for(cfg), cfg.algo, cfg.seed
+    return agent, task.world_config(cfg), cfg.algo, cfg.seed

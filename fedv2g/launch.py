@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import IO
 
 from common.grpc_tuning import client_env
+from common.run_config import FlowerRunConfig, check_resume
 from fedv2g.processes import stop_tree
-from grid.service import serve_command
-from grid.world import GridServiceConfig, ev_token
+from grid.service import run_serve_command
+from grid.world import ev_token
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -115,46 +116,30 @@ def flower_env(flwr_home: Path) -> dict[str, str]:
             "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1", "PYTHONPATH": str(REPO)}
 
 
-def run_config_arg(values: dict[str, object]) -> str:
-    def toml(v: object) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace('"', '\\"') + '"'
-        return repr(v)
+def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, on_started: object = None) -> int:
+    """Run the distributed training `run` on loopback; returns `flwr run`'s exit code.
 
-    return " ".join(f"{k}={toml(v)}" for k, v in values.items())
+    The launcher decides where the run's processes meet and write (grid address, out-dir, state-dir)
+    and resolves an `auto` price source once for all of them; every other setting is `run`'s, handed
+    whole to the grid service (`--run-config`, common.task) and to `flwr run`.
 
-
-def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int = 0, algo: str = "fedsac",
-                 gradient_steps: int = 6, learning_starts: int = 512, batch_size: int = 512,
-                 slot_deadline_s: float = 5.0, first_slot_deadline_s: float = 180.0,
-                 timeout_s: float = 3600.0, on_started: object = None, episode_batching: bool = False,
-                 episode_wire: str = "batch", resume: bool = False) -> int:
-    """Run a distributed training on loopback; returns `flwr run`'s exit code.
-
-    `resume`: continue the run in `out` from its last saved round (the ServerApp's checkpoint; each
-    EV's state of the round before); without it, an `out` that holds a run is refused, since its
-    EV states would otherwise be taken for this run's.
-
-    The run config is checked (FlowerRunConfig, as the ServerApp and ClientApps read it) before any
-    process starts, so a bad value is a ValueError naming it, not a failed run.
+    `run.resume`: continue the run in `out` from its last saved round (the ServerApp's checkpoint; each
+    EV's state of the round before); without it, an `out` that holds a run is refused, since its EV
+    states would otherwise be taken for this run's.
     """
-    from common.run_config import FlowerRunConfig, check_resume
-
-    settings: dict[str, object] = {
-        "num-server-rounds": rounds, "episodes-per-round": episodes, "algo": algo, "seed": seed,
-        "gradient-steps": gradient_steps, "learning-starts": learning_starts, "batch-size": batch_size,
-        "num-evs": evs, "slot-deadline-s": slot_deadline_s, "first-slot-deadline-s": first_slot_deadline_s,
-        "episode-batching": episode_batching, "episode-wire": episode_wire, "resume": resume,
-    }
-    FlowerRunConfig.from_flower(settings)
     out = out.resolve()
-    if not resume and (any((out / "server").glob("global-round-*.npz")) or any((out / "ev-state").glob("ev-*"))):
+    if not run.resume and (any((out / "server").glob("global-round-*.npz")) or any((out / "ev-state").glob("ev-*"))):
         raise ValueError(f"{out} already holds a run; pass resume (fedv2g launch --resume) to continue it, "
                          "or choose another out folder")
+    grid_port, link_port, *node_ports = free_ports(2 + run.num_evs)
+    prices = dict(zip(("price-source", "price-dir"), resolve_prices(), strict=True)) \
+        if run.price_source == "auto" and not run.price_dir else {}
+    run = FlowerRunConfig.from_flower({
+        **run.to_flower(), **prices, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
+        "grid-secret-file": "", "out-dir": str(out / "server"), "state-dir": str(out / "ev-state")})
+    if run.resume:  # before any process starts: the ServerApp would refuse it too, less visibly
+        check_resume(run, out / "server")
     out.mkdir(parents=True, exist_ok=True)
-    grid_port, link_port, *node_ports = free_ports(2 + evs)
     flwr_home = out / "flwr-home"
     flwr_home.mkdir(exist_ok=True)
     (flwr_home / "config.toml").write_text(
@@ -166,15 +151,9 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
     secret_file.write_bytes(secret)
     secret_file.chmod(0o600)
     env = flower_env(flwr_home)
-    price_source, price_dir = resolve_prices()
-    if resume:  # before any process starts: the ServerApp would refuse it too, less visibly
-        check_resume(FlowerRunConfig.from_flower({**settings, "price-source": price_source}), out / "server")
     group = ProcessGroup(out / "logs")
     with stopped_on_exit(group):
-        grid_cfg = GridServiceConfig(n_evs=evs, world_seed=seed, slot_deadline_s=slot_deadline_s,
-                                     first_slot_deadline_s=first_slot_deadline_s)
-        grid = group.start("grid", serve_command(grid_cfg, port=grid_port, secret_file=secret_file,
-                                                 price_source=price_source, price_dir=price_dir or None), env=env)
+        grid = group.start("grid", run_serve_command(run, secret_file=secret_file), env=env)
         link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
                                          "--insecure", "--disable-runtime-dependency-installation",
                                          "--port", str(link_port), "--database", str(out / "superlink.db")],
@@ -182,18 +161,14 @@ def launch_local(evs: int, rounds: int, episodes: int, out: Path, *, seed: int =
         wait_for_port(grid_port, 120, grid, "grid service")
         wait_for_port(link_port, 120, link, "flower-superlink")
         for k, port in enumerate(node_ports):
-            node_config = (f'partition-id={k} num-partitions={evs} grid-address="127.0.0.1:{grid_port}" '
+            node_config = (f'partition-id={k} num-partitions={run.num_evs} grid-address="{run.grid_address}" '
                            f'grid-token="{ev_token(secret, f"ev-{k}")}"')
             group.start(f"supernode-{k}", [shutil.which("flower-supernode", path=env["PATH"]) or "flower-supernode",
                                            "--insecure", "--superlink", f"127.0.0.1:{link_port}",
                                            "--port", str(port), "--node-config", node_config], env=env, cwd=out)
         if callable(on_started):
-            on_started(group, {"grid": f"127.0.0.1:{grid_port}", "superlink": f"127.0.0.1:{link_port}"})
-        run_config = run_config_arg({
-            **settings, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
-            "out-dir": str(out / "server"), "state-dir": str(out / "ev-state"),
-            "price-source": price_source, "price-dir": price_dir,
-        })
+            on_started(group, {"grid": run.grid_address, "superlink": f"127.0.0.1:{link_port}"})
+        run_config = run.to_text()
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]
         with (out / "logs" / "flwr-run.log").open("a") as log:

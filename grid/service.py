@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import logging
 import signal
 import statistics
@@ -21,9 +22,10 @@ from typing import Any
 import grpc
 from google.protobuf.message import DecodeError
 
+from common import task
 from common.ev_config import EVWorldConfig
-from common.ev_model import power_limits_mw
 from common.proto import grid_pb2 as pb
+from common.run_config import FlowerRunConfig
 from grid.network import load_case
 from grid.price_schedule import PriceSchedule
 from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
@@ -251,22 +253,34 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
     return grpc.method_handlers_generic_handler(SERVICE, handlers)
 
 
+# Options that the run config decides when one is given (`--run-config`): the one or the other.
+RUN_OPTIONS = {"evs": "--evs", "seed": "--seed", "deadline": "--deadline", "first_deadline": "--first-deadline",
+               "config": "--config", "world": "--world", "price_source": "--price-source",
+               "price_dir": "--price-dir"}
+
+
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of `fedv2g grid serve`: what `serve_command` writes and `service_config` reads."""
+    """The options of `fedv2g grid serve`: what `serve_command` and `run_serve_command` write and
+    `serve_settings` reads. Options of RUN_OPTIONS default to None so that a clash with --run-config
+    shows; `serve_settings` puts in the service config's defaults."""
     d = GridServiceConfig.model_fields  # the defaults are the service config's
+    parser.add_argument("--run-config", default=None, metavar="TEXT",
+                        help="the run's config in `flwr run --run-config` syntax: the fleet size, seed, deadlines, "
+                        "world and prices come from it, as every EV of the run takes them (common.task)")
     parser.add_argument("--case", default=d["case"].default)
     parser.add_argument("--solver", choices=("sweep", "ipopt"), default=d["solver"].default)
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 in a container)")
     parser.add_argument("--port", type=int, default=50151)
-    parser.add_argument("--evs", type=int, default=d["n_evs"].default, help="EVs of each episode")
+    parser.add_argument("--evs", type=int, default=None, help=f"EVs of each episode (default {d['n_evs'].default})")
     parser.add_argument("--slots", type=int, default=d["slots_per_episode"].default,
                         help="slots per episode (24: one day; 120: a 5-day trip)")
-    parser.add_argument("--deadline", type=float, default=d["slot_deadline_s"].default,
-                        help="seconds a slot waits for missing EVs")
-    parser.add_argument("--first-deadline", type=float, default=d["first_slot_deadline_s"].default,
-                        help="seconds an episode's first slot waits (clients may still be starting)")
-    parser.add_argument("--seed", type=int, default=d["world_seed"].default,
-                        help="run seed: picks each episode's price day")
+    parser.add_argument("--deadline", type=float, default=None,
+                        help=f"seconds a slot waits for missing EVs (default {d['slot_deadline_s'].default:g})")
+    parser.add_argument("--first-deadline", type=float, default=None,
+                        help="seconds an episode's first slot waits (clients may still be starting; default "
+                        f"{d['first_slot_deadline_s'].default:g})")
+    parser.add_argument("--seed", type=int, default=None,
+                        help=f"run seed: picks each episode's price day (default {d['world_seed'].default})")
     parser.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
     parser.add_argument("--config", type=Path, default=None,
                         help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
@@ -284,23 +298,58 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
 
 
+def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorldConfig]:
+    """The service config and the EVs' world of parsed `grid serve` options: from `--run-config` as the
+    run's EVs build theirs (common.task), or from the separate options. ValueError for a clash or a bad value."""
+    if args.run_config is not None:
+        given = [flag for key, flag in RUN_OPTIONS.items() if getattr(args, key) is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)}: the run config (--run-config) sets these; give one or the other")
+        run = FlowerRunConfig.from_text(args.run_config)
+        return (GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots,
+                                  **task.grid_settings(run)), task.world_config(run))
+    world_data = json.loads(args.config.read_text()) if args.config else {}
+    if args.world:
+        world_data["preset"] = args.world
+    world = EVWorldConfig.model_validate(world_data)
+    price_fields = {**({"source": args.price_source} if args.price_source else {}),
+                    **({"data_dir": args.price_dir} if args.price_dir else {})}
+    return service_config(args, world), world.with_prices(**price_fields)
+
+
 def service_config(args: argparse.Namespace, world: EVWorldConfig) -> GridServiceConfig:
-    """The service config of parsed `grid serve` options and the EVs' world (its battery gives eq. (8)'s
-    limits, its fleet the stations each EV is given at Join)."""
-    b = world.battery
-    p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
+    """The service config of parsed separate `grid serve` options and the EVs' world (its battery gives
+    eq. (8)'s limits, its fleet the stations each EV is given at Join)."""
+    d = GridServiceConfig.model_fields
+
+    def given(value: Any, field: str) -> Any:
+        return d[field].default if value is None else value
+
     return GridServiceConfig(
-        case=args.case, solver=args.solver, n_evs=args.evs, slots_per_episode=args.slots,
-        slot_deadline_s=args.deadline, first_slot_deadline_s=args.first_deadline, world_seed=args.seed,
-        ev_power_min_mw=p_min, ev_power_max_mw=p_max, fleet_seed=world.fleet.fleet_seed,
-        distinct_home_buses=world.fleet.distinct_home_buses,
+        case=args.case, solver=args.solver, n_evs=given(args.evs, "n_evs"), slots_per_episode=args.slots,
+        slot_deadline_s=given(args.deadline, "slot_deadline_s"),
+        first_slot_deadline_s=given(args.first_deadline, "first_slot_deadline_s"),
+        world_seed=given(args.seed, "world_seed"), **task.world_grid_settings(world),
     )
+
+
+def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: str = "sweep",
+                      secret_file: str | Path | None = None) -> list[str]:
+    """The `fedv2g grid serve --run-config` command of a run: the grid of `run.grid_address` (listening
+    on `host`, default the address's own), with the run's credentials file unless `secret_file` is given."""
+    import sys
+
+    address_host, port = run.grid_address.rsplit(":", 1)
+    cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host or address_host, "--port", port,
+           "--solver", solver, "--run-config", run.to_text()]
+    secret = secret_file or run.grid_secret_file
+    return cmd + (["--secret-file", str(secret)] if secret else [])
 
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",
                   secret_file: str | Path | None = None, price_source: str | None = None,
                   price_dir: str | Path | None = None, world: str | None = None) -> list[str]:
-    """The `fedv2g grid serve` command line for `config`: how a launcher starts this service."""
+    """The `fedv2g grid serve` command line for `config` without a run (a grid of its own, as tests start)."""
     import sys
 
     cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", str(port),

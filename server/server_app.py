@@ -73,14 +73,9 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
     if not cfg.grid_spawn:
         yield
         return
-    from grid.service import serve_command
-    from grid.world import GridServiceConfig
+    from grid.service import run_serve_command
 
-    host, port = cfg.grid_address.rsplit(":", 1)
-    grid_cfg = GridServiceConfig(n_evs=cfg.num_evs, world_seed=cfg.seed, slot_deadline_s=cfg.slot_deadline_s,
-                                 first_slot_deadline_s=cfg.first_slot_deadline_s)
-    cmd = serve_command(grid_cfg, host=host, port=int(port), secret_file=cfg.grid_secret_file or None,
-                        price_source=cfg.price_source, price_dir=cfg.price_dir or None, world=cfg.world)
+    cmd = run_serve_command(cfg)  # the grid reads the run config as every EV does (common.task)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_file = (out / "grid.log").open("a")

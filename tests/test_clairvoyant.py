@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from client.envs.fleet_env import FleetEnv
+from client.envs.grid_link import InProcessGridLink
 from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
 from common.ev_config import world_config
 from common.scenarios import OneDay
@@ -16,7 +17,7 @@ DAYS = 2
 
 @pytest.fixture(scope="module")
 def env() -> FleetEnv:
-    return FleetEnv(world_config("table-i", fleet={"n_evs": 6}))
+    return FleetEnv(world_config("table-i", fleet={"n_evs": 6}), InProcessGridLink())
 
 
 def _first_test_day(env: FleetEnv, k: int = 0):
@@ -66,10 +67,11 @@ def test_coordination_lowers_the_grid_penalty(env: FleetEnv) -> None:
 
 
 def test_refuses_what_it_does_not_model() -> None:
-    continuous = FleetEnv(world_config("paper", fleet={"n_evs": 2}))
+    continuous = FleetEnv(world_config("paper", fleet={"n_evs": 2}), InProcessGridLink())
     with pytest.raises(ValueError, match="independent-days"):
         ClairvoyantPolicy(continuous)
-    slot_end = FleetEnv(world_config("table-i", fleet={"n_evs": 2}, reward={"anxiety_judged": "slot-end"}))
+    slot_end = FleetEnv(world_config("table-i", fleet={"n_evs": 2}, reward={"anxiety_judged": "slot-end"}),
+                        InProcessGridLink())
     slot_end.reset(seed=1)
     with pytest.raises(ValueError, match="slot start"):
         slot_end.day_problem()

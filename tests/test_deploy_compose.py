@@ -29,8 +29,9 @@ REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker-compose.yml"
 DOCKER_COMPOSE = shutil.which("docker-compose") or "/usr/bin/docker-compose"
 EVS = 3
-TINY = {"FEDV2G_ROUNDS": "1", "FEDV2G_EPISODES": "1", "FEDV2G_LEARNING_STARTS": "24", "FEDV2G_BATCH_SIZE": "16",
-        "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_FIRST_SLOT_DEADLINE_S": "120", "FEDV2G_SEED": "3"}
+TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "1", "FEDV2G_LEARNING_STARTS": "24",
+        "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_FIRST_SLOT_DEADLINE_S": "120",
+        "FEDV2G_SEED": "3"}
 
 
 def _compose_module() -> ModuleType:
@@ -101,7 +102,8 @@ def test_script_writes_n_supernodes(tmp_path):
     services = yaml.safe_load(out.read_text())["services"]
     assert sorted(s for s in services if s.startswith("supernode-")) == ["supernode-0", "supernode-1", "supernode-2"]
     assert "num-evs=3 " in services["run"]["command"][-2]
-    assert services["grid"]["command"][services["grid"]["command"].index("--evs") + 1] == "3"
+    grid = services["grid"]["command"]
+    assert grid[grid.index("--run-config") + 1] == services["run"]["command"][-2]  # one text for both
 
 
 def test_script_rejects_a_bad_fleet_size(tmp_path):

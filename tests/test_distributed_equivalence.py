@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from common.ev_config import EVWorldConfig
+from common.run_config import FlowerRunConfig
 from fedv2g.engine import LocalEngine, TrainConfig
 from fedv2g.launch import launch_local
 
@@ -40,9 +41,11 @@ def local_rewards(tmp_path) -> np.ndarray:
 
 def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: str = "batch") -> np.ndarray:
     out = tmp_path / f"dist-{episode_batching}-{episode_wire}"
-    rc = launch_local(EVS, 1, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
-                      learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
-                      timeout_s=600, episode_batching=episode_batching, episode_wire=episode_wire)
+    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES,
+                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
+                          batch_size=BATCH, first_slot_deadline_s=150, episode_batching=episode_batching,
+                          episode_wire=episode_wire)
+    rc = launch_local(run, out, timeout_s=600)
     assert rc == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
     replies = json.loads((out / "server" / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS))

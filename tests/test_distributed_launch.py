@@ -19,6 +19,7 @@ import pytest
 
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
+from common.run_config import FlowerRunConfig
 from fedv2g.launch import launch_local
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
@@ -71,8 +72,9 @@ def run(tmp_path_factory):
         threading.Thread(target=watch, daemon=True).start()
 
     t0 = time.monotonic()
-    rc = launch_local(3, 2, 3, out, gradient_steps=2, learning_starts=24, batch_size=16,
-                      slot_deadline_s=2.0, first_slot_deadline_s=150.0, timeout_s=600, on_started=killer)
+    run = FlowerRunConfig(num_evs=3, num_server_rounds=2, episodes_per_round=3, gradient_steps=2, learning_starts=24,
+                          batch_size=16, slot_deadline_s=2.0, first_slot_deadline_s=150.0)
+    rc = launch_local(run, out, timeout_s=600, on_started=killer)
     return {"rc": rc, "out": out, "killed": killed, "seconds": time.monotonic() - t0}
 
 
@@ -82,7 +84,6 @@ def test_run_completes_and_changes_the_global_model(run):
     r0 = np.load(out / "server" / "global-round-000.npz")
     r1 = np.load(out / "server" / "global-round-001.npz")
     from client.client_app import agent_for
-    from common.run_config import FlowerRunConfig
 
     init = agent_for(FlowerRunConfig(num_evs=3, batch_size=16), 0).federated_arrays()
     assert set(r0.files) == set(init) and r0.files
@@ -119,7 +120,6 @@ def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
 
 
 def test_episode_wire_slots_needs_episode_batching() -> None:
-    from common.run_config import FlowerRunConfig
 
     assert FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "slots"}).episode_wire == "slots"
     with pytest.raises(ValueError, match="episode-wire 'slots'.*episode-batching"):
@@ -129,13 +129,16 @@ def test_episode_wire_slots_needs_episode_batching() -> None:
 
 
 def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None:
-    from fedv2g.launch import launch_local
+    import subprocess
+    import sys
 
     out = tmp_path / "never"
-    with pytest.raises(ValueError, match="episode-wire 'slots'.*episode-batching"):
-        launch_local(3, 1, 1, out, episode_wire="slots")
-    with pytest.raises(ValueError, match="batch-size"):
-        launch_local(3, 1, 1, out, batch_size=0)
+    for args, reason in [(["--episode-wire", "slots"], "episode-wire 'slots'"),
+                         (["--run-config", "batch-size=0"], "batch-size"),
+                         (["--evs", "2", "--run-config", "num-evs=4"], "num-evs: given in --run-config and as")]:
+        cli = subprocess.run([sys.executable, "-m", "fedv2g", "launch", "--local", "--out", str(out), *args],
+                             capture_output=True, text=True, timeout=120, check=False)
+        assert cli.returncode == 2 and reason in cli.stderr and "Traceback" not in cli.stderr, cli.stderr
     assert not out.exists()
 
 

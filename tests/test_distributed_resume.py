@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from common.ev_config import EVWorldConfig
+from common.run_config import FlowerRunConfig
 from fedv2g.engine import LocalEngine, TrainConfig
 from fedv2g.launch import launch_local
 
@@ -37,9 +38,10 @@ def local_rewards(tmp_path) -> np.ndarray:
 
 
 def launch(out, rounds: int, resume: bool, seed: int = 0) -> int:
-    return launch_local(EVS, rounds, EPISODES, out, gradient_steps=LOOP["gradient_steps_per_episode"],
-                        learning_starts=LOOP["learning_starts"], batch_size=BATCH, first_slot_deadline_s=150,
-                        timeout_s=600, resume=resume, seed=seed)
+    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=rounds, episodes_per_round=EPISODES, seed=seed,
+                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
+                          batch_size=BATCH, first_slot_deadline_s=150, resume=resume)
+    return launch_local(run, out, timeout_s=600)
 
 
 def round_rewards(out, rnd: int) -> np.ndarray:

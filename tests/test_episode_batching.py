@@ -8,6 +8,7 @@ import pytest
 
 from client.agents import SACConfig, make_agent
 from client.envs.fleet_env import FleetEnv
+from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
 from common.ev_config import EVWorldConfig
 
@@ -23,7 +24,7 @@ def test_batched_episode_equals_per_slot(learn):
     loop = LoopConfig(learning_starts=24, gradient_steps_per_episode=2)
     out = {}
     for batching in (False, True):
-        env = FleetEnv(world, episode_batching=batching)
+        env = FleetEnv(world, InProcessGridLink(world.fleet.case), episode_batching=batching)
         agent = make_agent(SACConfig(batch_size=16), 6, seed=1)
         out[batching] = [run_episode(env, agent, 5, e, grid_reward=True, learn=learn, loop=loop) for e in range(3)]
     for a, b in zip(out[False], out[True], strict=True):
@@ -35,7 +36,7 @@ def test_batched_episode_equals_per_slot(learn):
 
 
 def test_settle_before_the_end_is_refused():
-    env = FleetEnv(_world(2), episode_batching=True)
+    env = FleetEnv(_world(2), InProcessGridLink(), episode_batching=True)
     env.reset(seed=0)
     env.step(np.array([0.5, 0.5]))
     with pytest.raises(RuntimeError, match="after the episode's last slot"):

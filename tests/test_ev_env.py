@@ -234,7 +234,7 @@ def test_real_prices_label(grid):
 def test_request_below_the_piles_minimum_is_idle():
     from common.ev_config import BatteryConfig, EVWorldConfig
 
-    env = FleetEnv(CFG.model_copy(update={"battery": BatteryConfig(min_rate=0.05)}))
+    env = FleetEnv(CFG.model_copy(update={"battery": BatteryConfig(min_rate=0.05)}), grid=InProcessGridLink())
     env.reset(seed=4)
     t = next(t for t in range(24) if env._plugged[t].sum() >= 2 and (env._soc[env._plugged[t]] < 0.9).all()
              or t == 23)
@@ -247,7 +247,7 @@ def test_request_below_the_piles_minimum_is_idle():
     assert np.all(info["a_applied"][k] == 0.0) and np.all(info["r_grid"][k] == 0.0)
     assert np.all(info["power_mw"][k] == 0.0)
     literal = EVWorldConfig(battery=BatteryConfig(min_rate=0.0))
-    env0 = FleetEnv(literal)
+    env0 = FleetEnv(literal, grid=InProcessGridLink())
     env0.reset(seed=4)
     for _ in range(t):
         env0.step(np.zeros(30))

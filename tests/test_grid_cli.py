@@ -92,3 +92,35 @@ def test_serve_command_and_its_parser_agree():
     assert service_config(args, EVWorldConfig()) == config
     # the parser's defaults are the service config's
     assert service_config(parser.parse_args([]), EVWorldConfig()) == GridServiceConfig()
+
+
+def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
+    """`run_serve_command` hands the grid the whole run config; the grid's settings are the run's
+    assembly (common.task), its world the EVs' world, and a run option given beside it is refused."""
+    import argparse
+
+    from common import task
+    from common.run_config import FlowerRunConfig
+    from grid.service import add_serve_arguments, run_serve_command, serve_settings
+    from grid.world import GridServiceConfig
+
+    run = FlowerRunConfig(num_evs=4, seed=7, slot_deadline_s=1.5, first_slot_deadline_s=30.0, world="alternative",
+                          price_source="synthetic", grid_address="10.0.0.2:50777", out_dir="runs/a b")
+    cmd = run_serve_command(run, host="0.0.0.0", solver="ipopt")
+    parser = argparse.ArgumentParser()
+    add_serve_arguments(parser)
+    args = parser.parse_args(cmd[5:])
+    assert (args.host, args.port, args.secret_file) == ("0.0.0.0", 50777, None)
+    config, world = serve_settings(args)
+    assert config == GridServiceConfig(solver="ipopt", **task.grid_settings(run))
+    assert (config.n_evs, config.world_seed, config.slot_deadline_s) == (4, 7, 1.5)
+    assert world == task.world_config(run) and world.preset == "alternative"
+    with pytest.raises(ValueError, match="--evs, --seed: the run config"):
+        serve_settings(parser.parse_args([*cmd[5:], "--evs", "5", "--seed", "1"]))
+
+
+def test_grid_serve_refuses_bad_run_config_text():
+    out = fedv2g("grid", "serve", "--run-config", "num-evs=0")
+    assert out.returncode == 2 and "num-evs" in out.stderr and "Traceback" not in out.stderr, out.stderr
+    out = fedv2g("grid", "serve", "--run-config", "num-evs=3 stray")
+    assert out.returncode == 2 and "'stray' is not a key=value pair" in out.stderr, out.stderr

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 from service_helpers import free_port
 
-from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, run_config_arg, wait_for_port
+from common.run_config import run_config_text
+from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, wait_for_port
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
@@ -44,7 +45,7 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
         # pyproject's price settings (auto, no folder), as `flwr run .` uses them: the grid and every
         # ClientApp, each run from Flower's copy of the app, must find the same prices this process does.
         source, folder = resolve_prices()
-        run_config = run_config_arg({
+        run_config = run_config_text({
             "num-server-rounds": 1, "episodes-per-round": 1, "num-evs": EVS, "learning-starts": 24,
             "batch-size": 16, "gradient-steps": 1, "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}",
             "first-slot-deadline-s": 240.0, "out-dir": str(tmp_path / "server"),

@@ -10,8 +10,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
-import gymnasium as gym
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, model_validator
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
@@ -102,18 +100,6 @@ class TD3Config(_AgentConfigBase):
 
 AgentConfig = Annotated[SACConfig | DDPGConfig | TD3Config, Field(discriminator="algo")]
 _ADAPTER: TypeAdapter[SACConfig | DDPGConfig | TD3Config] = TypeAdapter(AgentConfig)
-
-
-def space_fields(observation_space: gym.spaces.Box, action_space: gym.spaces.Box) -> dict[str, Any]:
-    """The agent config fields an environment's spaces fix: obs_dim, act_dim and the action bounds."""
-    if len(observation_space.shape) != 1 or len(action_space.shape) != 1:
-        raise ValueError(f"agents take flat Box spaces, got {observation_space.shape} and {action_space.shape}")
-    low, high = np.unique(action_space.low), np.unique(action_space.high)
-    if low.size != 1 or high.size != 1:
-        raise ValueError("agents take one action range for every action dimension")
-    # A float32 Box holds -0.2 as -0.2000000030; its shortest decimal (str) is the configured -0.2.
-    return {"obs_dim": int(observation_space.shape[0]), "act_dim": int(action_space.shape[0]),
-            "action_low": float(str(low[0])), "action_high": float(str(high[0]))}
 
 
 def parse_agent_config(data: Mapping[str, Any]) -> SACConfig | DDPGConfig | TD3Config:

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from client.envs.fleet_env import FleetEnv
-from client.envs.grid_link import GridLink
+from client.envs.grid_link import GridLink, InProcessGridLink
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices
 from common.scenarios import Scenario
@@ -28,6 +28,9 @@ class EVEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def __init__(self, config: EVWorldConfig | None = None, ev_index: int = 0, grid: GridLink | None = None,
                  scenario: Scenario | None = None, prices: DailyPrices | None = None) -> None:
         super().__init__()
+        config = config or EVWorldConfig()
+        # On its own (gymnasium.make, check_env) the EV's grid runs in this process.
+        grid = grid if grid is not None else InProcessGridLink(config.fleet.case)
         self.fleet = FleetEnv(config, grid=grid, scenario=scenario, ev_indices=[ev_index], prices=prices)
         self.ev_index = ev_index
         self.observation_space = self.fleet.observation_space

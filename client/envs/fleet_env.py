@@ -35,14 +35,14 @@ import numpy as np
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from client.envs.grid_link import GridLink, GridReply, InProcessGridLink
+from client.envs.grid_link import GridLink, GridReply
 from common import ev_model as em
 from common.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slot_tables
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
+from common.spaces import OBS_DIM_EXTRA, world_spaces
 
-OBS_DIM_EXTRA = 5  # t_d, t_x, SoC, SoC^x, SoC^d
 REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
 
 
@@ -61,32 +61,17 @@ class DayProblem:
     soc_d: NDArray[np.float64]  # SoC^d of that session where range_anxiety
 
 
-def observation_space(history_hours: int = 48) -> gym.spaces.Box:
-    """Box(history + 5,) float32: prices unbounded (normalised $/MWh), times and SoCs bounded."""
-    low = np.full(history_hours + OBS_DIM_EXTRA, -np.inf, dtype=np.float32)
-    high = np.full(history_hours + OBS_DIM_EXTRA, np.inf, dtype=np.float32)
-    low[-5:], high[-5:] = (0.0, -1.0, 0.0, 0.0, 0.0), (2.0, 1.0, 1.0, 1.0, 1.0)
-    return gym.spaces.Box(low, high, dtype=np.float32)
-
-
-def action_space(a_min: float, a_max: float) -> gym.spaces.Box:
-    return gym.spaces.Box(np.float32(a_min), np.float32(a_max), shape=(1,), dtype=np.float32)
-
-
-def world_spaces(world: EVWorldConfig) -> tuple[gym.spaces.Box, gym.spaces.Box]:
-    """(observation space, action space) of one EV of the world: the source of the agents' shapes."""
-    return observation_space(world.prices.history_hours), action_space(world.battery.a_min, world.battery.a_max)
-
-
 class FleetEnv:
     """EVs of one fleet in lockstep. reset(seed) -> obs (n, 53); step(actions (n,)) -> obs, rewards,
     terminated, truncated, infos (dict of (n,) arrays: every reward component, SoC, powers, g)."""
 
-    def __init__(self, config: EVWorldConfig | None = None, grid: GridLink | None = None,
-                 scenario: Scenario | None = None, ev_indices: list[int] | None = None,
-                 prices: DailyPrices | None = None, episode_batching: bool = False) -> None:
-        self.config = cfg = config or EVWorldConfig()
-        self.grid = grid if grid is not None else InProcessGridLink(cfg.fleet.case)
+    def __init__(self, config: EVWorldConfig, grid: GridLink, scenario: Scenario | None = None,
+                 ev_indices: list[int] | None = None, prices: DailyPrices | None = None,
+                 episode_batching: bool = False) -> None:
+        """`grid`: where the slots' powers go (the local engine gives it client.envs.grid_link's
+        InProcessGridLink, an EV's ClientApp its RemoteGridLink to the grid service)."""
+        self.config = cfg = config
+        self.grid = grid
         self.scenario: Scenario = scenario or OneDay()
         self.prices = prices if prices is not None else load_prices(cfg.prices)
         self.price_source = "synthetic" if self.prices.report.synthetic else "isone"
@@ -284,8 +269,8 @@ class FleetParallelEnv(ParallelEnv):  # type: ignore[misc]
 
     metadata = {"name": "fedv2g_fleet_v0", "render_modes": []}
 
-    def __init__(self, fleet: FleetEnv | None = None, **kwargs: Any) -> None:
-        self.fleet = fleet or FleetEnv(**kwargs)
+    def __init__(self, fleet: FleetEnv) -> None:
+        self.fleet = fleet
         self.possible_agents = [f"ev_{int(k)}" for k in self.fleet.ev_indices]
         self.agents: list[str] = []
         self.render_mode = None

@@ -140,23 +140,15 @@ def _print_table(out: dict[str, object]) -> None:
 def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from common.ev_config import EVWorldConfig
     from common.scenarios import OneDay
     from grid.price_schedule import PriceSchedule
-    from grid.service import read_secret, serve, service_config
+    from grid.service import read_secret, serve, serve_settings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
-        world_data = json.loads(args.config.read_text()) if args.config else {}
-        if args.world:
-            world_data["preset"] = args.world
-        world_cfg = EVWorldConfig.model_validate(world_data)
-        config = service_config(args, world_cfg)
-        price_fields = {**({"source": args.price_source} if args.price_source else {}),
-                        **({"data_dir": args.price_dir} if args.price_dir else {})}
-        world_cfg = world_cfg.with_prices(**price_fields)
+        config, world_cfg = serve_settings(args)
         n_days = -(-args.slots // 24)
-        prices = PriceSchedule(world_cfg.prices, args.seed, OneDay(args.split, n_days=n_days))
+        prices = PriceSchedule(world_cfg.prices, config.world_seed, OneDay(args.split, n_days=n_days))
         secret = read_secret(args.secret_file)
         tls = None
         if args.tls_client_ca and not (args.tls_cert and args.tls_key):

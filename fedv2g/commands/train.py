@@ -102,6 +102,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
               against: Path | None = None, test_protocol: str | None = None) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
     from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table, sigma_g_decline
     from fedv2g.engine import agent_from_checkpoint
     from fedv2g.global_model import agent_from_global_round, is_global_round
@@ -117,7 +118,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             out = out or checkpoint.parent.parent
         if test_protocol is not None:
             world = world.model_copy(update={"test_protocol": test_protocol})
-        env = FleetEnv(world)
+        env = FleetEnv(world, InProcessGridLink(world.fleet.case))
         if list(env.ev_indices) != list(agent.agent_ids):
             raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
                                           f"the world has {env.ev_indices.tolist()}")

@@ -1,0 +1,67 @@
+"""A run's assembly: what each process of a distributed run builds from the run config.
+
+The role of `task.py` in Flower's app template. The ClientApp, the ServerApp, the grid service
+(`fedv2g grid serve --run-config`), the local launcher, the compose generator and the distributed
+bench all start from one `FlowerRunConfig` and take their pieces from here, so a run setting is
+read in one place:
+
+* `world_config`: the EVs' world (preset, fleet size, prices);
+* `agent_settings`: the fields of the algorithm's agent config (client.agents parses them), its
+  shapes and action bounds from the world's spaces;
+* `loop_settings`: the fields of the training loop's config (client.training.LoopConfig);
+* `grid_settings`: the fields of the grid service's config (grid.world.GridServiceConfig) that
+  the run and its world decide: fleet size, clock seed, deadlines, eq. (8)'s power limits, stations;
+* `FlowerRunConfig.to_text` / `from_text` (common.run_config): the run config on a command line.
+
+Plain data out, so that this floor imports neither the learning code nor the grid.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from common.algorithms import algorithm
+from common.ev_config import EVWorldConfig
+from common.ev_model import power_limits_mw
+from common.run_config import FlowerRunConfig
+from common.spaces import space_fields, world_spaces
+
+
+def world_config(run: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
+    """The EV world of a run: its preset and prices; the fleet size is the run's (one SuperNode per EV)."""
+    base = base or EVWorldConfig(preset=run.world)
+    world = base.with_prices(**run.price_overrides())
+    return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": run.num_evs})})
+
+
+def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:
+    """The agent config of every EV of the run, as a mapping for client.agents.parse_agent_config: the
+    algorithm's agent with the run's batch and (SAC only) temperature, its shapes from the world's spaces."""
+    agent = algorithm(run.algo).agent
+    fields: dict[str, Any] = {"algo": agent, "batch_size": run.batch_size,
+                              **space_fields(*world_spaces(world_config(run)))}
+    if agent == "sac":  # DDPG and TD3 have no temperature
+        fields["init_alpha"] = run.init_alpha
+    return fields
+
+
+def loop_settings(run: FlowerRunConfig) -> dict[str, Any]:
+    """The training loop's settings (client.training.LoopConfig fields)."""
+    return {"gradient_steps_per_episode": run.gradient_steps, "learning_starts": run.learning_starts,
+            "reward_scale": run.reward_scale}
+
+
+def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:
+    """The grid service's settings that the run decides (grid.world.GridServiceConfig fields): the
+    fleet, the clock's seed and deadlines, and what the EVs' world decides (`world_grid_settings`)."""
+    return {"n_evs": run.num_evs, "world_seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
+            "first_slot_deadline_s": run.first_slot_deadline_s, **world_grid_settings(world_config(run))}
+
+
+def world_grid_settings(world: EVWorldConfig) -> dict[str, Any]:
+    """The grid service's settings that the EVs' world decides: eq. (8)'s power limits (its battery)
+    and the fleet seed that places each EV at its stations (its fleet)."""
+    b = world.battery
+    p_min, p_max = power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
+    return {"ev_power_min_mw": p_min, "ev_power_max_mw": p_max, "fleet_seed": world.fleet.fleet_seed,
+            "distinct_home_buses": world.fleet.distinct_home_buses}
