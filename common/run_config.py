@@ -20,7 +20,7 @@ from common.algorithms import algorithm
 RUN_CONFIG_FILE = "run-config.json"
 # Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
 RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
-                "init-alpha", "reward-scale", "num-evs", "price-source", "world")
+                "init-alpha", "reward-scale", "num-evs", "fleet-seed", "price-source", "world")
 
 
 class FlowerRunConfig(BaseModel):
@@ -44,6 +44,8 @@ class FlowerRunConfig(BaseModel):
     world: Literal["table-i", "paper", "alternative"] = Field(
         "table-i", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
+    fleet_seed: int = Field(0, ge=0, description="EVs and grid: which stations each EV is given "
+                            "(common.ev_config.FleetConfig.fleet_seed)")
     grid_address: str = Field("127.0.0.1:50151", description="host:port of the grid service")
     grid_spawn: bool = Field(False, description="the ServerApp starts the grid service itself (simulation)")
     grid_secret_file: str = Field("", description="the grid's secret (spawned grid only); empty: no credentials")

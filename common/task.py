@@ -28,10 +28,12 @@ from common.spaces import space_fields, world_spaces
 
 
 def world_config(run: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
-    """The EV world of a run: its preset and prices; the fleet size is the run's (one SuperNode per EV)."""
+    """The EV world of a run: its preset and prices; the fleet size is the run's (one SuperNode per EV),
+    and so is the fleet seed that places each EV at its stations."""
     base = base or EVWorldConfig(preset=run.world)
     world = base.with_prices(**run.price_overrides())
-    return world.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": run.num_evs})})
+    fleet = base.fleet.model_copy(update={"n_evs": run.num_evs, "fleet_seed": run.fleet_seed})
+    return world.model_copy(update={"fleet": fleet})
 
 
 def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:
