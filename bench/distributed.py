@@ -62,6 +62,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from common.grpc_tuning import client_env  # noqa: E402
+from common.processes import stop_tree  # noqa: E402
 from common.run_config import FlowerRunConfig  # noqa: E402
 from fedv2g.launch import free_ports  # noqa: E402
 from grid.service import run_serve_command  # noqa: E402
@@ -73,20 +74,6 @@ TARGET = {"slot_p50_ms": 10.0, "slot_p99_ms": 30.0}
 
 def say(msg: str) -> None:
     print(f"[bench.distributed] {msg}", file=sys.stderr, flush=True)
-
-
-def stop(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
-    """SIGTERM the process's group (each was started in its own session), SIGKILL if it lingers."""
-    if proc.poll() is not None:
-        return
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(grace_s)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
 
 
 def tail(path: Path, n: int = 20) -> str:
@@ -196,8 +183,10 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         channel.close()
         results = [json.loads(o.read_text()) for o in outs]
     finally:
-        for p in reversed(procs):
-            stop(p)
+        stop_tree([p.pid for p in reversed(procs) if p.poll() is None], grace_s=5.0)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(5)
         for f in logs:
             f.close()
     say("grid: " + " | ".join(line.split(" fedv2g.grid ")[-1] for line in grid_log.read_text().splitlines()

@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import IO
 
 from common.grpc_tuning import client_env
+from common.processes import stop_tree
 from common.run_config import FlowerRunConfig, check_resume
-from fedv2g.processes import stop_tree
 from grid.service import run_serve_command
 from grid.world import ev_token
 
@@ -73,7 +73,7 @@ class ProcessGroup:
         return proc
 
     def stop(self) -> None:
-        """Stop every process started, and their children in sessions of their own (fedv2g.processes)."""
+        """Stop every process started, and their children in sessions of their own (common.processes)."""
         stop_tree([proc.pid for _, proc in reversed(self.procs) if proc.poll() is None])
         for _, proc in self.procs:
             with contextlib.suppress(subprocess.TimeoutExpired):

@@ -18,8 +18,6 @@ import contextlib
 import csv
 import json
 import logging
-import os
-import signal
 import subprocess
 import time
 from collections.abc import Iterator
@@ -32,6 +30,7 @@ from flwr.serverapp import Grid, ServerApp
 from common.algorithms import algorithm
 from common.fedavg import fedavg
 from common.model_wire import to_records
+from common.processes import stop_tree
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
 from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
 from server.sim_patch import widen_simulation_thread_pool
@@ -83,10 +82,9 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
     try:
         yield
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
+        stop_tree([proc.pid])
         with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(10)
+            proc.wait(5)
         log_file.close()
 
 

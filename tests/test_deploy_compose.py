@@ -23,7 +23,7 @@ from types import ModuleType
 import pytest
 import yaml
 
-from fedv2g.processes import stop_tree
+from common.processes import stop_tree
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker-compose.yml"
