@@ -86,7 +86,7 @@ services:
     command: [flower-superexec, --insecure, --runtime-api-address, "superlink:9091"]
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["./runs/compose:/var/lib/fedv2g/out"]
+    volumes: ["${FEDV2G_OUT:-./runs/compose}:/var/lib/fedv2g/out"]
     depends_on:
       superlink:
         condition: service_started

@@ -36,7 +36,8 @@ GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
 # The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
 # CSV files, by default the ISO-NE prices shipped with the project (common/data/isone).
 PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/data/isone}}:{DATA}/prices:ro"
-OUT_MOUNT = f"./runs/compose:{DATA}/out"
+# Checkpoints and metrics: FEDV2G_OUT on the host, by default ./runs/compose.
+OUT_MOUNT = f"${{FEDV2G_OUT:-./runs/compose}}:{DATA}/out"
 MAX_EVS = 1000
 
 
@@ -157,6 +158,23 @@ def services(evs: int) -> dict[str, Yaml]:
     return out
 
 
+def loopback_override(evs: int) -> str:
+    """A compose override that puts every service of the `evs`-EV stack on the host's network, so its
+    traffic stays on loopback (a machine whose container networking is slow or absent): the service
+    names resolve to 127.0.0.1, and each SuperNode's Runtime API gets a port of its own."""
+    out: dict[str, Yaml] = {}
+    names = {"grid", "superlink"}  # the services others reach by name
+    for name, service in services(evs).items():
+        override: dict[str, Yaml] = {"network_mode": "host", "extra_hosts": [f"{n}:127.0.0.1" for n in sorted(names)]}
+        if name.startswith("supernode-"):
+            command = list(service["command"])  # type: ignore[arg-type]
+            command[command.index("--port") + 1] = str(NODE_PORT + int(name.split("-")[1]))
+            override["command"] = command
+        out[name] = override
+    header = f"# Written by `python deploy/compose.py --evs {evs} --loopback-override FILE`: host networking.\n"
+    return header + "\n".join(_yaml({"services": out}, 0)) + "\n"
+
+
 def compose(evs: int) -> str:
     if not 1 <= evs <= MAX_EVS:
         raise ValueError(f"--evs must be between 1 and {MAX_EVS}, got {evs}")
@@ -202,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--evs", type=int, default=30, help="EVs, one SuperNode each (default 30)")
     parser.add_argument("--out", type=Path, default=REPO / "docker-compose.yml", help="compose file to write")
+    parser.add_argument("--loopback-override", type=Path, default=None, metavar="FILE",
+                        help="also write a compose override putting every service on the host's network "
+                        "(docker compose -f OUT -f FILE up): the stack's traffic stays on loopback")
     args = parser.parse_args(argv)
     try:
         text = compose(args.evs)
@@ -209,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     args.out.write_text(text)
     print(f"wrote {args.out} for {args.evs} EVs")
+    if args.loopback_override:
+        args.loopback_override.write_text(loopback_override(args.evs))
+        print(f"wrote {args.loopback_override}: every service on the host's network")
     return 0
 
 

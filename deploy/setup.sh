@@ -4,8 +4,8 @@
 #      compiler (and docker-compose when available);
 #   2. the `ipopt` executable Pyomo runs (/usr/local/bin/ipopt, built by
 #      deploy/build_ipopt.sh because Debian 12 ships Ipopt as a library only);
-#   3. the project virtualenv .venv at the repo root, with `pip install -e ".[dev]"`
-#      in one resolve;
+#   3. the project virtualenv .venv at the repo root, with `pip install -e ".[dev]"` (FEDV2G_EXTRAS
+#      picks the extras; empty: none) in one resolve;
 #   4. a check that Pyomo's SolverFactory('ipopt') is available from .venv.
 # Each step is skipped when already done, so a re-run takes seconds.
 #
@@ -129,15 +129,19 @@ else
     note "created with $("$VENV/bin/python" -V 2>&1)"
 fi
 
-step "project install (pip install -e \".[dev]\")"
+# FEDV2G_EXTRAS: the project's extras to install (default dev: tests and benchmark peers; empty: none).
+EXTRAS="${FEDV2G_EXTRAS-dev}"
+SPEC="."
+[[ -n $EXTRAS ]] && SPEC=".[$EXTRAS]"
+step "project install (pip install -e \"$SPEC\")"
 if [[ -f "$STAMP" && ! pyproject.toml -nt "$STAMP" ]] \
     && "$VENV/bin/python" -c 'import importlib.metadata as m; m.version("fedv2g")' 2>/dev/null; then
     note "up to date (stamp $STAMP newer than pyproject.toml)"
 else
     rm -f "$STAMP"
-    note "upgrading pip, then one resolve for the project and its dev extras (log: $LOG)"
+    note "upgrading pip, then one resolve for the project${EXTRAS:+ and its $EXTRAS extras} (log: $LOG)"
     logged "$VENV/bin/python" -m pip install --upgrade pip || die "pip upgrade failed"
-    logged "$VENV/bin/python" -m pip install -e ".[dev]" || die "pip install -e \".[dev]\" failed"
+    logged "$VENV/bin/python" -m pip install -e "$SPEC" || die "pip install -e \"$SPEC\" failed"
     touch "$STAMP"
     note "installed"
 fi

@@ -166,8 +166,9 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
 
     out = (tmp_path / "interrupted").resolve()
     env = {**os.environ, "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1"}
+    # 500 episodes: the run cannot end by itself before the Ctrl-C, however slow the machine is
     proc = subprocess.Popen([sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", "2", "--rounds", "1",
-                             "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
+                             "--episodes", "500", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
         # every SuperNode started (its log exists) and the grid and SuperLink are running
