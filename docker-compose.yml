@@ -1,4 +1,5 @@
 # Written by `python deploy/compose.py --evs 30`: edit that script, not this file.
+# TLS and SuperNode authentication on
 # docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.
 #                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)
 services:
@@ -7,7 +8,23 @@ services:
       context: .
       dockerfile: deploy/Dockerfile
     image: fedv2g:local
-    command: [bash, /app/deploy/entrypoint-credentials.sh, /var/lib/fedv2g/grid/grid.secret, /var/lib/fedv2g/evs, "30"]
+    command:
+      - python
+      - /app/deploy/credentials.py
+      - --evs
+      - "30"
+      - --ca-dir
+      - /var/lib/fedv2g/ca
+      - --ca-key-dir
+      - /var/lib/fedv2g/ca-key
+      - --grid-dir
+      - /var/lib/fedv2g/grid
+      - --superlink-dir
+      - /var/lib/fedv2g/superlink
+      - --keys-dir
+      - /var/lib/fedv2g/keys
+      - --evs-dir
+      - /var/lib/fedv2g/evs
     volumes:
       - grid-secret:/var/lib/fedv2g/grid
       - ev-0:/var/lib/fedv2g/evs/ev-0
@@ -40,6 +57,10 @@ services:
       - ev-27:/var/lib/fedv2g/evs/ev-27
       - ev-28:/var/lib/fedv2g/evs/ev-28
       - ev-29:/var/lib/fedv2g/evs/ev-29
+      - ca:/var/lib/fedv2g/ca
+      - ca-key:/var/lib/fedv2g/ca-key
+      - superlink-tls:/var/lib/fedv2g/superlink
+      - node-keys:/var/lib/fedv2g/keys
   grid:
     image: fedv2g:local
     pull_policy: never
@@ -55,6 +76,10 @@ services:
       - "${FEDV2G_SOLVER:-sweep}"
       - --secret-file
       - /var/lib/fedv2g/grid/grid.secret
+      - --tls-cert
+      - /var/lib/fedv2g/grid/grid.pem
+      - --tls-key
+      - /var/lib/fedv2g/grid/grid.key
       - --run-config
       - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} world=\"${FEDV2G_WORLD:-table-i}\" fleet-seed=${FEDV2G_FLEET_SEED:-0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
     volumes:
@@ -69,7 +94,13 @@ services:
     pull_policy: never
     command:
       - flower-superlink
-      - --insecure
+      - --ssl-certfile
+      - /var/lib/fedv2g/superlink/superlink.pem
+      - --ssl-keyfile
+      - /var/lib/fedv2g/superlink/superlink.key
+      - --ssl-ca-certfile
+      - /var/lib/fedv2g/ca/ca.pem
+      - --enable-supernode-auth
       - --disable-runtime-dependency-installation
       - --isolation
       - process
@@ -79,14 +110,30 @@ services:
       - "9091"
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["superlink-tls:/var/lib/fedv2g/superlink:ro", "ca:/var/lib/fedv2g/ca:ro"]
     expose: ["9091"]
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
+  register:
+    image: fedv2g:local
+    pull_policy: never
+    command: [bash, /app/deploy/entrypoint-register.sh, /var/lib/fedv2g/keys, "30"]
+    environment:
+      FEDV2G_SUPERLINK: superlink:9091
+      FEDV2G_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
+      FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["node-keys:/var/lib/fedv2g/keys:ro", "ca:/var/lib/fedv2g/ca:ro"]
+    depends_on:
+      superlink:
+        condition: service_started
   serverapp:
     image: fedv2g:local
     pull_policy: never
-    command: [flower-superexec, --insecure, --runtime-api-address, "superlink:9091"]
+    command: [flower-superexec, --root-certificates, /var/lib/fedv2g/ca/ca.pem, --runtime-api-address, "superlink:9091"]
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["${FEDV2G_OUT:-./runs/compose}:/var/lib/fedv2g/out"]
+    volumes: ["${FEDV2G_OUT:-./runs/compose}:/var/lib/fedv2g/out", "ca:/var/lib/fedv2g/ca:ro"]
     depends_on:
       superlink:
         condition: service_started
@@ -97,7 +144,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -107,16 +157,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-0:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-0:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-1:
     image: fedv2g:local
     pull_policy: never
@@ -124,7 +178,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -134,16 +191,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-1:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-1:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-2:
     image: fedv2g:local
     pull_policy: never
@@ -151,7 +212,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -161,16 +225,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-2:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-2:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-3:
     image: fedv2g:local
     pull_policy: never
@@ -178,7 +246,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -188,16 +259,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-3:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-3:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-4:
     image: fedv2g:local
     pull_policy: never
@@ -205,7 +280,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -215,16 +293,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-4:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-4:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-5:
     image: fedv2g:local
     pull_policy: never
@@ -232,7 +314,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -242,16 +327,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-5:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-5:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-6:
     image: fedv2g:local
     pull_policy: never
@@ -259,7 +348,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -269,16 +361,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-6:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-6:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-7:
     image: fedv2g:local
     pull_policy: never
@@ -286,7 +382,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -296,16 +395,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-7:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-7:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-8:
     image: fedv2g:local
     pull_policy: never
@@ -313,7 +416,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -323,16 +429,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-8:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-8:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-9:
     image: fedv2g:local
     pull_policy: never
@@ -340,7 +450,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -350,16 +463,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-9:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-9:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-10:
     image: fedv2g:local
     pull_policy: never
@@ -367,7 +484,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -377,16 +497,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-10:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-10:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-11:
     image: fedv2g:local
     pull_policy: never
@@ -394,7 +518,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -404,16 +531,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-11:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-11:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-12:
     image: fedv2g:local
     pull_policy: never
@@ -421,7 +552,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -431,16 +565,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-12:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-12:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-13:
     image: fedv2g:local
     pull_policy: never
@@ -448,7 +586,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -458,16 +599,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-13:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-13:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-14:
     image: fedv2g:local
     pull_policy: never
@@ -475,7 +620,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -485,16 +633,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-14:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-14:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-15:
     image: fedv2g:local
     pull_policy: never
@@ -502,7 +654,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -512,16 +667,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-15:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-15:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-16:
     image: fedv2g:local
     pull_policy: never
@@ -529,7 +688,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -539,16 +701,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-16:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-16:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-17:
     image: fedv2g:local
     pull_policy: never
@@ -556,7 +722,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -566,16 +735,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-17:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-17:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-18:
     image: fedv2g:local
     pull_policy: never
@@ -583,7 +756,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -593,16 +769,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-18:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-18:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-19:
     image: fedv2g:local
     pull_policy: never
@@ -610,7 +790,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -620,16 +803,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-19:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-19:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-20:
     image: fedv2g:local
     pull_policy: never
@@ -637,7 +824,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -647,16 +837,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-20:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-20:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-21:
     image: fedv2g:local
     pull_policy: never
@@ -664,7 +858,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -674,16 +871,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-21:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-21:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-22:
     image: fedv2g:local
     pull_policy: never
@@ -691,7 +892,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -701,16 +905,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-22:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-22:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-23:
     image: fedv2g:local
     pull_policy: never
@@ -718,7 +926,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -728,16 +939,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-23:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-23:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-24:
     image: fedv2g:local
     pull_policy: never
@@ -745,7 +960,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -755,16 +973,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-24:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-24:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-25:
     image: fedv2g:local
     pull_policy: never
@@ -772,7 +994,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -782,16 +1007,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-25:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-25:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-26:
     image: fedv2g:local
     pull_policy: never
@@ -799,7 +1028,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -809,16 +1041,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-26:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-26:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-27:
     image: fedv2g:local
     pull_policy: never
@@ -826,7 +1062,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -836,16 +1075,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-27:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-27:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-28:
     image: fedv2g:local
     pull_policy: never
@@ -853,7 +1096,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -863,16 +1109,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-28:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-28:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   supernode-29:
     image: fedv2g:local
     pull_policy: never
@@ -880,7 +1130,10 @@ services:
       - bash
       - /app/deploy/entrypoint-supernode.sh
       - flower-supernode
-      - --insecure
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --auth-supernode-private-key
+      - /var/lib/fedv2g/ev/node.key
       - --superlink
       - superlink:9091
       - --port
@@ -890,16 +1143,20 @@ services:
       FEDV2G_NUM_PARTITIONS: "30"
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
+      FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
       GRPC_EXPERIMENTS: -event_engine_client
-    volumes: ["ev-29:/var/lib/fedv2g/ev", "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"]
+    volumes:
+      - ev-29:/var/lib/fedv2g/ev
+      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
         condition: service_completed_successfully
       grid:
         condition: service_started
-      superlink:
-        condition: service_started
+      register:
+        condition: service_completed_successfully
   run:
     image: fedv2g:local
     pull_policy: never
@@ -915,7 +1172,9 @@ services:
       - --stream
     environment:
       FEDV2G_SUPERLINK: superlink:9091
+      FEDV2G_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
+    volumes: ["ca:/var/lib/fedv2g/ca:ro"]
     depends_on:
       superlink:
         condition: service_started
@@ -951,3 +1210,7 @@ volumes:
   ev-27: {}
   ev-28: {}
   ev-29: {}
+  ca: {}
+  ca-key: {}
+  superlink-tls: {}
+  node-keys: {}

@@ -1,14 +1,19 @@
 """Write docker-compose.yml for a fleet of N EVs: `python deploy/compose.py --evs N [--out docker-compose.yml]`.
 
 Services (one image, deploy/Dockerfile):
-  credentials   one-shot: makes the grid's secret (kept in its volume) and writes each EV's token into
-                that EV's own volume, so an EV container never sees the secret or another EV's token;
-  grid          `fedv2g grid serve`, the world clock;
-  superlink     `flower-superlink --isolation process`: the Fleet and Control APIs, no ServerApp of its own;
+  credentials   one-shot (deploy/credentials.py): the stack's CA and the SuperLink's and grid's TLS
+                certificates, the grid's secret, and into each EV's own volume its grid token and its
+                SuperNode key, so an EV container never sees the secret or another EV's credentials;
+  grid          `fedv2g grid serve` over TLS, the world clock;
+  superlink     `flower-superlink --isolation process` over TLS with `--enable-supernode-auth`: the Fleet
+                and Control APIs, no ServerApp of its own;
+  register      one-shot: registers each SuperNode's public key with the SuperLink (`flwr supernode register`);
   serverapp     `flower-superexec` against the SuperLink's Runtime API: it runs the ServerApp of each
-                submitted run, whose checkpoints land in ./runs/compose;
-  supernode-K   one `flower-supernode` per EV, its node config built from its volume's token;
+                submitted run, whose checkpoints land in ./runs/compose (FEDV2G_OUT);
+  supernode-K   one `flower-supernode` per EV with its own key, its node config built from its volume's token;
   run           submits the run (`flwr run /app fedv2g --run-config ... --stream`) and exits when it ends.
+Every client checks its server against the stack's CA. `--insecure` writes the stack without TLS and
+without SuperNode authentication (for a private network only).
 
 The grid and the run read one run-config text. Each key of pyproject.toml's `[tool.flwr.app.config]`
 that the stack does not fix (FIXED_KEYS) is overridable at `docker compose up` time by FEDV2G_ and its
@@ -94,93 +99,134 @@ def run_config(evs: int, defaults: dict[str, object]) -> str:
     return " ".join(parts)
 
 
-def services(evs: int) -> dict[str, Yaml]:
+def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
+    """The stack's services. `secure` (the default): the SuperLink serves TLS and admits only the
+    registered SuperNodes (Flower's SuperNode authentication), the grid serves TLS; every client checks
+    its server against the stack's CA (deploy/credentials.py). Without it, plaintext and any node."""
     d = run_defaults()
     run = run_config(evs, d)
+    ca_file = f"{DATA}/ca/ca.pem"
+    ca_mount = [f"ca:{DATA}/ca:ro"] if secure else []
     completed = {"credentials": {"condition": "service_completed_successfully"}}
+    tls_to_link = ["--root-certificates", ca_file] if secure else ["--insecure"]
+    credential_dirs = {"ca": "ca", "ca-key": "ca-key", "grid": "grid", "superlink": "superlink", "keys": "keys",
+                       "evs": "evs"}
+    credentials: Yaml = {
+        "build": {"context": ".", "dockerfile": "deploy/Dockerfile"}, "image": IMAGE,
+        "command": ["python", f"{APP}/deploy/credentials.py", "--evs", str(evs),
+                    *[a for name, folder in credential_dirs.items() for a in (f"--{name}-dir", f"{DATA}/{folder}")],
+                    *([] if secure else ["--insecure"])],
+        "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)]
+        + ([f"ca:{DATA}/ca", f"ca-key:{DATA}/ca-key", f"superlink-tls:{DATA}/superlink", f"node-keys:{DATA}/keys"]
+           if secure else []),
+    }
     grid: Yaml = {
         "image": IMAGE, "pull_policy": "never",
         "command": ["fedv2g", "grid", "serve", "--host", "0.0.0.0", "--port", str(GRID_PORT),
                     "--solver", "${FEDV2G_SOLVER:-sweep}", "--secret-file", f"{DATA}/grid/grid.secret",
+                    *(["--tls-cert", f"{DATA}/grid/grid.pem", "--tls-key", f"{DATA}/grid/grid.key"] if secure else []),
                     "--run-config", run],
         "volumes": [f"grid-secret:{DATA}/grid:ro", PRICES_MOUNT],
         "expose": [str(GRID_PORT)],
         "depends_on": completed,
     }
+    link_tls = (["--ssl-certfile", f"{DATA}/superlink/superlink.pem", "--ssl-keyfile",
+                 f"{DATA}/superlink/superlink.key", "--ssl-ca-certfile", ca_file, "--enable-supernode-auth"]
+                if secure else ["--insecure"])
     out: dict[str, Yaml] = {
-        "credentials": {
-            "build": {"context": ".", "dockerfile": "deploy/Dockerfile"}, "image": IMAGE,
-            "command": ["bash", f"{APP}/deploy/entrypoint-credentials.sh", f"{DATA}/grid/grid.secret",
-                        f"{DATA}/evs", str(evs)],
-            "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)],
-        },
+        "credentials": credentials,
         "grid": grid,
         # `--isolation process`: the SuperLink does not start ServerApps itself; the serverapp
         # service's SuperExec takes each run from its Runtime API and runs the ServerApp there.
         "superlink": {
             "image": IMAGE, "pull_policy": "never",
-            "command": ["flower-superlink", "--insecure", "--disable-runtime-dependency-installation",
+            "command": ["flower-superlink", *link_tls, "--disable-runtime-dependency-installation",
                         "--isolation", "process", "--host", "0.0.0.0", "--port", str(LINK_PORT)],
             "environment": {"FLWR_HOME": f"{DATA}/flwr"},
+            "volumes": [f"superlink-tls:{DATA}/superlink:ro", *ca_mount] if secure else [],
             "expose": [str(LINK_PORT)],
+            "depends_on": completed,
         },
-        "serverapp": {
+    }
+    link_client_env = {"FEDV2G_SUPERLINK": f"superlink:{LINK_PORT}", "FEDV2G_ROOT_CERT": ca_file if secure else "",
+                       "FLWR_HOME": f"{DATA}/flwr"}
+    nodes_ready = {"superlink": {"condition": "service_started"}}
+    if secure:
+        # One-shot: registers every SuperNode's public key; the SuperLink admits no other node.
+        out["register"] = {
             "image": IMAGE, "pull_policy": "never",
-            "command": ["flower-superexec", "--insecure", "--runtime-api-address", f"superlink:{LINK_PORT}"],
-            "environment": {"FLWR_HOME": f"{DATA}/flwr"},
-            "volumes": [OUT_MOUNT],
+            "command": ["bash", f"{APP}/deploy/entrypoint-register.sh", f"{DATA}/keys", str(evs)],
+            "environment": link_client_env,
+            "volumes": [f"node-keys:{DATA}/keys:ro", *ca_mount],
             "depends_on": {"superlink": {"condition": "service_started"}},
-        },
+        }
+        nodes_ready = {"register": {"condition": "service_completed_successfully"}}
+    out["serverapp"] = {
+        "image": IMAGE, "pull_policy": "never",
+        "command": ["flower-superexec", *tls_to_link, "--runtime-api-address", f"superlink:{LINK_PORT}"],
+        "environment": {"FLWR_HOME": f"{DATA}/flwr"},
+        "volumes": [OUT_MOUNT, *ca_mount],
+        "depends_on": {"superlink": {"condition": "service_started"}},
     }
     for k in range(evs):
         out[f"supernode-{k}"] = {
             "image": IMAGE, "pull_policy": "never",
             # The ClientAppIo API stays on the container's loopback (flower-supernode's default host):
             # it hands the ClientApp this EV's node config, grid token included.
-            "command": ["bash", f"{APP}/deploy/entrypoint-supernode.sh", "flower-supernode", "--insecure",
+            "command": ["bash", f"{APP}/deploy/entrypoint-supernode.sh", "flower-supernode", *tls_to_link,
+                        *(["--auth-supernode-private-key", f"{DATA}/ev/node.key"] if secure else []),
                         "--superlink", f"superlink:{LINK_PORT}", "--port", str(NODE_PORT)],
             "environment": {
                 "FEDV2G_PARTITION_ID": str(k), "FEDV2G_NUM_PARTITIONS": str(evs),
                 "FEDV2G_GRID_ADDRESS": f"grid:{GRID_PORT}", "FEDV2G_GRID_TOKEN_FILE": f"{DATA}/ev/grid-token",
-                "FLWR_HOME": f"{DATA}/flwr", **_grpc_client_env(),
+                "FEDV2G_GRID_ROOT_CERT": ca_file if secure else "", "FLWR_HOME": f"{DATA}/flwr", **_grpc_client_env(),
             },
-            "volumes": [f"ev-{k}:{DATA}/ev", PRICES_MOUNT],
-            "depends_on": {**completed, "grid": {"condition": "service_started"},
-                           "superlink": {"condition": "service_started"}},
+            "volumes": [f"ev-{k}:{DATA}/ev", PRICES_MOUNT, *ca_mount],
+            "depends_on": {**completed, "grid": {"condition": "service_started"}, **nodes_ready},
         }
     out["run"] = {
         "image": IMAGE, "pull_policy": "never",
         "command": ["bash", f"{APP}/deploy/entrypoint-run.sh", "flwr", "run", APP, "fedv2g",
                     "--run-config", run, "--stream"],
-        "environment": {"FEDV2G_SUPERLINK": f"superlink:{LINK_PORT}", "FLWR_HOME": f"{DATA}/flwr"},
+        "environment": link_client_env,
+        "volumes": ca_mount,
         "depends_on": {"superlink": {"condition": "service_started"}},
     }
     return out
 
 
-def loopback_override(evs: int) -> str:
+def volumes(evs: int, secure: bool = True) -> list[str]:
+    return (["grid-secret"] + [f"ev-{k}" for k in range(evs)]
+            + (["ca", "ca-key", "superlink-tls", "node-keys"] if secure else []))
+
+
+def loopback_override(evs: int, secure: bool = True) -> str:
     """A compose override that puts every service of the `evs`-EV stack on the host's network, so its
     traffic stays on loopback (a machine whose container networking is slow or absent): the service
     names resolve to 127.0.0.1, and each SuperNode's Runtime API gets a port of its own."""
     out: dict[str, Yaml] = {}
     names = {"grid", "superlink"}  # the services others reach by name
-    for name, service in services(evs).items():
+    for name, service in services(evs, secure).items():
         override: dict[str, Yaml] = {"network_mode": "host", "extra_hosts": [f"{n}:127.0.0.1" for n in sorted(names)]}
         if name.startswith("supernode-"):
             command = list(service["command"])  # type: ignore[arg-type]
             command[command.index("--port") + 1] = str(NODE_PORT + int(name.split("-")[1]))
             override["command"] = command
         out[name] = override
-    header = f"# Written by `python deploy/compose.py --evs {evs} --loopback-override FILE`: host networking.\n"
+    flag = "" if secure else " --insecure"
+    header = f"# Written by `python deploy/compose.py --evs {evs}{flag} --loopback-override FILE`: host networking.\n"
     return header + "\n".join(_yaml({"services": out}, 0)) + "\n"
 
 
-def compose(evs: int) -> str:
+def compose(evs: int, secure: bool = True) -> str:
     if not 1 <= evs <= MAX_EVS:
         raise ValueError(f"--evs must be between 1 and {MAX_EVS}, got {evs}")
-    doc: dict[str, Yaml] = {"services": services(evs),
-                            "volumes": {name: {} for name in ["grid-secret"] + [f"ev-{k}" for k in range(evs)]}}
-    header = (f"# Written by `python deploy/compose.py --evs {evs}`: edit that script, not this file.\n"
+    doc: dict[str, Yaml] = {"services": services(evs, secure), "volumes": {name: {} for name in volumes(evs, secure)}}
+    flag = "" if secure else " --insecure"
+    security = ("# TLS and SuperNode authentication on" if secure else
+                "# INSECURE: plaintext, and the SuperLink admits any node (--insecure)")
+    header = (f"# Written by `python deploy/compose.py --evs {evs}{flag}`: edit that script, not this file.\n"
+              f"{security}\n"
               "# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.\n"
               "#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)\n")
     return header + "\n".join(_yaml(doc, 0)) + "\n"
@@ -223,15 +269,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--loopback-override", type=Path, default=None, metavar="FILE",
                         help="also write a compose override putting every service on the host's network "
                         "(docker compose -f OUT -f FILE up): the stack's traffic stays on loopback")
+    parser.add_argument("--insecure", action="store_true",
+                        help="a stack without TLS and without SuperNode authentication (only on a private network)")
     args = parser.parse_args(argv)
     try:
-        text = compose(args.evs)
+        text = compose(args.evs, secure=not args.insecure)
     except ValueError as exc:
         parser.error(str(exc))
     args.out.write_text(text)
     print(f"wrote {args.out} for {args.evs} EVs")
     if args.loopback_override:
-        args.loopback_override.write_text(loopback_override(args.evs))
+        args.loopback_override.write_text(loopback_override(args.evs, secure=not args.insecure))
         print(f"wrote {args.loopback_override}: every service on the host's network")
     return 0
 

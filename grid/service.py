@@ -406,7 +406,8 @@ async def serve(
     if bound == 0:
         raise OSError(f"grid service cannot listen on {address} (in use, or not an address of this machine)")
     await server.start()
-    log.info("grid service on %s: %s, %d EVs per episode, %d slots, solver %s%s", address, config.case,
+    channel = "mTLS" if mtls else ("TLS" if tls is not None else "plaintext")
+    log.info("grid service on %s (%s): %s, %d EVs per episode, %d slots, solver %s%s", address, channel, config.case,
              config.n_evs, config.slots_per_episode, config.solver, "" if secret else " (no credentials: open)")
     if ready is not None:
         ready.set()

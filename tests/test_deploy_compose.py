@@ -130,7 +130,7 @@ def test_image_disables_telemetry_updates_and_runtime_installs():
         "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1",
         "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1"}
     text = (REPO / "deploy" / "Dockerfile").read_text()
-    assert "FROM python:3.11-slim-bookworm" in text and "bash deploy/setup.sh" in text
+    assert "ARG BASE=python:3.11-slim-bookworm" in text and "bash deploy/setup.sh" in text  # the default online
 
 
 def dockerfile_env() -> dict[str, str]:
@@ -262,14 +262,17 @@ def local_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("compose")
     services = interpolate(yaml.safe_load(compose.compose(EVS)), TINY)["services"]
     system = LocalCompose(services, tmp)
+    one_shot = {dep for s in services.values() for dep, cond in s.get("depends_on", {}).items()
+                if cond["condition"] == "service_completed_successfully"}  # credentials, register
     t0 = time.monotonic()
     try:
         for name in topological(services):
             system.start(name)
+        intruders = try_intruders(system)  # while the stack runs: what it refuses
         run, deadline = system.procs["run"], time.monotonic() + 300
         while run.poll() is None and time.monotonic() < deadline:
             for name, proc in system.procs.items():
-                if name not in ("credentials", "run") and proc.poll() is not None:
+                if name not in one_shot and name != "run" and proc.poll() is not None:
                     pytest.fail(f"{name} exited with {proc.returncode}:\n{system.log(name)}")
             time.sleep(0.5)
         rc = run.poll()
@@ -278,7 +281,58 @@ def local_run(tmp_path_factory):
     finally:
         system.stop()
     assert rc is not None, f"the run did not finish in 300 s:\n{logs['run']}\n{logs['superlink']}"
-    return {"rc": rc, "seconds": seconds, "logs": logs, "system": system}
+    return {"rc": rc, "seconds": seconds, "logs": logs, "system": system, "intruders": intruders}
+
+
+def try_intruders(system: LocalCompose) -> dict[str, tuple[int | None, str]]:
+    """Clients the secure stack must refuse, tried once it has registered its SuperNodes: a SuperNode
+    with a key of its own (not registered), a SuperNode without the stack's CA, and gRPC clients of
+    the grid in plaintext and without the CA. (exit code or None, log) of each."""
+    import grpc
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    from common.proto import grid_pb2 as pb
+    from common.proto import grid_pb2_grpc as pb_grpc
+
+    assert system.procs["register"].wait(120) == 0, system.log("register")
+    link = f"127.0.0.1:{system.ports['superlink', compose.LINK_PORT]}"
+    ca = system.tmp / "volumes" / "ca" / "ca.pem"
+    key = system.tmp / "intruder.key"
+    key.write_bytes(ec.generate_private_key(ec.SECP384R1()).private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.OpenSSH, serialization.NoEncryption()))
+    supernode = [str(Path(sys.executable).parent / "flower-supernode"), "--superlink", link, "--max-retries", "0",
+                 "--node-config", "partition-id=0 num-partitions=3"]
+    tries = {"unregistered-key": [*supernode, "--root-certificates", str(ca), "--auth-supernode-private-key",
+                                  str(key), "--port", str(free_ports(1)[0])],
+             "no-ca": [*supernode, "--auth-supernode-private-key", str(system.tmp / "volumes" / "ev-0" / "node.key"),
+                       "--port", str(free_ports(1)[0])]}
+    # flower-supernode logs its fatal error ("Exit Code: N") but its SuperExec child keeps it alive a while:
+    # each try ends at that line (or its exit, or 60 s), then it is stopped.
+    logs = {name: system.tmp / f"intruder-{name}.log" for name in tries}
+    procs = {name: subprocess.Popen(cmd, stdout=logs[name].open("w"), stderr=subprocess.STDOUT,
+                                    env=system.env("supernode-0"), start_new_session=True)
+             for name, cmd in tries.items()}
+    out: dict[str, tuple[int | None, str]] = {}
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not all(
+            p.poll() is not None or "Exit Code:" in logs[n].read_text() for n, p in procs.items()):
+        time.sleep(0.2)
+    stop_tree([p.pid for p in procs.values() if p.poll() is None])
+    for name, proc in procs.items():
+        proc.wait(10)
+        out[name] = (proc.returncode, logs[name].read_text())
+    grid = f"127.0.0.1:{system.ports['grid', compose.GRID_PORT]}"
+    for name, channel in [("grid-plaintext", grpc.insecure_channel(grid)),
+                          ("grid-no-ca", grpc.secure_channel(grid, grpc.ssl_channel_credentials()))]:
+        try:
+            pb_grpc.GridStub(channel).Health(pb.HealthRequest(), timeout=10)
+            out[name] = (0, "Health answered")
+        except grpc.RpcError as exc:
+            out[name] = (1, f"{exc.code().name}: {exc.details()}")
+        finally:
+            channel.close()
+    return out
 
 
 @pytest.mark.slow
@@ -300,9 +354,49 @@ def test_every_ev_took_part_with_its_own_token(local_run):
     volumes = local_run["system"].tmp / "volumes"
     secret = read_secret(volumes / "grid-secret" / "grid.secret")
     assert secret is not None
+    from cryptography.hazmat.primitives import serialization
+
     for k in range(EVS):
-        assert [p.name for p in (volumes / f"ev-{k}").iterdir() if p.is_file()] == ["grid-token"]
-        assert (volumes / f"ev-{k}" / "grid-token").read_text().strip() == ev_token(secret, f"ev-{k}")
+        ev = volumes / f"ev-{k}"
+        assert sorted(p.name for p in ev.iterdir() if p.is_file()) == ["grid-token", "node.key"]
+        assert (ev / "grid-token").read_text().strip() == ev_token(secret, f"ev-{k}")
+        public = serialization.load_ssh_private_key((ev / "node.key").read_bytes(), None).public_key()
+        registered = (volumes / "node-keys" / f"ev-{k}.pub").read_bytes().strip()
+        assert public.public_bytes(serialization.Encoding.OpenSSH, serialization.PublicFormat.OpenSSH) == registered
+
+
+@pytest.mark.slow
+def test_the_stack_runs_with_tls_and_supernode_authentication(local_run):
+    services = local_run["system"].services
+    assert "--enable-supernode-auth" in services["superlink"]["command"]
+    assert "--insecure" not in str({name: s["command"] for name, s in services.items()})
+    logs = {name: (local_run["system"].tmp / f"{name}.log").read_text() for name in ("grid", "superlink")}
+    assert "(TLS)" in logs["grid"] and "running on https://" in logs["superlink"]
+
+
+@pytest.mark.slow
+def test_a_supernode_whose_key_is_not_registered_is_refused(local_run):
+    _, log = local_run["intruders"]["unregistered-key"]
+    assert "Failed to activate SuperNode" in log and "Exit Code: 305" in log, log[-2000:]
+    assert sorted(r["ev"] for r in json.loads((local_run["system"].tmp / "binds" / "runs_compose" /
+                                               "round-000.json").read_text())["replies"]) == list(range(EVS))
+
+
+@pytest.mark.slow
+def test_a_client_without_the_stack_s_ca_cannot_connect(local_run):
+    _, log = local_run["intruders"]["no-ca"]
+    assert "CERTIFICATE_VERIFY_FAILED" in log and "Exit Code: 305" in log, log[-2000:]
+    for name in ("grid-plaintext", "grid-no-ca"):
+        rc, detail = local_run["intruders"][name]
+        assert rc == 1 and detail.startswith("UNAVAILABLE"), (name, detail)
+
+
+def test_the_insecure_stack_is_an_explicit_choice(tmp_path):
+    secure = yaml.safe_load(compose.compose(EVS))["services"]
+    insecure = yaml.safe_load(compose.compose(EVS, secure=False))["services"]
+    assert "register" in secure and "register" not in insecure
+    assert "--insecure" in insecure["superlink"]["command"] and "--insecure" not in secure["superlink"]["command"]
+    assert compose.compose(EVS, secure=False).splitlines()[1].startswith("# INSECURE")
 
 
 @pytest.mark.slow
