@@ -1,0 +1,134 @@
+"""`docker compose up` in real containers: the image built with Podman, the secure 3-EV stack run to the end.
+
+What runs: `deploy/podman-build.sh` (the image; its base made from Debian's packages when no
+registry is reachable), `deploy/compose.py --evs 3` into a temporary file with its loopback override
+(every service on the host's network, so the traffic stays on loopback), then Debian's
+`docker-compose` 1.29 against `podman system service` (the Docker API; docker-compose honours
+`service_completed_successfully`, which the credentials and register steps need and podman-compose
+1.0.3 ignores): `up -d`, wait for the `run` container, `down -v`. TLS and SuperNode authentication
+are on (the stack's default). Needs root, podman, debootstrap (apt-get install podman runc
+debootstrap uidmap fuse-overlayfs slirp4netns); skipped with the reason where they are missing.
+
+    .venv/bin/python -m pytest -q tests/test_compose_containers.py
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+EVS = 3
+TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "2", "FEDV2G_LEARNING_STARTS": "24",
+        "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_FIRST_SLOT_DEADLINE_S": "120",
+        "FEDV2G_SEED": "3"}
+
+pytestmark = pytest.mark.slow
+
+
+def _missing() -> str | None:
+    for tool in ("podman", "debootstrap", "docker-compose"):
+        if shutil.which(tool) is None:
+            return f"{tool} is not installed (apt-get install podman runc debootstrap docker-compose ...)"
+    if os.geteuid() != 0:
+        return "building the base image with debootstrap needs root"
+    return None
+
+
+@pytest.fixture(scope="module")
+def docker_api(tmp_path_factory):
+    """`podman system service` on a socket of its own: the Docker API docker-compose talks to."""
+    reason = _missing()
+    if reason:
+        pytest.skip(reason)
+    sock = tmp_path_factory.mktemp("podman") / "podman.sock"
+    service = subprocess.Popen(["podman", "system", "service", "--time=0", f"unix://{sock}"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 30
+    while not sock.exists():
+        assert service.poll() is None and time.monotonic() < deadline, "podman system service did not start"
+        time.sleep(0.2)
+    yield f"unix://{sock}"
+    service.terminate()
+    service.wait(10)
+
+
+@pytest.fixture(scope="module")
+def stack(docker_api, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stack")
+    t0 = time.monotonic()
+    build = subprocess.run(["bash", str(REPO / "deploy" / "podman-build.sh")], capture_output=True, text=True,
+                           timeout=1800, check=False)
+    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
+    build_s = time.monotonic() - t0
+    size = int(subprocess.run(["podman", "image", "inspect", "--format", "{{.Size}}", "fedv2g:local"],
+                              capture_output=True, text=True, check=True).stdout)
+    compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
+    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
+                    "--loopback-override", str(override)], check=True, capture_output=True)
+    project = f"fedv2g-test-{uuid.uuid4().hex[:8]}"
+    out = tmp / "out"
+    out.mkdir()
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("FEDV2G_")}, **TINY,
+           "FEDV2G_OUT": str(out), "DOCKER_HOST": docker_api}
+    dc = ["docker-compose", "-p", project, "--project-directory", str(REPO), "-f", str(compose_file), "-f",
+          str(override)]
+    t1 = time.monotonic()
+    try:
+        up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
+        assert up.returncode == 0, up.stderr[-3000:]
+        wait = subprocess.run(["podman", "wait", f"{project}_run_1"], capture_output=True, text=True, timeout=600,
+                              check=False)
+        run_s = time.monotonic() - t1
+        logs = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True, timeout=120,
+                              check=False).stdout
+    finally:
+        down = subprocess.run([*dc, "down", "-v"], env=env, capture_output=True, text=True, timeout=300, check=False)
+    label = f"label=com.docker.compose.project={project}"
+    queries = {"container": ["container", "ls", "-a", "-q", "--filter", label],
+               "volume": ["volume", "ls", "-q", "--filter", label],
+               "network": ["network", "ls", "-q", "--filter", label],
+               "pod": ["pod", "ls", "-q", "--filter", f"name={project}"]}
+    left = {kind: subprocess.run(["podman", *query], capture_output=True, text=True, check=False).stdout.split()
+            for kind, query in queries.items()}
+    made = subprocess.run(["podman", "volume", "ls", "-q"], capture_output=True, text=True, check=False).stdout
+    assert project not in made  # the stack's volumes are named after the project: none is left either way
+    print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; 3-EV stack up to the run's end in {run_s:.0f} s")
+    return {"run_rc": wait.stdout.strip(), "logs": logs, "out": out, "down": down, "left": left}
+
+
+def test_the_stack_runs_to_the_end_in_containers(stack):
+    assert stack["run_rc"] == "0", stack["logs"][-5000:]
+    replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
+    assert sorted(r["ev"] for r in replies) == list(range(EVS))
+    logs = stack["logs"]
+    assert "(TLS)" in logs and "running on https://" in logs  # the grid and the SuperLink serve TLS
+    assert f"register: {EVS} SuperNode keys registered" in logs
+
+
+def test_the_global_model_differs_from_the_initial_one(stack):
+    from client.client_app import agent_config_for
+    from client.training import first_global_model
+    from common.run_config import FlowerRunConfig
+
+    run = FlowerRunConfig.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
+    initial = first_global_model(agent_config_for(run), run.seed)
+    with np.load(stack["out"] / "global-round-000.npz") as data:
+        trained = {k: data[k] for k in data.files}
+    assert sorted(trained) == sorted(initial)
+    assert all(trained[k].shape == initial[k].shape for k in initial)
+    assert any(not np.allclose(trained[k], initial[k]) for k in initial)
+
+
+def test_down_leaves_no_container_volume_network_or_pod(stack):
+    assert stack["down"].returncode == 0, stack["down"].stderr[-2000:]
+    assert stack["left"] == {"container": [], "volume": [], "network": [], "pod": []}
