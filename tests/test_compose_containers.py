@@ -27,10 +27,11 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-EVS = 3
+# The fleet (FEDV2G_COMPOSE_TEST_EVS=30 brings up the default 30-EV stack; its figures are in the README).
+EVS = int(os.environ.get("FEDV2G_COMPOSE_TEST_EVS", "3"))
 TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "2", "FEDV2G_LEARNING_STARTS": "24",
-        "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_FIRST_SLOT_DEADLINE_S": "120",
-        "FEDV2G_SEED": "3"}
+        "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_SEED": "3",
+        "FEDV2G_FIRST_SLOT_DEADLINE_S": str(max(120, 10 * EVS))}  # 30 ClientApps take minutes to start
 
 pytestmark = pytest.mark.slow
 
@@ -86,8 +87,10 @@ def stack(docker_api, tmp_path_factory):
     try:
         up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
         assert up.returncode == 0, up.stderr[-3000:]
-        wait = subprocess.run(["podman", "wait", f"{project}_run_1"], capture_output=True, text=True, timeout=600,
-                              check=False)
+        up_s = time.monotonic() - t1
+        wait = subprocess.Popen(["podman", "wait", f"{project}_run_1"], stdout=subprocess.PIPE, text=True)
+        peak = peak_memory(project, wait)
+        wait.wait(600)
         run_s = time.monotonic() - t1
         logs = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True, timeout=120,
                               check=False).stdout
@@ -103,7 +106,32 @@ def stack(docker_api, tmp_path_factory):
     made = subprocess.run(["podman", "volume", "ls", "-q"], capture_output=True, text=True, check=False).stdout
     assert project not in made  # the stack's volumes are named after the project: none is left either way
     print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; 3-EV stack up to the run's end in {run_s:.0f} s")
-    return {"run_rc": wait.stdout.strip(), "logs": logs, "out": out, "down": down, "left": left}
+    rounds = [line for line in logs.splitlines() if "EVs replied in" in line]
+    print(f"{EVS} EVs: `up -d` {up_s:.0f} s, to the run's end {run_s:.0f} s; {rounds[-1] if rounds else 'no round'}")
+    print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
+          f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
+    return {"run_rc": (wait.stdout.read() if wait.stdout else "").strip(), "logs": logs, "out": out, "down": down,
+            "left": left}
+
+
+def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
+    """Each container's peak memory (MB, `podman stats`) while `until` runs."""
+    peak: dict[str, float] = {}
+    units = {"B": 1e-6, "kB": 1e-3, "KB": 1e-3, "MB": 1.0, "GB": 1e3, "KiB": 1.024e-3, "MiB": 1.048576,
+             "GiB": 1073.741824}
+    while until.poll() is None:
+        stats = subprocess.run(["podman", "stats", "--no-stream", "--format", "{{.Name}} {{.MemUsage}}"],
+                               capture_output=True, text=True, check=False).stdout
+        for line in stats.splitlines():
+            name, _, usage = line.partition(" ")
+            used = usage.split("/")[0].strip()
+            number = used.rstrip("kKMGiB")
+            if name.startswith(project) and number:
+                unit = used[len(number):]
+                peak[name[len(project) + 1:]] = max(peak.get(name[len(project) + 1:], 0.0),
+                                                    float(number) * units.get(unit, 0.0))
+        time.sleep(2)
+    return peak
 
 
 def test_the_stack_runs_to_the_end_in_containers(stack):
