@@ -20,6 +20,7 @@ import numpy as np
 
 FLAT = "flat"  # the one array of a packed model's ArrayRecord
 LAYOUT = "layout"  # ConfigRecord key of its layout (JSON)
+MAX_LAYOUT_CHARS = 1 << 16  # the actor's and critics' layout is about 1,500 characters
 
 
 def pack(named: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str]:
@@ -35,13 +36,19 @@ def pack(named: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str]:
 
 
 def unpack(flat: np.ndarray, layout: str) -> dict[str, np.ndarray]:
-    """Inverse of `pack`; ValueError when the layout is malformed or does not fit the array."""
+    """Inverse of `pack`; ValueError when the layout is malformed or does not fit the array (a layout
+    comes from another process: whatever it holds, even an infinite dimension or JSON nested beyond
+    Python's recursion limit, is this error)."""
+    if len(layout) > MAX_LAYOUT_CHARS:
+        raise ValueError(f"model layout is {len(layout)} characters long, more than any model's ({MAX_LAYOUT_CHARS})")
     try:
         doc: Any = json.loads(layout)
         dtype = np.dtype(doc["dtype"])
         entries = [(str(name), tuple(int(d) for d in shape)) for name, shape in doc["arrays"]]
-    except (ValueError, TypeError, KeyError) as exc:
-        raise ValueError(f"model layout is malformed: {exc}") from None
+    except (ValueError, TypeError, KeyError, OverflowError, RecursionError) as exc:
+        raise ValueError(f"model layout is malformed: {type(exc).__name__}: {exc}") from None
+    if any(d < 0 for _, shape in entries for d in shape):
+        raise ValueError("model layout is malformed: a negative dimension")
     sizes = [int(np.prod(shape)) for _, shape in entries]
     flat = np.asarray(flat)
     if flat.ndim != 1 or flat.dtype != dtype or flat.size != sum(sizes):

@@ -9,6 +9,7 @@ station's noise and offset, which the stations apply).
 from __future__ import annotations
 
 import datetime as dt
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,8 @@ import numpy as np
 from common.ev_config import PriceConfig
 from common.prices import load_prices, split_weekdays
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, episode_seed, resolve, world_rng
+
+CACHED_EPISODES = 64
 
 
 @dataclass
@@ -30,13 +33,19 @@ class PriceSchedule:
         self.prices = load_prices(self.config)
         self.split = split_weekdays(self.prices, self.config, SPLIT_EPISODE_DAYS)
         self.source = "synthetic" if self.prices.report.synthetic else "isone"
-        self._days: dict[int, tuple[dt.date, int]] = {}
+        self._days: OrderedDict[int, tuple[dt.date, int]] = OrderedDict()
 
     def days(self, episode: int) -> tuple[dt.date, int]:
-        """(first day, number of days) of the episode."""
-        if episode not in self._days:
-            self._days[episode] = resolve(self.scenario, self.split, world_rng(episode_seed(self.run_seed, episode)))
-        return self._days[episode]
+        """(first day, number of days) of the episode. The last CACHED_EPISODES answers are kept (every
+        slot's broadcast asks for its episode's; anyone may ask the Episode RPC for any number)."""
+        if episode in self._days:
+            self._days.move_to_end(episode)
+            return self._days[episode]
+        found = resolve(self.scenario, self.split, world_rng(episode_seed(self.run_seed, episode)))
+        self._days[episode] = found
+        if len(self._days) > CACHED_EPISODES:
+            self._days.popitem(last=False)
+        return found
 
     def slot_prices(self, episode: int) -> np.ndarray:
         """$/MWh of each slot of the episode (24 per day, wall clock)."""

@@ -37,6 +37,10 @@ _DOUBLE = struct.Struct("<d")
 # HTTP/2 BDP probing pings the peer after data frames to size the flow-control window: with one
 # small message per EV per slot it only adds ping round trips (wake-ups on both sides).
 CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0)]
+# The largest request a real EV sends is one episode of its actions: 24 slots of (slot, bus, MW), about
+# 0.5 KB, 16 KB for a month-long episode. gRPC refuses anything larger (RESOURCE_EXHAUSTED) before it is
+# read into memory or decoded, so a caller cannot make the grid hold or parse megabytes.
+MAX_REQUEST_BYTES = 64 * 1024
 
 
 class _Undecodable:
@@ -80,6 +84,7 @@ class GridServicer:
         self.cert_identity = cert_identity
         self._shared_for: list[SlotResult] | None = None
         self._shared_bytes: list[bytes] = []
+        self.streams = 0  # broadcast streams open now (Health)
 
     def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[bytes]:
         """This EV's serialized broadcasts of `results`.
@@ -126,21 +131,22 @@ class GridServicer:
             world_seed=cfg.world_seed, bus_ids=list(buses),
         )
 
-    def _submit(self, request: Any, *, session_of: str | None = None) -> int:
+    def _submit(self, request: Any, ev_id: str) -> int:
+        """Hand an authenticated EV's submission to the world (Submit checks the credential first, a
+        session stream on its first submission)."""
         actions = [(a.slot, a.bus_id, a.power_mw) for a in request.actions]
-        if session_of is not None:  # a session stream, authenticated by its first submission
-            return self.world.submit(session_of, "", request.episode, actions, authenticated=True)
-        return self.world.submit(request.ev_id, request.token, request.episode, actions)
+        return self.world.submit(ev_id, "", request.episode, actions, authenticated=True)
 
     async def Submit(self, request: Any, context: grpc.aio.ServicerContext) -> pb.SubmitReply:  # noqa: N802
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         try:
+            self.world.authenticate(request.ev_id, request.token)  # before any work on the actions
             if request.leaving:
                 _check_leaving(request)
                 self.world.leave(request.ev_id, request.token)
                 return pb.SubmitReply(episode=request.episode, accepted=0)
-            accepted = self._submit(request)
+            accepted = self._submit(request, request.ev_id)
         except WorldError as exc:
             await _abort(context, exc)
         return pb.SubmitReply(episode=request.episode, accepted=accepted)
@@ -148,7 +154,11 @@ class GridServicer:
     async def _stream(
         self, ev_id: str, queue: asyncio.Queue[Any], context: grpc.aio.ServicerContext
     ) -> AsyncIterator[bytes]:
-        self.world.listen(ev_id, lambda results: queue.put_nowait(self._broadcasts(ev_id, results)))
+        def listener(results: list[SlotResult]) -> None:
+            queue.put_nowait(self._broadcasts(ev_id, results))
+
+        self.world.listen(ev_id, listener)
+        self.streams += 1
         try:
             while (item := await queue.get()) is not None:  # None: the EV said it is leaving
                 if isinstance(item, WorldError):
@@ -156,15 +166,15 @@ class GridServicer:
                 for message in item:
                     yield message
         finally:
-            self.world.listen(ev_id, None)  # the client went away: do not wait for it
+            # The client went away: do not wait for it, unless a newer stream of the EV took over.
+            self.world.unlisten(ev_id, listener)
+            self.streams -= 1
 
     async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         try:
-            if request.ev_id not in self.world.evs:
-                raise WorldError("NOT_FOUND", f"unknown EV {request.ev_id!r}: call Join first")
-            self.world.authenticate(request.ev_id, request.token)
+            self.world._ev(request.ev_id, request.token)  # the credential first, then whether it joined
         except WorldError as exc:
             await _abort(context, exc)
         async for message in self._stream(request.ev_id, asyncio.Queue(), context):
@@ -200,7 +210,7 @@ class GridServicer:
                         self.world.leave(first.ev_id, "", authenticated=True)
                         queue.put_nowait(None)
                         return
-                    self._submit(request, session_of=first.ev_id)
+                    self._submit(request, first.ev_id)
                     request = await anext(aiter(request_iterator), None)
                     if request is None:
                         return
@@ -235,7 +245,7 @@ class GridServicer:
         w = self.world
         p50 = statistics.median(w.solve_ms[-1000:]) if w.solve_ms else 0.0
         return pb.HealthReply(status="serving", episode=w.episode, slot=w.slot, joined=len(w.evs), solve_ms_p50=p50,
-                              connected=w.connected)
+                              connected=w.connected, streams=self.streams)
 
 
 def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
@@ -292,7 +302,10 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="real ISO-NE files, the synthetic year, or auto (overrides --config)")
     parser.add_argument("--price-dir", type=Path, default=None, help="folder of ISO-NE price files")
     parser.add_argument("--secret-file", type=Path, default=None,
-                        help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id); none: open")
+                        help="per-EV credentials: each EV's token is HMAC-SHA256(secret, ev_id) (needed unless "
+                        "--insecure)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="serve without credentials: anyone who reaches the port may act for any EV")
     parser.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
     parser.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
     parser.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
@@ -343,7 +356,8 @@ def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: 
     cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host or address_host, "--port", port,
            "--solver", solver, "--run-config", run.to_text()]
     secret = secret_file or run.grid_secret_file
-    return cmd + (["--secret-file", str(secret)] if secret else [])
+    # A run without a grid secret (the Simulation Engine's spawned grid on this machine) says so.
+    return cmd + (["--secret-file", str(secret)] if secret else ["--insecure"])
 
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",
@@ -356,8 +370,7 @@ def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.
            "--case", config.case, "--solver", config.solver, "--evs", str(config.n_evs),
            "--slots", str(config.slots_per_episode), "--deadline", str(config.slot_deadline_s),
            "--first-deadline", str(config.first_slot_deadline_s), "--seed", str(config.world_seed)]
-    if secret_file:
-        cmd += ["--secret-file", str(secret_file)]
+    cmd += ["--secret-file", str(secret_file)] if secret_file else ["--insecure"]
     if price_source:
         cmd += ["--price-source", price_source]
     if price_dir:
@@ -388,7 +401,8 @@ async def serve(
 ) -> None:
     """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
     world = GridWorld(load_case(config.case), config, secret)
-    server = grpc.aio.server(options=[("grpc.so_reuseport", 0), *CHANNEL_OPTIONS])
+    server = grpc.aio.server(options=[("grpc.so_reuseport", 0), ("grpc.max_receive_message_length", MAX_REQUEST_BYTES),
+                                      *CHANNEL_OPTIONS])
     mtls = tls is not None and tls[2] is not None
     server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices, cert_identity=mtls)),))
     address = f"{host}:{port}"

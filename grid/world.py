@@ -142,8 +142,18 @@ class GridWorld:
 
     # ------------------------------------------------------------------ membership
     def authenticate(self, ev_id: str, token: str) -> None:
-        if self.secret is not None and not hmac.compare_digest(ev_token(self.secret, ev_id), token):
-            raise WorldError("PERMISSION_DENIED", f"the credential does not belong to EV {ev_id!r}")
+        """Check `token` against `ev_id`'s credential (a grid without a secret is open).
+
+        Compared as UTF-8 bytes in constant time, so any text (non-ASCII included) is a wrong
+        credential, not an error. A wrong credential gets UNAUTHENTICATED whether or not the grid
+        knows the EV, and is checked before anything else about the request, so that EV ids cannot
+        be enumerated and no work is done for an unauthenticated caller.
+        """
+        if self.secret is None:
+            return
+        given = token.encode("utf-8", "surrogatepass")
+        if not hmac.compare_digest(ev_token(self.secret, ev_id).encode(), given):
+            raise WorldError("UNAUTHENTICATED", f"EV {ev_id!r}: no such EV, or not its credential")
 
     def join(self, ev_id: str, bus_ids: list[int], token: str) -> tuple[int, ...]:
         """Admit `ev_id` at its stations `bus_ids`, or at the fleet's stations for EV K when it names none
@@ -195,6 +205,15 @@ class GridWorld:
             self._listeners[ev_id] = listener
             return
         self._listeners.pop(ev_id, None)
+        self._disconnected(ev_id)
+
+    def unlisten(self, ev_id: str, listener: Listener) -> None:
+        """`listener`'s connection closed: `listen(ev_id, None)` if it is still the EV's, else nothing
+        (a second stream of the EV took over, and its broadcasts go on)."""
+        if self._listeners.get(ev_id) is listener:
+            self.listen(ev_id, None)
+
+    def _disconnected(self, ev_id: str) -> None:
         ev = self.evs.get(ev_id)
         if ev is None or self.episode < 0:
             return
@@ -216,9 +235,8 @@ class GridWorld:
         return ev
 
     def _ev(self, ev_id: str, token: str) -> _EV:
-        ev = self._known_ev(ev_id)
-        self.authenticate(ev_id, token)
-        return ev
+        self.authenticate(ev_id, token)  # before the EV's existence is told
+        return self._known_ev(ev_id)
 
     def _check_action(self, ev: _EV, episode: int, slot: int, bus: int, power: float) -> None:
         cfg = self.config

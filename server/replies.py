@@ -17,6 +17,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from common.model_wire import from_records
 
+# No weight of a trained actor or critic comes near this: PyTorch initialises them within 1/sqrt(fan_in)
+# and Adam moves each by about its learning rate (1e-4..3e-4) per step, so even the paper's 720,000
+# updates move one by at most about 200. A value beyond it is a broken or hostile upload, which FedAvg
+# would carry into every EV's model.
+MAX_ABS_WEIGHT = 1e4
+
 
 class RoundMetrics(BaseModel):
     """The `metrics` MetricRecord of a ClientApp's train reply (client.client_app.train)."""
@@ -83,6 +89,10 @@ def read_reply(
     for name, value in arrays.items():
         if not np.all(np.isfinite(value)):
             raise ValueError(f"EV {metrics.ev}: array {name!r} holds non-finite values")
+        largest = float(np.max(np.abs(value))) if value.size else 0.0
+        if largest > MAX_ABS_WEIGHT:
+            raise ValueError(f"EV {metrics.ev}: array {name!r} holds |values| up to {largest:.3g}, beyond any "
+                             f"trained weight ({MAX_ABS_WEIGHT:g})")
     return metrics, arrays
 
 

@@ -150,8 +150,9 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
             continue
         try:
             metrics, arrays = read_reply(m.content, num_evs=num_evs, reference=reference, with_arrays=federated)
-        except ValueError as exc:
-            log.warning("round %d: node %s: reply left out: %s", rnd, node, exc)
+        except Exception as exc:  # noqa: BLE001 - any reply that cannot be read (an infinite dimension's
+            # OverflowError, deeply nested layout JSON's RecursionError, ...) is that reply's failure alone
+            log.warning("round %d: node %s: reply left out: %s: %s", rnd, node, type(exc).__name__, exc)
             continue
         if metrics.ev in good:
             log.warning("round %d: node %s: a second reply for EV %d left out", rnd, node, metrics.ev)

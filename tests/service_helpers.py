@@ -35,6 +35,8 @@ def grid_service(tmp_path: Path, *args: str, secret: bytes | None = None,
         path = tmp_path / "grid.secret"
         path.write_bytes(secret)
         cmd += ["--secret-file", str(path)]
+    else:
+        cmd += ["--insecure"]
     group = ProcessGroup(tmp_path)
     proc = group.start(f"grid-{port}", cmd, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     target = f"127.0.0.1:{port}"

@@ -56,7 +56,7 @@ def test_bad_input(args, message):
 
 
 def test_serve_with_an_unknown_case_is_a_clear_error():
-    out = fedv2g("grid", "serve", "--case", "case7", "--port", "0", "--price-source", "synthetic")
+    out = fedv2g("grid", "serve", "--case", "case7", "--port", "0", "--price-source", "synthetic", "--insecure")
     assert out.returncode == 2, out.stderr
     assert "fedv2g grid serve: error: unknown case 'case7'" in out.stderr and "Traceback" not in out.stderr
 
@@ -68,7 +68,7 @@ def test_serve_on_a_taken_port_is_a_clear_error():
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        out = fedv2g("grid", "serve", "--port", str(port), "--price-source", "synthetic")
+        out = fedv2g("grid", "serve", "--port", str(port), "--price-source", "synthetic", "--insecure")
     assert out.returncode == 2, out.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in out.stderr and "Traceback" not in out.stderr
 
@@ -117,6 +117,15 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     assert world == task.world_config(run) and world.preset == "alternative"
     with pytest.raises(ValueError, match="--evs, --seed: the run config"):
         serve_settings(parser.parse_args([*cmd[5:], "--evs", "5", "--seed", "1"]))
+
+
+def test_grid_serve_needs_credentials_unless_told_otherwise(tmp_path):
+    out = fedv2g("grid", "serve", "--port", "0", "--price-source", "synthetic")
+    assert out.returncode == 2 and "give --secret-file" in out.stderr and "--insecure" in out.stderr, out.stderr
+    secret = tmp_path / "grid.secret"
+    secret.write_text("x" * 32)
+    out = fedv2g("grid", "serve", "--port", "0", "--secret-file", str(secret), "--insecure")
+    assert out.returncode == 2 and "contradict" in out.stderr, out.stderr
 
 
 def test_grid_serve_refuses_bad_run_config_text():

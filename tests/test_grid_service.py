@@ -51,8 +51,12 @@ def test_bad_requests_get_clear_statuses(service):
         return lambda: s.Submit(pb.Submission(ev_id=ev, token=token, episode=episode, actions=[action]), timeout=5)
 
     cases = [
-        (submit(ev="ev-zz", token="x"), grpc.StatusCode.NOT_FOUND, "unknown EV 'ev-zz'"),
-        (submit(token=ev_token(SECRET, "ev-b")), grpc.StatusCode.PERMISSION_DENIED, "credential does not belong"),
+        # An unknown EV and a wrong credential look the same (ids cannot be enumerated); any text is a
+        # wrong credential, non-ASCII included; an EV with its own credential that has not joined is told so.
+        (submit(ev="ev-zz", token="x"), grpc.StatusCode.UNAUTHENTICATED, "no such EV, or not its credential"),
+        (submit(token=ev_token(SECRET, "ev-b")), grpc.StatusCode.UNAUTHENTICATED, "no such EV, or not its credential"),
+        (submit(token="jeton-é-ü-\u2603"), grpc.StatusCode.UNAUTHENTICATED, "no such EV, or not its credential"),
+        (submit(ev="ev-zz", token=ev_token(SECRET, "ev-zz")), grpc.StatusCode.NOT_FOUND, "unknown EV 'ev-zz'"),
         (submit(power=float("nan")), grpc.StatusCode.INVALID_ARGUMENT, "power_mw is nan"),
         (submit(power=5.0), grpc.StatusCode.INVALID_ARGUMENT, "outside"),
         (submit(slot=5), grpc.StatusCode.FAILED_PRECONDITION, "in the future"),
@@ -60,7 +64,11 @@ def test_bad_requests_get_clear_statuses(service):
         (lambda: s.Join(pb.JoinRequest(ev_id="ev-c", bus_ids=[3], token=ev_token(SECRET, "ev-c")), timeout=5),
          grpc.StatusCode.INVALID_ARGUMENT, "bus 3 of case74ds has no charging station"),
         (lambda: s.Join(pb.JoinRequest(ev_id="ev-c", bus_ids=[2], token="forged"), timeout=5),
-         grpc.StatusCode.PERMISSION_DENIED, "credential"),
+         grpc.StatusCode.UNAUTHENTICATED, "credential"),
+        (lambda: s.Join(pb.JoinRequest(ev_id="ev-c", bus_ids=[2], token="ünïcödé"), timeout=5),
+         grpc.StatusCode.UNAUTHENTICATED, "credential"),
+        (lambda: list(s.Subscribe(pb.SubscribeRequest(ev_id="ev-a", token="ça"), timeout=5)),
+         grpc.StatusCode.UNAUTHENTICATED, "credential"),
         (lambda: grpc.insecure_channel(target).unary_unary("/fedv2g.grid.v1.Grid/Submit")(b"\xff\xff\xff\x0fjunk",
                                                                                           timeout=5),
          grpc.StatusCode.INVALID_ARGUMENT, "not a valid fedv2g.grid.v1.Submission"),
@@ -159,7 +167,7 @@ def test_episode_wire_must_be_batch_or_slots():
 
 def test_remote_link_reports_refusal(service):
     target, _ = service
-    with pytest.raises(GridServiceError, match="PERMISSION_DENIED"):
+    with pytest.raises(GridServiceError, match="UNAUTHENTICATED"):
         RemoteGridLink(target, "ev-f", [2], "forged-token", timeout_s=10)
 
 
@@ -266,7 +274,7 @@ def test_a_leaving_submission_with_actions_is_refused(service):
                                                            actions=[action]), timeout=5))
     assert code == grpc.StatusCode.INVALID_ARGUMENT and "a leaving submission carries no actions" in details
     code, _ = code_of(lambda: s.Submit(pb.Submission(ev_id="ev-h", token="wrong", leaving=True), timeout=5))
-    assert code == grpc.StatusCode.PERMISSION_DENIED
+    assert code == grpc.StatusCode.UNAUTHENTICATED
     assert s.Submit(pb.Submission(ev_id="ev-h", token=ev_token(SECRET, "ev-h"), leaving=True), timeout=5).accepted == 0
     assert s.Health(pb.HealthRequest(), timeout=5).status == "serving"
 

@@ -121,8 +121,8 @@ def test_mtls_needs_the_evs_certificate(tmp_path, pki):
 
 
 def test_mtls_without_a_server_certificate_is_refused(tmp_path, pki):
-    res = subprocess.run([sys.executable, "-m", "fedv2g", "grid", "serve", "--port", "1", "--tls-client-ca",
-                          str(pki / "ca.pem")], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "fedv2g", "grid", "serve", "--port", "1", "--insecure",
+                          "--tls-client-ca", str(pki / "ca.pem")], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--tls-client-ca (mTLS) needs --tls-cert and --tls-key" in res.stderr, res.stderr
 
 

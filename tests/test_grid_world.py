@@ -122,9 +122,11 @@ def test_episode_batch_equals_slot_by_slot(net74):
 @pytest.mark.parametrize(
     ("call", "code", "text"),
     [
-        (lambda w, t: w.submit("ev-9", t, 0, [(0, 2, 0.0)]), "NOT_FOUND", "unknown EV 'ev-9'"),
-        (lambda w, t: w.submit("ev-0", ev_token(SECRET, "ev-1"), 0, [(0, 2, 0.0)]), "PERMISSION_DENIED",
-         "credential does not belong to EV 'ev-0'"),
+        (lambda w, t: w.submit("ev-9", t, 0, [(0, 2, 0.0)]), "UNAUTHENTICATED", "EV 'ev-9': no such EV, or not its"),
+        (lambda w, t: w.submit("ev-9", ev_token(SECRET, "ev-9"), 0, [(0, 2, 0.0)]), "NOT_FOUND", "unknown EV 'ev-9'"),
+        (lambda w, t: w.submit("ev-0", ev_token(SECRET, "ev-1"), 0, [(0, 2, 0.0)]), "UNAUTHENTICATED",
+         "EV 'ev-0': no such EV, or not its credential"),
+        (lambda w, t: w.submit("ev-0", "\u00e9\ud800", 0, [(0, 2, 0.0)]), "UNAUTHENTICATED", "not its credential"),
         (lambda w, t: w.submit("ev-0", t, 0, [(0, 2, math.nan)]), "INVALID_ARGUMENT", "power_mw is nan"),
         (lambda w, t: w.submit("ev-0", t, 0, [(0, 2, 0.5)]), "INVALID_ARGUMENT", "outside [-0.00588, 0.0306122] MW"),
         (lambda w, t: w.submit("ev-0", t, 0, [(0, 4, 0.0)]), "PERMISSION_DENIED", "bus 4 is not one of its stations"),
@@ -210,8 +212,10 @@ def test_between_episodes_a_dropped_connection_is_absent_a_clean_leave_is_waited
 def test_leaving_needs_a_known_ev_and_its_credential(net74):
     world = make_world(net74)
     joined(world, 1)
-    with pytest.raises(WorldError, match="credential does not belong") as err:
+    with pytest.raises(WorldError, match="not its credential") as err:
         world.leave("ev-0", "wrong")
-    assert err.value.code == "PERMISSION_DENIED"
-    with pytest.raises(WorldError, match="unknown EV"):
+    assert err.value.code == "UNAUTHENTICATED"
+    with pytest.raises(WorldError, match="not its credential"):
         world.leave("ev-9", "x")
+    with pytest.raises(WorldError, match="unknown EV"):
+        world.leave("ev-9", ev_token(SECRET, "ev-9"))

@@ -30,6 +30,17 @@ def content(ev: int = 0, episodes: int = 2, arrays: dict[str, np.ndarray] | None
     return RecordDict({"arrays": packed, "arrays-layout": layout, "metrics": MetricRecord(m)})
 
 
+def with_layout(layout: str) -> RecordDict:
+    """A reply whose arrays' layout is `layout` (JSON text from another process)."""
+    from flwr.app import ConfigRecord
+
+    from common.model_wire import LAYOUT
+
+    reply = content()
+    reply["arrays-layout"] = ConfigRecord({LAYOUT: layout})
+    return reply
+
+
 def test_a_good_reply_gives_its_metrics_and_arrays():
     metrics, arrays = read_reply(content(ev=2), num_evs=3, reference=GLOBAL)
     assert metrics.ev == 2 and metrics.row()["mean-sum"] == -1.0
@@ -44,6 +55,11 @@ def test_a_good_reply_gives_its_metrics_and_arrays():
     (lambda: content(arrays={**GLOBAL, "actor.w": np.zeros((1, 3, 3), np.float32)}),
      "array 'actor.w' has shape (1, 3, 3), the global model's is (1, 3, 2)"),
     (lambda: content(arrays={**GLOBAL, "q1.b": np.full((1, 4), np.inf, np.float32)}), "'q1.b' holds non-finite"),
+    (lambda: content(arrays={**GLOBAL, "q1.b": np.full((1, 4), 3e38, np.float32)}), "beyond any trained weight"),
+    (lambda: with_layout('{"dtype": "<f4", "arrays": [["actor.w", [Infinity]]]}'), "OverflowError"),
+    (lambda: with_layout("[" * 100_000 + "]" * 100_000), "characters long"),
+    (lambda: with_layout("[" * 20_000 + "]" * 20_000), "RecursionError"),
+    (lambda: with_layout('{"dtype": "<f4", "arrays": [["actor.w", [-6]], ["q1.b", [-1]]]}'), "negative dimension"),
     (lambda: RecordDict({"arrays": ArrayRecord({})}), "no 'metrics' record"),
     (lambda: RecordDict({"metrics": content().metric_records["metrics"]}), "no 'arrays' and 'arrays-layout'"),
 ])
@@ -83,6 +99,27 @@ def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplo
     text = caplog.text
     assert "round 5" in text and "sum has 1 values for 2 episodes" in text and "a second reply for EV 2" in text
     assert "replied with an error: ClientApp raised" in text
+
+
+def test_no_reply_ends_the_round_whatever_it_raises(caplog, run_identity, monkeypatch):
+    """A reply whose reading raises anything, not only ValueError, is left out with its reason; the
+    round goes on with the others."""
+    import server.server_app as server_app
+
+    sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
+    replies = [Message(content=content(ev=k), reply_to=sent) for k in range(3)]
+    real = server_app.read_reply
+
+    def flaky(c, **kw):
+        if int(c.metric_records["metrics"]["ev"]) == 1:
+            raise MemoryError("a reply too large to read")
+        return real(c, **kw)
+
+    monkeypatch.setattr(server_app, "read_reply", flaky)
+    with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
+        good = usable_replies(3, replies, 3, GLOBAL)
+    assert [m.ev for m, _ in good] == [0, 2]
+    assert "reply left out: MemoryError: a reply too large to read" in caplog.text
 
 
 def test_round_zero_keeps_the_layout_most_evs_share_and_refuses_non_finite_values(caplog, run_identity):

@@ -123,17 +123,19 @@ class HealthRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class HealthReply(_message.Message):
-    __slots__ = ("status", "episode", "slot", "joined", "solve_ms_p50", "connected")
+    __slots__ = ("status", "episode", "slot", "joined", "solve_ms_p50", "connected", "streams")
     STATUS_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     SLOT_FIELD_NUMBER: _ClassVar[int]
     JOINED_FIELD_NUMBER: _ClassVar[int]
     SOLVE_MS_P50_FIELD_NUMBER: _ClassVar[int]
     CONNECTED_FIELD_NUMBER: _ClassVar[int]
+    STREAMS_FIELD_NUMBER: _ClassVar[int]
     status: str
     episode: int
     slot: int
     joined: int
     solve_ms_p50: float
     connected: int
-    def __init__(self, status: _Optional[str] = ..., episode: _Optional[int] = ..., slot: _Optional[int] = ..., joined: _Optional[int] = ..., solve_ms_p50: _Optional[float] = ..., connected: _Optional[int] = ...) -> None: ...
+    streams: int
+    def __init__(self, status: _Optional[str] = ..., episode: _Optional[int] = ..., slot: _Optional[int] = ..., joined: _Optional[int] = ..., solve_ms_p50: _Optional[float] = ..., connected: _Optional[int] = ..., streams: _Optional[int] = ...) -> None: ...

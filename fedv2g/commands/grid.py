@@ -149,6 +149,11 @@ def run_serve(args: argparse.Namespace) -> int:
         config, world_cfg = serve_settings(args)
         n_days = -(-args.slots // 24)
         prices = PriceSchedule(world_cfg.prices, config.world_seed, OneDay(args.split, n_days=n_days))
+        if args.secret_file is None and not args.insecure:
+            raise ValueError("the grid needs per-EV credentials: give --secret-file (a file of at least 16 random "
+                             "bytes), or --insecure to serve without them")
+        if args.secret_file is not None and args.insecure:
+            raise ValueError("--secret-file and --insecure contradict each other")
         secret = read_secret(args.secret_file)
         tls = None
         if args.tls_client_ca and not (args.tls_cert and args.tls_key):
