@@ -128,7 +128,7 @@ class GridServicer:
         return pb.JoinReply(
             case_name=self.world.network.name, station_bus_ids=self.world.network.station_bus_ids.tolist(),
             n_evs=cfg.n_evs, slots_per_episode=cfg.slots_per_episode, slot_deadline_s=cfg.slot_deadline_s,
-            world_seed=cfg.world_seed, bus_ids=list(buses),
+            first_slot_deadline_s=cfg.first_slot_deadline_s, world_seed=cfg.world_seed, bus_ids=list(buses),
         )
 
     def _submit(self, request: Any, ev_id: str) -> int:

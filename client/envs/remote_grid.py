@@ -48,10 +48,33 @@ class GridServiceError(RuntimeError):
     """The grid service refused a request or went away; the message carries its gRPC status."""
 
 
+class GridUnavailableError(GridServiceError):
+    """The grid service went away or stopped answering (killed, frozen, unreachable), as opposed to a
+    request it refused: the episode in flight is lost, and the run may try again once it is back."""
+
+
+# The statuses the grid gives on purpose (grid.world.WorldError, gRPC's own size limit): a refusal.
+# Anything else on a stream (UNAVAILABLE, INTERNAL after a reset connection, CANCELLED, ...) means
+# the service is not there to answer.
+REFUSALS = frozenset({grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.FAILED_PRECONDITION,
+                      grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNAUTHENTICATED,
+                      grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED})
+# What a broadcast may take beyond the grid's own deadline for its slot: the solve and the network.
+READ_MARGIN_S = 30.0
+
+
 def _status(exc: grpc.RpcError) -> str:
     code = exc.code() if hasattr(exc, "code") else None
     details = exc.details() if hasattr(exc, "details") else str(exc)
     return f"{getattr(code, 'name', code)}: {details}"
+
+
+def _failure(exc: grpc.RpcError, what: str) -> GridServiceError:
+    """`what` failed: a refusal (GridServiceError) or the grid gone (GridUnavailableError), as its status says."""
+    code = exc.code() if hasattr(exc, "code") else None
+    if code in REFUSALS:
+        return GridServiceError(f"grid service refused {what}: {_status(exc)}")
+    return GridUnavailableError(f"grid service unavailable during {what}: {_status(exc)}")
 
 
 class RemoteGridLink:
@@ -68,12 +91,16 @@ class RemoteGridLink:
         client_cert: tuple[bytes, bytes] | None = None,
         timeout_s: float = 600.0,
         episode_wire: Literal["batch", "slots"] = "batch",
+        read_margin_s: float = READ_MARGIN_S,
     ) -> None:
+        """`timeout_s`: how long joining and other single calls may take. A slot's broadcast is waited
+        for as long as the grid's own deadline for that slot (its Join reply gives them) plus
+        `read_margin_s`; past that the grid counts as unavailable (GridUnavailableError)."""
         if episode_wire not in ("batch", "slots"):
             raise ValueError(f"episode_wire must be 'batch' or 'slots', got {episode_wire!r}")
         self.episode_wire = episode_wire
         tune_this_process()  # before this process's first channel: gRPC core reads it when it starts
-        self.ev_id, self.token, self.timeout_s = ev_id, token, timeout_s
+        self.ev_id, self.token, self.timeout_s, self.read_margin_s = ev_id, token, timeout_s, read_margin_s
         self._loop = asyncio.new_event_loop()
         # A caller already inside an event loop (a notebook, an async ClientApp) cannot have this
         # thread drive a second one: the link's loop then runs in a thread of its own (a hand-off
@@ -120,6 +147,12 @@ class RemoteGridLink:
             raise GridServiceError(f"grid service at {target} did not answer within {self.timeout_s} s") from None
         except grpc.RpcError as exc:
             raise GridServiceError(f"grid service refused EV {self.ev_id!r} joining: {_status(exc)}") from None
+
+    def read_deadline_s(self, slot: int) -> float:
+        """How long slot `slot`'s broadcast may take: the grid's deadline for it (an episode's first slot
+        waits for every EV) plus the margin; a grid that gives no deadlines gets `timeout_s`."""
+        grid = self.join.first_slot_deadline_s if slot == 0 else self.join.slot_deadline_s
+        return grid + self.read_margin_s if grid > 0 else self.timeout_s
 
     @property
     def station_bus_ids(self) -> NDArray[np.int64]:
@@ -179,20 +212,27 @@ class RemoteGridLink:
                 await self._call.write(pb.Submission(episode=episode, actions=actions))
         except grpc.RpcError as exc:  # the stream already ended: its status says why
             self._call = None
-            raise GridServiceError(f"grid service refused episode {episode}: {_status(exc)}") from None
+            raise _failure(exc, f"episode {episode}") from None
         except asyncio.InvalidStateError:  # written after the grid closed the stream (status follows)
             pass
         replies = []
         for action in actions:
+            deadline = self.read_deadline_s(action.slot)
             try:
-                reply = await self._call.read()  # a stream ended with an error status raises it
+                # A stream ended with an error status raises it; a grid that froze, or whose host went
+                # away without closing the connection, answers nothing: the deadline bounds the wait.
+                reply = await asyncio.wait_for(self._call.read(), deadline)
             except grpc.RpcError as exc:
                 self._call = None
-                raise GridServiceError(
-                    f"grid service refused slot {action.slot} of episode {episode}: {_status(exc)}") from None
+                raise _failure(exc, f"slot {action.slot} of episode {episode}") from None
+            except TimeoutError:
+                self._call.cancel()
+                self._call = None
+                raise GridUnavailableError(f"grid service unavailable: no broadcast of slot {action.slot} of "
+                                           f"episode {episode} within {deadline:g} s") from None
             if reply is grpc.aio.EOF:
                 self._call = None
-                raise GridServiceError("the grid service closed this EV's session")
+                raise GridUnavailableError("grid service unavailable: it closed this EV's session")
             if (reply.episode, reply.slot) != (episode, action.slot):
                 raise GridServiceError(
                     f"expected the broadcast of {episode}/{action.slot}, got {reply.episode}/{reply.slot}")

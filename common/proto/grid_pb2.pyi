@@ -17,7 +17,7 @@ class JoinRequest(_message.Message):
     def __init__(self, ev_id: _Optional[str] = ..., bus_ids: _Optional[_Iterable[int]] = ..., token: _Optional[str] = ...) -> None: ...
 
 class JoinReply(_message.Message):
-    __slots__ = ("case_name", "station_bus_ids", "n_evs", "slots_per_episode", "slot_deadline_s", "world_seed", "bus_ids")
+    __slots__ = ("case_name", "station_bus_ids", "n_evs", "slots_per_episode", "slot_deadline_s", "world_seed", "bus_ids", "first_slot_deadline_s")
     CASE_NAME_FIELD_NUMBER: _ClassVar[int]
     STATION_BUS_IDS_FIELD_NUMBER: _ClassVar[int]
     N_EVS_FIELD_NUMBER: _ClassVar[int]
@@ -25,6 +25,7 @@ class JoinReply(_message.Message):
     SLOT_DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
     WORLD_SEED_FIELD_NUMBER: _ClassVar[int]
     BUS_IDS_FIELD_NUMBER: _ClassVar[int]
+    FIRST_SLOT_DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
     case_name: str
     station_bus_ids: _containers.RepeatedScalarFieldContainer[int]
     n_evs: int
@@ -32,7 +33,8 @@ class JoinReply(_message.Message):
     slot_deadline_s: float
     world_seed: int
     bus_ids: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, case_name: _Optional[str] = ..., station_bus_ids: _Optional[_Iterable[int]] = ..., n_evs: _Optional[int] = ..., slots_per_episode: _Optional[int] = ..., slot_deadline_s: _Optional[float] = ..., world_seed: _Optional[int] = ..., bus_ids: _Optional[_Iterable[int]] = ...) -> None: ...
+    first_slot_deadline_s: float
+    def __init__(self, case_name: _Optional[str] = ..., station_bus_ids: _Optional[_Iterable[int]] = ..., n_evs: _Optional[int] = ..., slots_per_episode: _Optional[int] = ..., slot_deadline_s: _Optional[float] = ..., world_seed: _Optional[int] = ..., bus_ids: _Optional[_Iterable[int]] = ..., first_slot_deadline_s: _Optional[float] = ...) -> None: ...
 
 class SlotAction(_message.Message):
     __slots__ = ("slot", "bus_id", "power_mw")
