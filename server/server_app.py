@@ -109,9 +109,12 @@ def main(grid: Grid, context: Context) -> None:
     # Before the first average there is no global model here: each EV starts round 0 from the fleet's
     # first model (Algorithm 2, line 1), which it builds itself (client.training.first_global_model).
     start, global_arrays = last_round(out) if cfg.resume else (-1, None)
+    bound: dict[int, int] = {}  # node id -> the EV index its first usable reply named
     with spawned_grid(cfg):
         for rnd in range(start + 1, cfg.num_server_rounds):
             nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s)
+            for gone in set(bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
+                del bound[gone]
             content = RecordDict({"config": ConfigRecord({"round": rnd, "episodes": cfg.episodes_per_round,
                                                            "first-episode": rnd * cfg.episodes_per_round})})
             if federated and global_arrays is not None:
@@ -119,7 +122,7 @@ def main(grid: Grid, context: Context) -> None:
             messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
-            good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None, federated)
+            good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None, federated, bound)
             rows = [metrics.row() for metrics, _ in good]
             if federated and good:
                 global_arrays = fedavg([arrays for _, arrays in good])
@@ -131,7 +134,8 @@ def main(grid: Grid, context: Context) -> None:
 
 
 def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: dict[str, np.ndarray] | None,
-                   federated: bool | None = None) -> list[tuple[RoundMetrics, dict[str, np.ndarray] | None]]:
+                   federated: bool | None = None, bound: dict[int, int] | None = None,
+                   ) -> list[tuple[RoundMetrics, dict[str, np.ndarray] | None]]:
     """The round's replies that FedAvg and the metrics can use, in EV order (as the local engine
     averages along its agent axis); each one left out is logged with the reason.
 
@@ -139,6 +143,10 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
     metrics, arrays of another name or shape than `reference`, non-finite values), a second reply for
     an EV already counted, and in a federated round without a reference (round 0) arrays whose layout
     is not the one most replies share. `federated` defaults to "a reference is given".
+
+    `bound` (node id -> EV index, kept by the caller across rounds): a node is bound to the EV its
+    first usable reply named; a later reply of that node naming another EV is left out, and so is a
+    reply naming an EV that another node is bound to.
     """
     federated = reference is not None if federated is None else federated
     good: dict[int, tuple[RoundMetrics, dict[str, np.ndarray] | None]] = {}
@@ -157,6 +165,17 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
         if metrics.ev in good:
             log.warning("round %d: node %s: a second reply for EV %d left out", rnd, node, metrics.ev)
             continue
+        if bound is not None:
+            owner = {ev: n for n, ev in bound.items()}.get(metrics.ev, node)
+            if bound.get(node, metrics.ev) != metrics.ev:
+                log.warning("round %d: node %s: reply for EV %d left out: the node is EV %d's", rnd, node,
+                            metrics.ev, bound[node])
+                continue
+            if owner != node:
+                log.warning("round %d: node %s: reply for EV %d left out: that EV is node %s's", rnd, node,
+                            metrics.ev, owner)
+                continue
+            bound[node] = metrics.ev
         good[metrics.ev] = (metrics, arrays)
     if federated and reference is None:
         shared = fleet_layout({ev: arrays for ev, (_, arrays) in good.items() if arrays is not None})

@@ -101,6 +101,23 @@ def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplo
     assert "replied with an error: ClientApp raised" in text
 
 
+def test_a_node_is_bound_to_the_ev_of_its_first_reply(caplog, run_identity):
+    """A node cannot switch to another EV's index in a later round, nor take an index another node holds."""
+    def reply_from(node: int, ev: int) -> Message:
+        sent = Message(content=RecordDict(), dst_node_id=node, message_type="train")
+        return Message(content=content(ev=ev), reply_to=sent)
+
+    bound: dict[int, int] = {}
+    first = usable_replies(0, [reply_from(10, 0), reply_from(11, 1)], 3, GLOBAL, bound=bound)
+    assert [m.ev for m, _ in first] == [0, 1] and bound == {10: 0, 11: 1}
+    with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
+        later = usable_replies(1, [reply_from(10, 2), reply_from(11, 1), reply_from(12, 0)], 3, GLOBAL, bound=bound)
+    assert [m.ev for m, _ in later] == [1]
+    assert "node 10: reply for EV 2 left out: the node is EV 0's" in caplog.text
+    assert "node 12: reply for EV 0 left out: that EV is node 10's" in caplog.text
+    assert bound == {10: 0, 11: 1}
+
+
 def test_no_reply_ends_the_round_whatever_it_raises(caplog, run_identity, monkeypatch):
     """A reply whose reading raises anything, not only ValueError, is left out with its reason; the
     round goes on with the others."""
