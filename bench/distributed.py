@@ -138,7 +138,8 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         grid_log = tmp / "grid.log"
         logs.append(open(grid_log, "w"))  # noqa: SIM115 - closed in finally
         run = FlowerRunConfig(num_evs=args.evs, seed=args.seed, slot_deadline_s=args.deadline,
-                              first_slot_deadline_s=600, grid_address=target)
+                              first_slot_deadline_s=600, grid_address=target, num_server_rounds=1,
+                              episodes_per_round=run_episodes)
         grid_cmd = run_serve_command(run, solver=args.solver, secret_file=secret_file)
         grid = subprocess.Popen(grid_cmd, cwd=ROOT, env=env, stdout=logs[-1], stderr=subprocess.STDOUT,
                                 start_new_session=True)

@@ -55,9 +55,13 @@ def loop_settings(run: FlowerRunConfig) -> dict[str, Any]:
 
 def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:
     """The grid service's settings that the run decides (grid.world.GridServiceConfig fields): the
-    fleet, the clock's seed and deadlines, and what the EVs' world decides (`world_grid_settings`)."""
+    fleet, the clock's seed, deadlines and episodes, and what the EVs' world decides (`world_grid_settings`)."""
     return {"n_evs": run.num_evs, "world_seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
-            "first_slot_deadline_s": run.first_slot_deadline_s, **world_grid_settings(world_config(run))}
+            "first_slot_deadline_s": run.first_slot_deadline_s,
+            # the run's clock: no EV can move the grid to an episode the run does not have
+            "run_episodes": run.num_server_rounds * run.episodes_per_round,
+            "episodes_per_round": run.episodes_per_round, "resumed": run.resume,
+            **world_grid_settings(world_config(run))}
 
 
 def world_grid_settings(world: EVWorldConfig) -> dict[str, Any]:

@@ -21,7 +21,9 @@ ARG PIP_INDEX_URL=""
 ARG PIP_EXTRA_INDEX_URL=""
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_DEFAULT_TIMEOUT=180
 WORKDIR /app
-COPY pyproject.toml README.md ./
+# Only what the dependencies depend on, so that a change of the code or the README rebuilds none of them
+# (pyproject names README.md as the readme: an empty one stands in for it here).
+COPY pyproject.toml ./
 COPY deploy/setup.sh deploy/build_ipopt.sh deploy/
 # deploy/setup.sh does here what it does on a Debian 12 machine: Debian's Ipopt and ASL packages, the
 # `ipopt` executable (deploy/build_ipopt.sh), .venv with the project in one resolve (no extras: the
@@ -29,6 +31,7 @@ COPY deploy/setup.sh deploy/build_ipopt.sh deploy/
 # .venv first (the version pyproject pins), so that resolve keeps it. setup.sh's optional
 # docker-compose (a dev-machine test tool) is pinned out. Empty pip settings are dropped.
 RUN for v in PIP_CERT PIP_FIND_LINKS PIP_INDEX_URL PIP_EXTRA_INDEX_URL; do [ -n "$(printenv $v)" ] || unset $v; done \
+ && touch README.md \
  && printf 'Package: docker-compose\nPin: release *\nPin-Priority: -1\n' \
         > /etc/apt/preferences.d/fedv2g-no-docker-compose \
  && torch="$(grep -o '"torch==[^"]*"' pyproject.toml | tr -d '"')" && test -n "$torch" \

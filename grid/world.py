@@ -62,6 +62,12 @@ class GridServiceConfig(BaseModel):
     )
     world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
     fleet_seed: int = Field(0, description="the EVs' FleetConfig.fleet_seed: which stations EV K is given at Join")
+    run_episodes: int | None = Field(
+        None, ge=1, description="episodes of the run (rounds x episodes per round): no EV may name one beyond; "
+        "None: a grid of no particular run, any episode")
+    episodes_per_round: int = Field(1, ge=1, description="a resumed run starts at a multiple of this")
+    resumed: bool = Field(True, description="False: the run starts at episode 0, so a fresh grid opens there and "
+                          "nowhere else; True: at the first episode of any round (a resumed run's)")
     distinct_home_buses: bool = Field(True, description="the EVs' FleetConfig.distinct_home_buses")
 
     @model_validator(mode="after")
@@ -266,9 +272,12 @@ class GridWorld:
                 "FAILED_PRECONDITION",
                 f"episode {episode} is in the future: episode {self.episode} is at slot {self.slot}",
             )
-        # A grid that has run no episode yet starts at the first one named: a resumed run (the
-        # ServerApp continuing from its last round's checkpoint) starts at that round's first episode,
-        # and the price day of an episode depends on its number alone, so it gets the same days.
+        # A grid that has run no episode yet starts at the first one named, within what the run allows
+        # (`_check_first_episode`): a resumed run (the ServerApp continuing from its last round's
+        # checkpoint) starts at that round's first episode, and the price day of an episode depends
+        # on its number alone, so it gets the same days.
+        if self.episode < 0:
+            self._check_first_episode(episode)
         if self.episode >= 0 and episode != self.episode + 1:
             state = "already over" if episode < self.episode else "in the future"
             raise WorldError(
@@ -284,6 +293,17 @@ class GridWorld:
         self._episode_idle = 0
         self._first_deadline_passed = False
 
+    def _check_first_episode(self, episode: int) -> None:
+        """One EV must not move the world's clock where the run never goes (2**62: every other EV's
+        episode would then be over): a run that is not resumed starts at 0, a resumed one at a round's
+        first episode."""
+        cfg = self.config
+        if not cfg.resumed and episode != 0:
+            raise WorldError("FAILED_PRECONDITION", f"episode {episode}: this run starts at episode 0")
+        if episode % cfg.episodes_per_round:
+            raise WorldError("FAILED_PRECONDITION", f"episode {episode}: a run resumes at a round's first episode "
+                             f"(a multiple of {cfg.episodes_per_round})")
+
     def submit(self, ev_id: str, token: str, episode: int, actions: list[tuple[int, int, float]], *,
                authenticated: bool = False) -> int:
         """Accept one slot's action (per-slot mode) or all slots of an episode (episode batching).
@@ -294,6 +314,9 @@ class GridWorld:
         ev = self._ev(ev_id, token) if not authenticated else self._known_ev(ev_id)
         if episode < 0:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: episode must be >= 0, got {episode}")
+        if self.config.run_episodes is not None and episode >= self.config.run_episodes:
+            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: episode {episode} is beyond the run's episodes "
+                             f"0..{self.config.run_episodes - 1}")
         if not actions:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
         for slot, bus, power in actions:

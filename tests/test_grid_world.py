@@ -219,3 +219,28 @@ def test_leaving_needs_a_known_ev_and_its_credential(net74):
         world.leave("ev-9", "x")
     with pytest.raises(WorldError, match="unknown EV"):
         world.leave("ev-9", ev_token(SECRET, "ev-9"))
+
+
+def test_one_ev_cannot_move_the_clock_where_the_run_never_goes(net74):
+    """A fresh grid opens at the first episode named, but only where its run can start: 0 for a run that
+    is not resumed, a round's first episode for a resumed one, and never beyond the run's episodes."""
+    async def scenario():
+        fresh = make_world(net74, run_episodes=6, episodes_per_round=2, resumed=False)
+        (ev, tok), *_ = joined(fresh, 3)
+        for episode, code, text in [(2**62, "INVALID_ARGUMENT", "beyond the run's episodes 0..5"),
+                                    (6, "INVALID_ARGUMENT", "beyond the run's episodes"),
+                                    (2, "FAILED_PRECONDITION", "this run starts at episode 0")]:
+            with pytest.raises(WorldError, match=text) as err:
+                fresh.submit(ev, tok, episode, [(0, 2, 0.0)])
+            assert err.value.code == code
+        assert fresh.episode == -1
+        fresh.submit(ev, tok, 0, [(0, 2, 0.0)])
+        assert fresh.episode == 0
+        resumed = make_world(net74, run_episodes=6, episodes_per_round=2, resumed=True)
+        (ev, tok), *_ = joined(resumed, 3)
+        with pytest.raises(WorldError, match="resumes at a round's first episode"):
+            resumed.submit(ev, tok, 3, [(0, 2, 0.0)])
+        resumed.submit(ev, tok, 4, [(0, 2, 0.0)])
+        assert resumed.episode == 4
+
+    run(scenario())
