@@ -41,6 +41,9 @@ CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0)]
 # 0.5 KB, 16 KB for a month-long episode. gRPC refuses anything larger (RESOURCE_EXHAUSTED) before it is
 # read into memory or decoded, so a caller cannot make the grid hold or parse megabytes.
 MAX_REQUEST_BYTES = 64 * 1024
+# An EV needs one broadcast stream, two while a reconnecting client's new stream takes over from its
+# old one; each open stream holds a coroutine and a queue here, so an EV gets no more.
+MAX_STREAMS_PER_EV = 2
 
 
 class _Undecodable:
@@ -85,6 +88,7 @@ class GridServicer:
         self._shared_for: list[SlotResult] | None = None
         self._shared_bytes: list[bytes] = []
         self.streams = 0  # broadcast streams open now (Health)
+        self._streams_of: dict[str, int] = {}  # open streams per EV
 
     def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[bytes]:
         """This EV's serialized broadcasts of `results`.
@@ -157,8 +161,12 @@ class GridServicer:
         def listener(results: list[SlotResult]) -> None:
             queue.put_nowait(self._broadcasts(ev_id, results))
 
+        if self._streams_of.get(ev_id, 0) >= MAX_STREAMS_PER_EV:
+            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
+                                f"EV {ev_id!r} already has {MAX_STREAMS_PER_EV} broadcast streams open")
         self.world.listen(ev_id, listener)
         self.streams += 1
+        self._streams_of[ev_id] = self._streams_of.get(ev_id, 0) + 1
         try:
             while (item := await queue.get()) is not None:  # None: the EV said it is leaving
                 if isinstance(item, WorldError):
@@ -169,6 +177,9 @@ class GridServicer:
             # The client went away: do not wait for it, unless a newer stream of the EV took over.
             self.world.unlisten(ev_id, listener)
             self.streams -= 1
+            self._streams_of[ev_id] -= 1
+            if not self._streams_of[ev_id]:
+                del self._streams_of[ev_id]
 
     async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
         await _check_decoded(request, context)

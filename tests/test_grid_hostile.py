@@ -82,6 +82,28 @@ def test_a_second_stream_of_an_ev_keeps_its_broadcasts_when_the_first_ends(servi
     channel.close()
 
 
+def test_an_ev_holds_at_most_two_broadcast_streams(service):
+    """Each open stream costs the grid a coroutine and a queue: one EV's credential opens no more than two."""
+    target, _ = service
+    channel = grpc.insecure_channel(target)
+    s = pb_grpc.GridStub(channel)
+    tok = ev_token(SECRET, "ev-0")
+    s.Join(pb.JoinRequest(ev_id="ev-0", token=tok), timeout=5)
+    request = pb.SubscribeRequest(ev_id="ev-0", token=tok)
+    open_ = [s.Subscribe(request, timeout=60) for _ in range(2)]
+    wait_until(lambda: s.Health(pb.HealthRequest(), timeout=5).streams == 2, timeout_s=10, what="two streams")
+    with pytest.raises(grpc.RpcError) as err:
+        next(s.Subscribe(request, timeout=10))
+    assert err.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and "already has 2" in err.value.details()
+    open_[0].cancel()
+    wait_until(lambda: s.Health(pb.HealthRequest(), timeout=5).streams == 1, timeout_s=10, what="one stream")
+    third = s.Subscribe(request, timeout=60)  # a freed place can be taken again
+    wait_until(lambda: s.Health(pb.HealthRequest(), timeout=5).streams == 2, timeout_s=10, what="two again")
+    for stream in (open_[1], third):
+        stream.cancel()
+    channel.close()
+
+
 def test_the_episode_rpc_keeps_a_bounded_cache(service):
     """Anyone may ask for any episode's days: the answers stay right, the memory does not grow with them."""
     from common.ev_config import PriceConfig
