@@ -23,6 +23,16 @@ def networks():
     return {name: load_case(name) for name in ("case74ds", "case33bw", "case69")}
 
 
+@pytest.fixture
+def service(tmp_path):
+    """`fedv2g grid serve` of 2 EVs with credentials (service_helpers.SECRET): (target, process)."""
+    from service_helpers import SECRET, grid_service
+
+    with grid_service(tmp_path, "--evs", "2", "--slots", "24", "--deadline", "1", "--first-deadline", "3",
+                      secret=SECRET) as (target, proc):
+        yield target, proc
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """Small agent updates are fastest on one thread, and 2 OpenMP threads on 2 shared cores can stall."""

@@ -14,6 +14,9 @@ import grpc
 
 from fedv2g.launch import ProcessGroup, free_ports
 
+# The grid secret of the tests' grids with credentials (each EV's token is grid.world.ev_token of it).
+SECRET = b"a-test-secret-of-enough-bytes"
+
 
 def free_port() -> int:
     return free_ports(1)[0]

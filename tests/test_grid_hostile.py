@@ -8,21 +8,12 @@ from __future__ import annotations
 
 import grpc
 import pytest
-from service_helpers import grid_service, wait_until
+from service_helpers import SECRET, wait_until
 
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from grid.service import MAX_REQUEST_BYTES
 from grid.world import ev_token
-
-SECRET = b"a-test-secret-of-enough-bytes"
-
-
-@pytest.fixture
-def service(tmp_path):
-    with grid_service(tmp_path, "--evs", "2", "--slots", "24", "--deadline", "5", "--first-deadline", "10",
-                      secret=SECRET) as (target, proc):
-        yield target, proc
 
 
 def rss_mb(pid: int) -> float:

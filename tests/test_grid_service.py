@@ -8,22 +8,13 @@ import threading
 import grpc
 import numpy as np
 import pytest
-from service_helpers import grid_service, wait_until
+from service_helpers import SECRET, wait_until
 
 from client.envs.grid_link import GridReply
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from grid.world import ev_token
-
-SECRET = b"a-test-secret-of-enough-bytes"
-
-
-@pytest.fixture
-def service(tmp_path):
-    with grid_service(tmp_path, "--evs", "2", "--slots", "24", "--deadline", "1", "--first-deadline", "3",
-                      secret=SECRET) as (target, proc):
-        yield target, proc
 
 
 def stub(target):
