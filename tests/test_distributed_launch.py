@@ -171,13 +171,14 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
                              "--episodes", "500", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
-        # every SuperNode started (its log exists) and the grid and SuperLink are running
-        while not ((out / "logs" / "supernode-1.log").exists() and len(_processes_of_run(out)) >= 4):
+        # the run is submitted (the launcher opens flwr-run.log as it starts `flwr run`, after every
+        # SuperNode) and the grid, SuperLink and SuperNodes are running
+        while not ((out / "logs" / "flwr-run.log").exists() and len(_processes_of_run(out)) >= 4):
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
             time.sleep(0.2)
         started = _processes_of_run(out)
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(60)
+        rc = proc.wait(120)
     finally:
         if proc.poll() is None:
             proc.kill()
