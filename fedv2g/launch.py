@@ -86,18 +86,24 @@ class ProcessGroup:
 
 @contextlib.contextmanager
 def stopped_on_exit(group: ProcessGroup) -> Iterator[ProcessGroup]:
-    """Stop the group on normal exit, on exceptions, on Ctrl-C and on SIGTERM."""
-    previous = signal.getsignal(signal.SIGTERM)
+    """Stop the group on normal exit, on exceptions, on Ctrl-C and on SIGTERM.
+
+    SIGINT is handled here too: a process started in the background by a shell inherits SIGINT
+    ignored, and Python then raises no KeyboardInterrupt for it, so a launcher started that way would
+    go on running its whole run after a Ctrl-C (`kill -INT`)."""
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
 
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield group
     finally:
         group.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def resolve_prices() -> tuple[str, str]:

@@ -167,8 +167,11 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     out = (tmp_path / "interrupted").resolve()
     env = {**os.environ, "FLWR_TELEMETRY_ENABLED": "0", "FLWR_DISABLE_UPDATE_CHECK": "1"}
     # 500 episodes: the run cannot end by itself before the Ctrl-C, however slow the machine is
+    # Started with SIGINT ignored, as a shell starts a background job (and CI may run the suite so):
+    # the launcher must still stop on it.
     proc = subprocess.Popen([sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", "2", "--rounds", "1",
-                             "--episodes", "500", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
+                             "--episodes", "500", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         deadline = time.monotonic() + 120
         # the run is submitted (the launcher opens flwr-run.log as it starts `flwr run`, after every
