@@ -109,12 +109,11 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
     ca_mount = [f"ca:{DATA}/ca:ro"] if secure else []
     completed = {"credentials": {"condition": "service_completed_successfully"}}
     tls_to_link = ["--root-certificates", ca_file] if secure else ["--insecure"]
-    credential_dirs = {"ca": "ca", "ca-key": "ca-key", "grid": "grid", "superlink": "superlink", "keys": "keys",
-                       "evs": "evs"}
+    credential_dirs = ("ca", "ca-key", "grid", "superlink", "keys", "evs")  # each at DATA/<name>
     credentials: Yaml = {
         "build": {"context": ".", "dockerfile": "deploy/Dockerfile"}, "image": IMAGE,
         "command": ["python", f"{APP}/deploy/credentials.py", "--evs", str(evs),
-                    *[a for name, folder in credential_dirs.items() for a in (f"--{name}-dir", f"{DATA}/{folder}")],
+                    *[a for name in credential_dirs for a in (f"--{name}-dir", f"{DATA}/{name}")],
                     *([] if secure else ["--insecure"])],
         "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)]
         + ([f"ca:{DATA}/ca", f"ca-key:{DATA}/ca-key", f"superlink-tls:{DATA}/superlink", f"node-keys:{DATA}/keys"]

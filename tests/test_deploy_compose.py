@@ -287,7 +287,7 @@ def local_run(tmp_path_factory):
 def try_intruders(system: LocalCompose) -> dict[str, tuple[int | None, str]]:
     """Clients the secure stack must refuse, tried once it has registered its SuperNodes: a SuperNode
     with a key of its own (not registered), a SuperNode without the stack's CA, and gRPC clients of
-    the grid in plaintext and without the CA. (exit code or None, log) of each."""
+    the grid in plaintext and without the CA. (exit code, log or status) of each."""
     import grpc
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric import ec
