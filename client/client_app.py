@@ -108,6 +108,15 @@ def train(msg: Message, context: Context) -> Message:
     return Message(content=content, reply_to=msg)
 
 
+@app.query()
+def query(msg: Message, context: Context) -> Message:
+    """The fleet's first global model (Algorithm 2, line 1; client.training.first_global_model), for a
+    server strategy that must know what every EV starts round 0 from (server.server_app.first_model)."""
+    cfg = FlowerRunConfig.from_flower(context.run_config)
+    packed, layout = to_records(first_global_model(agent_config_for(cfg), cfg.seed))
+    return Message(content=RecordDict({"first-model": packed, "first-model-layout": layout}), reply_to=msg)
+
+
 def grid_tls(node_config: Mapping[str, object]) -> tuple[bytes | None, tuple[bytes, bytes] | None]:
     """TLS to the grid from the node config: `grid-root-cert` (PEM file of the CA that signed the
     grid's certificate; without it the channel is plaintext), and for mTLS `grid-client-cert` with

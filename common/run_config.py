@@ -20,7 +20,8 @@ from common.algorithms import algorithm
 RUN_CONFIG_FILE = "run-config.json"
 # Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
 RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
-                "init-alpha", "reward-scale", "num-evs", "fleet-seed", "price-source", "world")
+                "init-alpha", "reward-scale", "num-evs", "fleet-seed", "price-source", "world", "strategy",
+                "trim-beta", "byzantine-nodes", "dp-clipping-norm", "dp-noise-multiplier")
 
 
 class FlowerRunConfig(BaseModel):
@@ -46,6 +47,13 @@ class FlowerRunConfig(BaseModel):
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
     fleet_seed: int = Field(0, ge=0, description="EVs and grid: which stations each EV is given "
                             "(common.ev_config.FleetConfig.fleet_seed)")
+    strategy: Literal["fedavg", "fedmedian", "fedtrimmedavg", "krum", "bulyan"] = Field(
+        "fedavg", description="server: Flower's aggregation rule for the federated algorithms (server.aggregation)")
+    trim_beta: float = Field(0.2, ge=0.0, lt=0.5, description="fedtrimmedavg: fraction of replies cut at each end")
+    byzantine_nodes: int = Field(0, ge=0, description="krum, bulyan: poisoned replies to withstand (f)")
+    dp_clipping_norm: float = Field(0.0, ge=0.0, description="server: > 0 clips each EV's update to this L2 norm "
+                                    "and adds Gaussian noise to the mean (Flower's central DP); 0: off")
+    dp_noise_multiplier: float = Field(0.0, ge=0.0, description="server: DP noise std = this x dp-clipping-norm / N")
     grid_address: str = Field("127.0.0.1:50151", description="host:port of the grid service")
     grid_spawn: bool = Field(False, description="the ServerApp starts the grid service itself (simulation)")
     grid_secret_file: str = Field("", description="the grid's secret (spawned grid only); empty: no credentials")
@@ -76,6 +84,15 @@ class FlowerRunConfig(BaseModel):
         if self.episode_wire == "slots" and not self.episode_batching:
             raise ValueError("episode-wire 'slots' sends an episode chosen in advance: "
                              "it needs episode-batching = true")
+        return self
+
+    @model_validator(mode="after")
+    def _robust_rule_has_enough_evs(self) -> FlowerRunConfig:
+        f = self.byzantine_nodes
+        need = {"krum": 2 * f + 3, "bulyan": 4 * f + 3}.get(self.strategy, 0)  # Krum: n > 2f + 2; Bulyan: n >= 4f + 3
+        if self.num_evs < need:
+            raise ValueError(f"strategy {self.strategy} with byzantine-nodes = {f} needs at least {need} EVs, "
+                             f"the run has {self.num_evs}")
         return self
 
     def price_overrides(self) -> dict[str, Any]:

@@ -1,13 +1,16 @@
-"""Flower ServerApp: FedAvg (common.fedavg, the engine's function) over actor and critics.
+"""Flower ServerApp: the rounds of Algorithm 2 through a Flower Strategy (server.aggregation).
 
-Algorithm 2, one round: wait for every EV's SuperNode, send the global actor and critics (fedsac;
-the other algorithms train independently and send none), collect each EV's weights and
-per-episode rewards, average, write a checkpoint and the round's metrics. A reply that is an
-error, that is malformed (server.replies), or that never comes (a vanished EV), is left out of
-the average: the round goes on.
+One round: wait for every EV's SuperNode, let the strategy pick the nodes (all of them) and keep
+what its aggregation needs, send the global actor and critics (fedsac; the other algorithms train
+independently and send none), collect each EV's weights and per-episode rewards, aggregate with
+the run's rule (`strategy`: FedAvg by default, a robust rule or central DP on request), write a
+checkpoint and the round's metrics. A reply that is an error, that is malformed (server.replies),
+or that never comes (a vanished EV), is left out: the round goes on.
 
 The initial global model is EV 0's initial weights: the local engine starts every EV of a fedsac
-run from the same, so both paths begin at one point (docs/modeling-choices.md).
+run from the same, so both paths begin at one point (docs/modeling-choices.md). Each EV builds it
+from the run seed; a strategy that must know it in round 0 (server-side DP clipping) asks the
+nodes for it first and takes the one most of them report.
 With `grid-spawn`, the ServerApp starts the grid service for the run (the Simulation Engine's
 `flwr run .`) and stops it at the end.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import json
 import logging
 import subprocess
@@ -28,10 +32,10 @@ from flwr.app import ConfigRecord, Context, Message, RecordDict
 from flwr.serverapp import Grid, ServerApp
 
 from common.algorithms import algorithm
-from common.fedavg import fedavg
-from common.model_wire import to_records
+from common.model_wire import from_records, to_records
 from common.processes import stop_tree
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
+from server.aggregation import aggregate, make_strategy, needs_reference, train_nodes
 from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
 from server.sim_patch import widen_simulation_thread_pool
 
@@ -109,28 +113,61 @@ def main(grid: Grid, context: Context) -> None:
     # Before the first average there is no global model here: each EV starts round 0 from the fleet's
     # first model (Algorithm 2, line 1), which it builds itself (client.training.first_global_model).
     start, global_arrays = last_round(out) if cfg.resume else (-1, None)
+    strategy = make_strategy(cfg)
     bound: dict[int, int] = {}  # node id -> the EV index its first usable reply named
     with spawned_grid(cfg):
         for rnd in range(start + 1, cfg.num_server_rounds):
             nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s)
             for gone in set(bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
                 del bound[gone]
-            content = RecordDict({"config": ConfigRecord({"round": rnd, "episodes": cfg.episodes_per_round,
-                                                           "first-episode": rnd * cfg.episodes_per_round})})
+            if federated and global_arrays is None and needs_reference(cfg):
+                global_arrays = first_model(grid, nodes, cfg.round_timeout_s)
+            conf = {"round": rnd, "episodes": cfg.episodes_per_round, "first-episode": rnd * cfg.episodes_per_round}
+            content = RecordDict({"config": ConfigRecord(conf)})
             if federated and global_arrays is not None:
                 content["global"], content["global-layout"] = to_records(global_arrays)  # one object on the wire
-            messages = [Message(content=content, dst_node_id=node, message_type="train") for node in nodes]
+            chosen = train_nodes(strategy, rnd, global_arrays if federated else None, conf, grid)
+            messages = [Message(content=content, dst_node_id=node, message_type="train") for node in chosen]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
             good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None, federated, bound)
             rows = [metrics.row() for metrics, _ in good]
             if federated and good:
-                global_arrays = fedavg([arrays for _, arrays in good])
+                merged = aggregate(strategy, rnd, [arrays for _, arrays in good if arrays is not None])
+                if merged is None:
+                    log.warning("round %d: strategy %s made no global model from %d replies; the previous one "
+                                "stays", rnd, cfg.strategy, len(good))
+                global_arrays = merged if merged is not None else global_arrays
             save_round(out, rnd, global_arrays, rows)
             mean = float(np.mean([r["mean-sum"] for r in rows])) if rows else float("nan")
             log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f", rnd, len(good),
-                     len(nodes), time.perf_counter() - t0, mean)
+                     len(chosen), time.perf_counter() - t0, mean)
             _append_metrics(out / "metrics.csv", rnd, rows)
+
+
+def first_model(grid: Grid, nodes: list[int], timeout_s: float) -> dict[str, np.ndarray]:
+    """The fleet's first global model (Algorithm 2, line 1) as most nodes report it: every honest EV
+    builds the same one from the run seed (client.client_app.query), so one node cannot choose it."""
+    ask = RecordDict({"config": ConfigRecord({"first-model": 1})})
+    replies = grid.send_and_receive([Message(content=ask, dst_node_id=n, message_type="query") for n in nodes],
+                                    timeout=timeout_s)
+    models: dict[str, dict[str, np.ndarray]] = {}
+    votes: dict[str, int] = {}
+    for m in replies:
+        try:
+            content = m.content
+            arrays = from_records(content.array_records["first-model"], content.config_records["first-model-layout"])
+        except Exception as exc:  # noqa: BLE001 - as usable_replies: any unreadable reply is that reply's failure
+            log.warning("node %s: first model left out: %s: %s", m.metadata.src_node_id, type(exc).__name__, exc)
+            continue
+        digest = hashlib.sha256(b"".join(n.encode() + np.ascontiguousarray(a).tobytes()
+                                         for n, a in sorted(arrays.items()))).hexdigest()
+        models[digest] = arrays
+        votes[digest] = votes.get(digest, 0) + 1
+    if not votes or 2 * max(votes.values()) <= len(nodes):
+        raise RuntimeError(f"no first model is reported by a majority of the {len(nodes)} nodes "
+                           f"(reports: {sorted(votes.values(), reverse=True)})")
+    return models[max(votes, key=lambda d: votes[d])]
 
 
 def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: dict[str, np.ndarray] | None,
