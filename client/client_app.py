@@ -3,7 +3,8 @@
 Each round, the EV loads its local state from disk (replay buffer, optimizers, temperature and
 RNG states, one file per round in `state-dir`/ev-K/; Flower starts a fresh ClientApp process per
 message), takes the global actor and critics from the server's message (fedsac), runs the round's
-episodes, and replies with its actor and critics and its per-episode rewards. Its driving data
+episodes (client.rounds: the whole round again from that state if the grid goes away), and replies
+with its actor and critics and its per-episode rewards. Its driving data
 never leaves it: the grid sees its power, the server its weights.
 
 Node config (per SuperNode): `partition-id` (the EV's index in the fleet), `num-partitions`
@@ -21,20 +22,14 @@ import torch
 from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
-from client.agents import make_agent, parse_agent_config
-from client.envs.fleet_env import FleetEnv
+from client.agents import make_agent
 from client.envs.remote_grid import RemoteGridLink
-from client.training import LoopConfig, algo_spec, first_global_model, run_episode
-from common import task
+from client.rounds import agent_config_for, train_round
+from client.training import first_global_model
 from common.model_wire import from_records, to_records
 from common.run_config import FlowerRunConfig, numbered_files
 
 app = ClientApp()
-
-
-def agent_config_for(cfg: FlowerRunConfig):
-    """The agent config of every EV of the run, as the run's assembly (common.task) sets it."""
-    return parse_agent_config(task.agent_settings(cfg))
 
 
 def agent_for(cfg: FlowerRunConfig, k: int):
@@ -64,46 +59,31 @@ def train(msg: Message, context: Context) -> Message:
     cfg = FlowerRunConfig.from_flower(context.run_config)
     k, _ = ev_of_node(context.node_config, cfg.num_evs)
     torch.set_num_threads(1)  # one EV per process: many processes share the machine's cores
-    world = task.world_config(cfg)
-    spec = algo_spec(cfg.algo)
-    agent = agent_for(cfg, k)
     conf = msg.content.config_records["config"]
     rnd, first, episodes = int(conf["round"]), int(conf["first-episode"]), int(conf["episodes"])
     state_dir = Path(cfg.state_dir) / f"ev-{k}"
     previous = state_before(state_dir, rnd)
-    first_round = previous is None
-    if previous is not None:
-        agent.load_state_dict(torch.load(previous, map_location="cpu", weights_only=False))
+    global_arrays = None
     if "global" in msg.content.array_records:
-        arrays = from_records(msg.content.array_records["global"], msg.content.config_records["global-layout"])
-        # A global model that is the EV's first replaces its own initial weights, target critics included.
-        agent.set_federated_arrays(arrays, sync_targets=first_round)
-    elif spec.federated and first_round:
-        # Round 0: the server holds no model yet; every EV starts from the fleet's first global model.
-        agent.set_federated_arrays(first_global_model(agent_config_for(cfg), cfg.seed), sync_targets=True)
+        global_arrays = from_records(msg.content.array_records["global"], msg.content.config_records["global-layout"])
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
     root_cert, client_cert = grid_tls(context.node_config)
-    loop = LoopConfig(**task.loop_settings(cfg))
-    sums, grid_r, power, anxiety = [], [], [], []
-    # The grid assigns this EV its stations at Join (the EV never reads the network's case).
-    with RemoteGridLink(address, f"ev-{k}", None, token, root_certificates=root_cert,
-                        client_cert=client_cert, episode_wire=cfg.episode_wire) as link:
-        env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
-        check_same_stations(env, link.bus_ids)
-        for e in range(first, first + episodes):
-            m = run_episode(env, agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True, loop=loop)
-            check_same_prices(env, link.episode_prices)
-            sums.append(m.sum)
-            power.append(m.power)
-            anxiety.append(m.anxiety)
-            grid_r.append(m.grid)
+
+    def open_link() -> RemoteGridLink:
+        # The grid assigns this EV its stations at Join (the EV never reads the network's case).
+        return RemoteGridLink(address, f"ev-{k}", None, token, root_certificates=root_cert,
+                              client_cert=client_cert, episode_wire=cfg.episode_wire)
+
+    done = train_round(cfg, k, first, episodes, previous, global_arrays, open_link)
+    agent = done.agent
     save_state(state_dir, rnd, agent.state_dict(), previous)
     packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_wire)
     content = RecordDict({
         "arrays": packed, "arrays-layout": layout,
-        "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": sums, "power": power,
-                                 "anxiety": anxiety, "grid": grid_r, "mean-sum": float(np.mean(sums))}),
+        "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,
+                                 "anxiety": done.anxiety, "grid": done.grid, "mean-sum": float(np.mean(done.sum)),
+                                 "tries": done.tries}),
     })
     return Message(content=content, reply_to=msg)
 
@@ -165,20 +145,3 @@ def save_state(state_dir: Path, rnd: int, state: dict, loaded: Path | None) -> N
 
 def _round_files(state_dir: Path) -> list[tuple[int, Path]]:
     return numbered_files(state_dir, "round-*.pt")
-
-
-def check_same_stations(env: FleetEnv, grid_buses: list[int]) -> None:
-    """The EV's environment must charge where the grid admitted it (the same fleet seed on both sides)."""
-    mine = [int(env.station_bus_ids[env.home[0]]), int(env.station_bus_ids[env.office[0]])]
-    if mine != list(grid_buses):
-        raise ValueError(f"EV {int(env.ev_indices[0])}: its world puts it at buses {mine}, the grid admitted it at "
-                         f"{list(grid_buses)}: give the grid the EVs' fleet config (fedv2g grid serve --config)")
-
-
-def check_same_prices(env: FleetEnv, grid_prices: np.ndarray | None) -> None:
-    """The EV's environment must run on the prices the grid broadcasts (same files, same day)."""
-    start = env.prices.day_index(env.start_date) * 24
-    mine = env.prices.flat()[start : start + env.n_slots]
-    if grid_prices is None or grid_prices.shape != mine.shape or not np.allclose(mine, grid_prices, atol=1e-9):
-        raise ValueError(f"EV prices ({env.price_source}, {env.prices.report.source}) differ from the grid's for "
-                         f"{env.start_date}: give the grid and every EV the same price-source and price-dir")

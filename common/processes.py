@@ -10,11 +10,17 @@ dies is re-parented and could not be found afterwards).
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
+import subprocess
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import IO
+
+log = logging.getLogger("fedv2g.processes")
 
 
 def _stat(pid: int | str) -> list[str] | None:
@@ -68,3 +74,53 @@ def stop_tree(leaders: Sequence[int], grace_s: float = 10.0) -> None:
             time.sleep(0.1)
         if not any(start_time(pid) == s for pid, s in tree.items()):
             return
+
+
+class Restarting:
+    """A service process started again whenever it dies before `stop()` (the grid a launcher or the
+    ServerApp started: its EVs replay their round on the new one, client.rounds).
+
+    `cmd` starts it the first time, `restart_cmd` every later time (a grid that opens at a round's
+    first episode); at most `max_restarts` restarts, `backoff_s` after each death. Output goes to
+    `log` (an open file); `restarts` counts them.
+    """
+
+    def __init__(self, cmd: Sequence[str], restart_cmd: Sequence[str], log: IO[str], *, name: str = "service",
+                 max_restarts: int = 5, backoff_s: float = 1.0) -> None:
+        self.name, self.log, self.max_restarts, self.backoff_s = name, log, max_restarts, backoff_s
+        self.restart_cmd = list(restart_cmd)
+        self.restarts = 0
+        self._stopping = threading.Event()
+        self._lock = threading.Lock()
+        self.proc = self._start(list(cmd))
+        self._watch = threading.Thread(target=self._keep, name=f"restart-{name}", daemon=True)
+        self._watch.start()
+
+    def _start(self, cmd: list[str]) -> subprocess.Popen:
+        return subprocess.Popen(cmd, start_new_session=True, stdout=self.log, stderr=subprocess.STDOUT)
+
+    def _keep(self) -> None:
+        while True:
+            code = self.proc.wait()
+            if self._stopping.wait(self.backoff_s) or self.restarts >= self.max_restarts:
+                if not self._stopping.is_set():
+                    log.error("%s exited (code %s) and was restarted %d times already: left down", self.name, code,
+                              self.restarts)
+                return
+            with self._lock:
+                if self._stopping.is_set():
+                    return
+                self.restarts += 1
+                log.warning("%s exited (code %s); restart %d of %d", self.name, code, self.restarts,
+                            self.max_restarts)
+                self.proc = self._start(self.restart_cmd)
+
+    def stop(self) -> None:
+        """Stop it for good (its whole process tree), whatever state it is in."""
+        with self._lock:
+            self._stopping.set()
+            proc = self.proc
+        stop_tree([proc.pid])
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(5)
+        self._watch.join(5)

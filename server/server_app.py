@@ -22,7 +22,6 @@ import csv
 import hashlib
 import json
 import logging
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,7 +32,7 @@ from flwr.serverapp import Grid, ServerApp
 
 from common.algorithms import algorithm
 from common.model_wire import from_records, to_records
-from common.processes import stop_tree
+from common.processes import Restarting
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
 from server.aggregation import aggregate, make_strategy, needs_reference, train_nodes
 from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
@@ -71,25 +70,25 @@ def last_round(out: Path) -> tuple[int, dict[str, np.ndarray] | None]:
 
 
 @contextlib.contextmanager
-def spawned_grid(cfg: FlowerRunConfig) -> Iterator[None]:
-    """`fedv2g grid serve` for this run, when asked for; stopped whatever happens."""
+def spawned_grid(cfg: FlowerRunConfig) -> Iterator[Restarting | None]:
+    """`fedv2g grid serve` for this run, when asked for: started again if it dies during the run (as
+    a resumed run's grid, which opens at a round's first episode, where the EVs replay their round:
+    client.rounds), stopped whatever happens."""
     if not cfg.grid_spawn:
-        yield
+        yield None
         return
     from grid.service import run_serve_command
 
-    cmd = run_serve_command(cfg)  # the grid reads the run config as every EV does (common.task)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log_file = (out / "grid.log").open("a")
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
-    try:
-        yield
-    finally:
-        stop_tree([proc.pid])
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(5)
-        log_file.close()
+    with (out / "grid.log").open("a") as log_file:
+        # the grid reads the run config as every EV does (common.task)
+        grid = Restarting(run_serve_command(cfg), run_serve_command(cfg.model_copy(update={"resume": True})),
+                          log_file, name="grid service")
+        try:
+            yield grid
+        finally:
+            grid.stop()
 
 
 def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:

@@ -273,8 +273,8 @@ def test_a_leaving_submission_with_actions_is_refused(service):
 def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(service, monkeypatch):
     """An EV that names no station is given the fleet's (home, office) for its index; the EV's side of a
     run (link and environment) works without reading the MATPOWER case."""
-    from client.client_app import check_same_stations
     from client.envs.fleet_env import FleetEnv
+    from client.rounds import check_same_stations
     from common.drivers import ev_station_buses
     from common.ev_config import world_config
     from grid import cases

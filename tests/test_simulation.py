@@ -8,16 +8,11 @@ service for the run (grid-spawn = true in pyproject). About 8 GB of memory, ~3 m
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 from service_helpers import free_port
+from sim_helpers import flwr_sim_run
 
-from common.run_config import run_config_text
-from fedv2g.launch import REPO, ProcessGroup, flower_env, resolve_prices, wait_for_port
+from fedv2g.launch import resolve_prices
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
@@ -25,42 +20,19 @@ EVS = 30
 
 
 def test_simulation_runs_all_clientapps_at_once(tmp_path):
-    port, grid_port = free_port(), free_port()
-    home = tmp_path / "flwr-home"
-    home.mkdir()
-    (home / "config.toml").write_text(
-        f'[superlink]\ndefault = "sim"\n\n[superlink.sim]\naddress = "127.0.0.1:{port}"\ninsecure = true\n\n'
-        f"[superlink.sim.options]\nnum-supernodes = {EVS}\n\n"
-        "[superlink.sim.options.backend.client-resources]\nnum-cpus = 1\n\n"
-        f"[superlink.sim.options.backend.init-args]\nnum-cpus = {EVS}\n"
-    )
-    env = flower_env(home)
-    bin_dir = Path(sys.executable).parent
-    group = ProcessGroup(tmp_path)
-    link = group.start("superlink", [str(bin_dir / "flower-superlink"), "--simulation", "--insecure",
-                                     "--disable-runtime-dependency-installation", "--port", str(port)],
-                       env=env, cwd=tmp_path)
-    try:
-        wait_for_port(port, 60, link, "flower-superlink --simulation")
-        # pyproject's price settings (auto, no folder), as `flwr run .` uses them: the grid and every
-        # ClientApp, each run from Flower's copy of the app, must find the same prices this process does.
-        source, folder = resolve_prices()
-        run_config = run_config_text({
-            "num-server-rounds": 1, "episodes-per-round": 1, "num-evs": EVS, "learning-starts": 24,
-            "batch-size": 16, "gradient-steps": 1, "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}",
-            "first-slot-deadline-s": 240.0, "out-dir": str(tmp_path / "server"),
-            "state-dir": str(tmp_path / "state"),
-        })
-        flwr = shutil.which("flwr", path=env["PATH"])
-        assert flwr is not None
-        run = subprocess.run([flwr, "run", str(REPO), "sim", "--run-config", run_config, "--stream"], env=env,
-                             capture_output=True, text=True, timeout=900, check=False)
-        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-        grid_log = (tmp_path / "server" / "grid.log").read_text()
-        assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
-        assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
-        expected = f"real prices from {folder}" if source == "isone" else "SYNTHETIC prices"
-        assert expected in grid_log, grid_log[:600]  # and the EVs agreed (check_same_prices), or the run failed
-        assert (tmp_path / "server" / "global-round-000.npz").exists()
-    finally:
-        group.stop()
+    grid_port = free_port()
+    # pyproject's price settings (auto, no folder), as `flwr run .` uses them: the grid and every
+    # ClientApp, each run from Flower's copy of the app, must find the same prices this process does.
+    source, folder = resolve_prices()
+    run = flwr_sim_run(tmp_path, EVS, {
+        "num-server-rounds": 1, "episodes-per-round": 1, "num-evs": EVS, "learning-starts": 24,
+        "batch-size": 16, "gradient-steps": 1, "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}",
+        "first-slot-deadline-s": 240.0, "out-dir": str(tmp_path / "server"), "state-dir": str(tmp_path / "state"),
+    })
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    grid_log = (tmp_path / "server" / "grid.log").read_text()
+    assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
+    assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
+    expected = f"real prices from {folder}" if source == "isone" else "SYNTHETIC prices"
+    assert expected in grid_log, grid_log[:600]  # and the EVs agreed (check_same_prices), or the run failed
+    assert (tmp_path / "server" / "global-round-000.npz").exists()

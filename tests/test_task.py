@@ -28,7 +28,7 @@ def test_every_algorithm_gets_its_agent_with_the_world_s_shapes(algo: str) -> No
 
 def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
     """A run's fleet seed reaches both sides: the stations the grid assigns at Join are where each
-    EV's own world puts it (what client_app.check_same_stations checks in a real run)."""
+    EV's own world puts it (what client.rounds.check_same_stations checks in a real run)."""
     run = FlowerRunConfig(num_evs=6, fleet_seed=5, seed=2, world="alternative")
     world = task.world_config(run)
     assert (world.fleet.n_evs, world.fleet.fleet_seed, world.preset) == (6, 5, "alternative")

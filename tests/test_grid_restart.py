@@ -1,0 +1,172 @@
+"""A grid killed mid-episode and restarted: every EV's round is replayed from its start state, and
+the replay buffers hold exactly what an uninterrupted round puts there (client.rounds).
+
+Real processes: `fedv2g grid serve` with credentials (the command a launcher runs, grid.service.
+run_serve_command), and two EV processes, each running client.rounds.train_round on a real
+RemoteGridLink, as the ClientApp does. The grid is SIGKILLed in the round's second episode and
+started again on the same port (a resumed run's grid, which opens at a round's first episode).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import time
+from pathlib import Path
+
+import grpc
+import numpy as np
+import pytest
+from service_helpers import SECRET, free_port, wait_until
+
+from common.proto import grid_pb2 as pb
+from common.proto import grid_pb2_grpc as pb_grpc
+from common.run_config import FlowerRunConfig
+from fedv2g.launch import ProcessGroup
+
+pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
+
+EVS, EPISODES, SLOTS = 2, 2, 24
+FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
+
+
+def run_config(port: int, secret: Path, resume: bool = False) -> FlowerRunConfig:
+    return FlowerRunConfig(num_evs=EVS, episodes_per_round=EPISODES, num_server_rounds=1, learning_starts=24,
+                           batch_size=16, gradient_steps=2, slot_deadline_s=30.0, first_slot_deadline_s=120.0,
+                           grid_address=f"127.0.0.1:{port}", grid_secret_file=str(secret), resume=resume)
+
+
+def ev_round_main(cfg: FlowerRunConfig, k: int, out: str) -> None:
+    """EV k's round 0 (a fresh agent, the fleet's first model), its replay buffer and rewards to `out`."""
+    import torch
+
+    from client.envs.remote_grid import RemoteGridLink
+    from client.rounds import train_round
+    from grid.world import ev_token
+
+    torch.set_num_threads(1)
+    ev_id = f"ev-{k}"
+    done = train_round(cfg, k, 0, EPISODES, None, None,
+                       lambda: RemoteGridLink(cfg.grid_address, ev_id, None, ev_token(SECRET, ev_id), timeout_s=60),
+                       backoff_s=(1.0, 2.0), grid_wait_s=120.0)
+    replay = done.agent.replay.state_dict()
+    np.savez(out, tries=done.tries, sums=np.array(done.sum), **{f: replay[f].numpy() for f in FIELDS})
+
+
+def start_grid(group: ProcessGroup, cfg: FlowerRunConfig, name: str):
+    from grid.service import run_serve_command
+
+    proc = group.start(name, run_serve_command(cfg))
+    stub = pb_grpc.GridStub(grpc.insecure_channel(cfg.grid_address))
+
+    def healthy() -> bool:
+        assert proc.poll() is None, (group.log_dir / f"{name}.log").read_text()
+        try:
+            stub.Health(pb.HealthRequest(), timeout=1)
+            return True
+        except grpc.RpcError:
+            return False
+
+    wait_until(healthy, f"{name} answers", timeout_s=60, poll_s=0.2)
+    return proc, stub
+
+
+def fleet_round(tmp_path: Path, *, kill_at_slot: int | None) -> list[dict[str, np.ndarray]]:
+    """Both EVs' round against one grid; with `kill_at_slot`, the grid dies at that slot of the
+    round's second episode and a new one is started on its port."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    port, secret = free_port(), tmp_path / "grid.secret"
+    secret.write_bytes(SECRET)
+    cfg = run_config(port, secret)
+    group = ProcessGroup(tmp_path / "logs")
+    ctx = multiprocessing.get_context("spawn")
+    try:
+        grid, stub = start_grid(group, cfg, "grid")
+        evs = [ctx.Process(target=ev_round_main, args=(cfg, k, str(tmp_path / f"ev-{k}.npz"))) for k in range(EVS)]
+        for p in evs:
+            p.start()
+        if kill_at_slot is not None:
+            def reached() -> bool:
+                health = stub.Health(pb.HealthRequest(), timeout=5)
+                return health.episode == 1 and health.slot >= kill_at_slot
+
+            wait_until(reached, f"episode 1 reaches slot {kill_at_slot}", timeout_s=240, poll_s=0.05)
+            grid.send_signal(signal.SIGKILL)
+            grid.wait(10)
+            time.sleep(1.0)  # the EVs find it gone and back off
+            start_grid(group, run_config(port, secret, resume=True), "grid-restarted")
+        for p in evs:
+            p.join(300)
+            assert p.exitcode == 0, f"EV process exit code {p.exitcode}; logs in {group.log_dir}"
+        return [dict(np.load(tmp_path / f"ev-{k}.npz")) for k in range(EVS)]
+    finally:
+        for p in multiprocessing.active_children():
+            p.kill()
+        group.stop()
+
+
+def test_a_grid_killed_mid_episode_costs_a_replayed_round_and_no_transition(tmp_path):
+    clean = fleet_round(tmp_path / "clean", kill_at_slot=None)
+    killed = fleet_round(tmp_path / "killed", kill_at_slot=10)
+    for k in range(EVS):
+        assert int(clean[k]["tries"]) == 1 and int(killed[k]["tries"]) >= 2, (clean[k]["tries"], killed[k]["tries"])
+        assert clean[k]["rewards"].shape[1] == EPISODES * SLOTS  # one transition per slot, none doubled
+        for f in FIELDS:
+            assert np.array_equal(clean[k][f], killed[k][f]), f"EV {k}: replay buffer's {f} differs"
+        assert np.array_equal(clean[k]["sums"], killed[k]["sums"])
+
+
+def grid_processes(port: int) -> list[int]:
+    """The pids of `fedv2g grid serve` processes on `port`."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0") if entry.name.isdigit() else []
+        except OSError:
+            continue
+        if b"grid" in cmd and b"serve" in cmd and str(port).encode() in cmd:
+            found.append(int(entry.name))
+    return found
+
+
+def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupted_one_does(tmp_path):
+    """The Simulation Engine's run (`flwr run .`, grid-spawn): the ServerApp's grid is SIGKILLed in
+    round 1's second episode; the ServerApp starts it again, every EV replays round 1 from its state
+    of round 0, and the run's rewards equal the local engine's uninterrupted run (as the distributed
+    path does, tests/test_distributed_equivalence.py)."""
+    import json
+    import os
+
+    from sim_helpers import flwr_sim_run
+    from test_distributed_resume import BATCH, EPISODES, EVS, LOOP, ROUNDS, local_rewards
+
+    grid_port = free_port()
+    killed: list[int] = []
+
+    def kill_the_grid() -> None:
+        stub = pb_grpc.GridStub(grpc.insecure_channel(f"127.0.0.1:{grid_port}"))
+
+        def in_round_1() -> bool:
+            try:
+                health = stub.Health(pb.HealthRequest(), timeout=2)
+            except grpc.RpcError:
+                return False
+            return health.episode == EPISODES + 1 and health.slot >= 8
+
+        wait_until(in_round_1, "round 1's second episode reaches slot 8", timeout_s=600, poll_s=0.05)
+        killed.extend(grid_processes(grid_port))
+        for pid in killed:
+            os.kill(pid, signal.SIGKILL)
+
+    run = flwr_sim_run(tmp_path, EVS, {
+        "num-server-rounds": ROUNDS, "episodes-per-round": EPISODES, "num-evs": EVS, "batch-size": BATCH,
+        "learning-starts": LOOP["learning_starts"], "gradient-steps": LOOP["gradient_steps_per_episode"],
+        "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}", "first-slot-deadline-s": 150.0,
+        "out-dir": str(tmp_path / "server"), "state-dir": str(tmp_path / "state"),
+    }, during=kill_the_grid)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert killed, "no grid process was found to kill"
+    rounds = [json.loads((tmp_path / "server" / f"round-{r:03d}.json").read_text())["replies"] for r in range(ROUNDS)]
+    assert [r["tries"] for r in rounds[0]] == [1] * EVS and all(r["tries"] >= 2 for r in rounds[1])
+    dist = np.concatenate([np.mean([r["sum"] for r in replies], axis=0) for replies in rounds])
+    np.testing.assert_allclose(dist, local_rewards(tmp_path), rtol=1e-5, atol=1e-5)
