@@ -5,10 +5,10 @@ and the rules are tested directly. Every rule an EV can break raises a `WorldErr
 is the gRPC status the service answers with; the world itself is never left half-updated.
 
 Slots of an episode close in order. A slot closes when every EV of the episode has submitted, or
-at its deadline (counted from the first submission of the slot); an EV that did not report is
-counted idle (power 0) and named in the broadcast. An EV that missed a deadline, or whose
-connection dropped, is "absent": later slots do not wait for it until it submits again, so a
-vanished client costs one deadline, never a stall.
+at its deadline (counted from the first submission of the slot, in the time the grid ran:
+`sleep_running`); an EV that did not report is counted idle (power 0) and named in the broadcast.
+An EV that missed a deadline, or whose connection dropped, is "absent": later slots do not wait for
+it until it submits again, so a vanished client costs one deadline, never a stall.
 """
 
 from __future__ import annotations
@@ -123,6 +123,30 @@ class _EV:
 
 Listener = Callable[[list[SlotResult]], None]
 log = logging.getLogger("fedv2g.grid")
+# A slot's deadline counts the time the grid runs, not the wall clock's: it sleeps in ticks, and a tick
+# that ends STALL_S or more late (the process was stopped: SIGSTOP, a suspended container or VM; or its
+# event loop was held) does not count. The EVs' submissions that reached the grid's sockets meanwhile
+# are then read before the slot closes, instead of the deadline firing first on resuming and refusing
+# them as stale. A wait of DEADLINE_TICK_S costs one wake-up, and only while a slot waits for a late EV.
+DEADLINE_TICK_S = 0.5
+STALL_S = 1.0
+
+
+async def sleep_running(delay: float) -> None:
+    """Sleep until `delay` seconds of this process's running time have passed (a stall is logged);
+    after a stall at least min(delay, STALL_S) is left to wait."""
+    loop = asyncio.get_running_loop()
+    left = delay
+    while left > 0:
+        step = min(left, DEADLINE_TICK_S)
+        start = loop.time()
+        await asyncio.sleep(step)
+        late = loop.time() - start - step
+        if late >= STALL_S:
+            log.warning("the grid did not run for %.1f s: the open slot's deadline does not count it", late)
+            left = max(left, min(delay, STALL_S))
+        else:
+            left -= step
 
 
 class GridWorld:
@@ -391,7 +415,7 @@ class GridWorld:
         self._deadline_task = asyncio.get_running_loop().create_task(self._deadline(episode, slot, delay))
 
     async def _deadline(self, episode: int, slot: int, delay: float) -> None:
-        await asyncio.sleep(delay)
+        await sleep_running(delay)
         if episode != self.episode:
             return
         self._first_deadline_passed = True

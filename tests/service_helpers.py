@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -70,3 +71,116 @@ def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = 30.0
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting until {what}")
         time.sleep(poll_s)
+
+
+# ---------------------------------------------------------------------------- EV and proxy processes
+TESTS = Path(__file__).resolve().parent
+
+
+def _helper_cmd(call: str, *args: str) -> list[str]:
+    """A command that runs `service_helpers.<call>(argv)` in a fresh interpreter."""
+    return [sys.executable, "-c", f"import sys, service_helpers; service_helpers.{call}(sys.argv[1:])", *args]
+
+
+def _helper_env() -> dict[str, str]:
+    paths = [str(TESTS), str(TESTS.parent), os.environ.get("PYTHONPATH", "")]
+    return {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(p for p in paths if p)}
+
+
+def start_ev(group: ProcessGroup, target: str, ev_id: str, *, pause_s: float = 0.0,
+             read_margin_s: float | None = None, slots: int = 24) -> Path:
+    """An EV process (a real RemoteGridLink) that runs episode 0 slot by slot, `pause_s` before each
+    slot; returns its log, one JSON line per event (`ev_events` reads them)."""
+    settings = {"target": target, "ev_id": ev_id, "pause_s": pause_s, "read_margin_s": read_margin_s,
+                "slots": slots}
+    group.start(f"ev-process-{ev_id}", _helper_cmd("ev_main", json.dumps(settings)), env=_helper_env())
+    return group.log_dir / f"ev-process-{ev_id}.log"
+
+
+def ev_main(argv: list[str]) -> None:
+    """An EV's episode 0 on its link; prints {"slot", "idle", "at"} per broadcast, then {"done"} or
+    {"error", "message", "at"} (times: time.monotonic, one clock for every process of the machine)."""
+    import numpy as np
+
+    from client.envs.remote_grid import READ_MARGIN_S, RemoteGridLink
+    from grid.world import ev_token
+
+    s = json.loads(argv[0])
+    margin = READ_MARGIN_S if s["read_margin_s"] is None else s["read_margin_s"]
+
+    def say(**event: object) -> None:
+        print(json.dumps({**event, "at": time.monotonic()}), flush=True)
+
+    try:
+        with RemoteGridLink(s["target"], s["ev_id"], None, ev_token(SECRET, s["ev_id"]), timeout_s=60,
+                            read_margin_s=margin) as link:
+            link.begin_episode(0, s["slots"])
+            for t in range(s["slots"]):
+                time.sleep(s["pause_s"])
+                link.exchange(0, t, np.array([link.bus_ids[0]]), np.array([0.01]))
+                assert link.last is not None
+                say(slot=t, idle=list(link.last.idle))
+        say(done=s["slots"])
+    except Exception as exc:  # noqa: BLE001 - the test reads what went wrong
+        say(error=type(exc).__name__, message=str(exc))
+
+
+def ev_events(log: Path) -> list[dict]:
+    """The JSON events an EV process printed so far (other lines, such as gRPC's, are left out)."""
+    if not log.exists():
+        return []
+    events = []
+    for line in log.read_text().splitlines():
+        with contextlib.suppress(ValueError):
+            event = json.loads(line)
+            if isinstance(event, dict) and "at" in event:
+                events.append(event)
+    return events
+
+
+def ev_finished(log: Path) -> bool:
+    return any("done" in e or "error" in e for e in ev_events(log))
+
+
+@contextlib.contextmanager
+def tcp_proxy(group: ProcessGroup, target: str) -> Iterator[tuple[str, subprocess.Popen]]:
+    """A plain TCP forwarder process to `target` (yields its own address and process): freezing it
+    (SIGSTOP) cuts the connections through it without a FIN, as a network that drops every packet."""
+    port = free_port()
+    proc = group.start(f"proxy-{port}", _helper_cmd("proxy_main", str(port), target), env=_helper_env())
+    wait_until(lambda: "listening" in (group.log_dir / f"proxy-{port}.log").read_text() or proc.poll() is not None,
+               "the proxy listens", timeout_s=30)
+    assert proc.poll() is None, (group.log_dir / f"proxy-{port}.log").read_text()
+    try:
+        yield f"127.0.0.1:{port}", proc
+    finally:
+        proc.kill()  # a stopped process is killed too (SIGKILL needs no SIGCONT)
+        proc.wait(10)
+
+
+def proxy_main(argv: list[str]) -> None:
+    """Forward every connection to 127.0.0.1:argv[0] to argv[1] ("host:port"), bytes as they come."""
+    import asyncio
+
+    port, (host, target_port) = int(argv[0]), argv[1].rsplit(":", 1)
+
+    async def pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while data := await reader.read(1 << 16):
+                writer.write(data)
+                await writer.drain()
+        except ConnectionError:
+            pass
+        finally:
+            writer.close()
+
+    async def forward(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        up_reader, up_writer = await asyncio.open_connection(host, int(target_port))
+        await asyncio.gather(pipe(reader, up_writer), pipe(up_reader, writer))
+
+    async def serve() -> None:
+        server = await asyncio.start_server(forward, "127.0.0.1", port)
+        print("listening", flush=True)
+        await server.serve_forever()
+
+    asyncio.run(serve())

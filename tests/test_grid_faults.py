@@ -1,4 +1,5 @@
-"""An EV's link when the grid service dies or freezes mid-episode (real processes, real signals).
+"""An EV's link when the grid service dies or freezes mid-episode (real processes, real signals),
+and the grid's slot deadlines when the grid itself did not run for a while.
 
 The EV must notice within a bounded time and say the grid is unavailable (GridUnavailableError),
 not wait forever and not word it as a refusal of its request.
@@ -6,6 +7,7 @@ not wait forever and not word it as a refusal of its request.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import signal
@@ -17,7 +19,7 @@ import pytest
 from service_helpers import SECRET, grid_service
 
 from client.envs.remote_grid import GridServiceError, GridUnavailableError, RemoteGridLink
-from grid.world import ev_token
+from grid.world import GridServiceConfig, GridWorld, WorldError, ev_token
 
 DEADLINE_S, MARGIN_S = 1.0, 2.0
 
@@ -77,3 +79,38 @@ def test_a_refusal_is_still_a_refusal(grid):
             GridServiceError, match="refused slot 5 of episode 0: FAILED_PRECONDITION") as err:
         slot(link, 5)  # a slot in the future
     assert not isinstance(err.value, GridUnavailableError)
+
+
+def test_a_stalled_grid_does_not_count_the_stall_against_an_open_slot(net74):
+    """The grid's event loop held for 1.5 s (a stall, as a SIGSTOP or a long solve is) while slot 1, of a
+    0.2 s deadline, waits for ev-1, whose submission is read 0.05 s after the loop runs again: it is
+    counted, not refused as stale (the deadline's timer, due during the stall, would otherwise fire first)."""
+    async def scenario() -> tuple[list[str], list[WorldError]]:
+        cfg = GridServiceConfig(n_evs=2, slots_per_episode=4, slot_deadline_s=0.2, first_slot_deadline_s=0.5)
+        world = GridWorld(net74, cfg, SECRET)
+        for i, ev in enumerate(("ev-0", "ev-1")):
+            world.join(ev, [2 + 2 * i, 40], ev_token(SECRET, ev))
+        results: list = []
+        world.listen("ev-0", results.extend)
+        refused: list[WorldError] = []
+
+        def submit(ev: str, t: int) -> None:
+            try:
+                world.submit(ev, ev_token(SECRET, ev), 0, [(t, world.evs[ev].bus_ids[0], 0.01)])
+            except WorldError as exc:
+                refused.append(exc)
+
+        submit("ev-0", 0)
+        submit("ev-1", 0)  # slot 0 closes
+        submit("ev-0", 1)  # slot 1 opens: its deadline starts
+        await asyncio.sleep(0.05)
+        time.sleep(1.5)  # the stall itself: nothing else on the loop runs
+        asyncio.get_running_loop().call_later(0.05, submit, "ev-1", 1)
+        for _ in range(200):  # up to 10 s
+            if world.slot == 2:
+                break
+            await asyncio.sleep(0.05)
+        return results[-1].idle, refused
+
+    idle, refused = asyncio.run(scenario())
+    assert refused == [] and idle == [], (idle, refused)
