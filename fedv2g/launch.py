@@ -2,13 +2,24 @@
 
 Starts the grid service, a Flower SuperLink, one SuperNode per EV and submits the run (`flwr run`
 against the SuperLink), then waits for it to finish. Everything it started is stopped on exit,
-on Ctrl-C and on SIGTERM. Each EV gets only its own grid credential.
+on Ctrl-C and on SIGTERM, the processes of Flower's own that outlived their parent included. Each EV
+gets only its own grid credential.
+
+While it waits, it watches the processes the run cannot go on without: the grid service and the
+SuperLink (their death is an error naming them), and the ServerApp the SuperLink starts. A killed
+ServerApp ends neither `flwr run` nor the run in the SuperLink until the SuperLink misses its
+heartbeats, about a minute later, and `flwr run` then exits 0; so the launcher asks the SuperLink for
+the run's status (`flwr ls`) when the ServerApp process is gone, and once more when `flwr run` ends,
+and a run not `finished:completed` is an error. A SuperNode that dies is no error: the ServerApp
+goes on without its EV (server.server_app).
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -22,7 +33,7 @@ from pathlib import Path
 from typing import IO
 
 from common.grpc_tuning import client_env
-from common.processes import stop_tree
+from common.processes import process_tree, start_time, stop_tree
 from common.run_config import FlowerRunConfig, check_resume
 from grid.service import run_serve_command
 from grid.world import ev_token
@@ -60,6 +71,9 @@ class ProcessGroup:
     log_dir: Path
     procs: list[tuple[str, subprocess.Popen]] = field(default_factory=list)
     logs: list[IO[str]] = field(default_factory=list)
+    # pid -> (start time, command line) of every descendant `record_tree` saw: one whose parent died is
+    # re-parented, and stop() could not find it from the processes started
+    seen: dict[int, tuple[str, str]] = field(default_factory=dict)
 
     def start(self, name: str, cmd: Sequence[str], env: dict[str, str] | None = None,
               cwd: Path | None = None) -> subprocess.Popen:
@@ -72,9 +86,26 @@ class ProcessGroup:
         self.procs.append((name, proc))
         return proc
 
+    def proc(self, name: str) -> subprocess.Popen:
+        return dict(self.procs)[name]
+
+    def record_tree(self) -> None:
+        """Remember the started processes' descendants now alive, with their command lines (read again
+        each time: a process seen between its fork and its exec still shows its parent's)."""
+        live = [proc.pid for _, proc in self.procs if proc.poll() is None]  # a reaped one's pid may be reused
+        for pid, started in process_tree(live).items():
+            before = self.seen.get(pid, ("", ""))
+            self.seen[pid] = (started, command_line(pid) or (before[1] if before[0] == started else ""))
+
+    def gone(self, marker: str) -> list[int]:
+        """Recorded descendants whose command line holds `marker` and that have ended since."""
+        return [pid for pid, (started, cmd) in self.seen.items() if marker in cmd and start_time(pid) != started]
+
     def stop(self) -> None:
-        """Stop every process started, and their children in sessions of their own (common.processes)."""
-        stop_tree([proc.pid for _, proc in reversed(self.procs) if proc.poll() is None])
+        """Stop every process started, and their children in sessions of their own (common.processes),
+        and every recorded descendant still alive."""
+        live = [proc.pid for _, proc in reversed(self.procs) if proc.poll() is None]
+        stop_tree(live + [pid for pid, (started, _) in self.seen.items() if start_time(pid) == started])
         for _, proc in self.procs:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(5)
@@ -82,6 +113,73 @@ class ProcessGroup:
         for log in self.logs:
             log.close()
         self.logs.clear()
+
+
+def command_line(pid: int) -> str:
+    """A process's command line, its arguments joined by spaces ('' for a gone process)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _ended(name: str, code: int) -> str:
+    how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
+    return f"{name} {how}"
+
+
+# Processes the run cannot go on without: their death ends the launch.
+ESSENTIAL = {"grid": "the grid service", "superlink": "flower-superlink"}
+SERVERAPP = "flwr-serverapp"  # the ServerApp's process, the SuperLink's (via its SuperExec)
+COMPLETED = "finished:completed"
+
+
+def run_status(env: dict[str, str], run_id: str) -> str:
+    """Run `run_id`'s status as the SuperLink reports it (`flwr ls`): 'finished:completed', or e.g.
+    'finished:failed (No heartbeat received from the task)', with its details when it has any."""
+    flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
+    done = subprocess.run([flwr, "ls", "fedv2g-local", "--run-id", run_id, "--format", "json"], env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    try:
+        run = json.loads(done.stdout)["runs"][0]
+    except (ValueError, KeyError, IndexError):
+        return f"unknown (flwr ls exited with code {done.returncode}: {(done.stdout + done.stderr)[-300:]})"
+    details = str(run.get("status-details") or "")
+    return f"{run['status']} ({details})" if details and details != "N/A" else str(run["status"])
+
+
+def wait_for_run(group: ProcessGroup, flwr_run: subprocess.Popen, env: dict[str, str], log: Path, log_from: int,
+                 timeout_s: float) -> int:
+    """Wait for `flwr run` (its output goes to `log`, this launch's from byte `log_from`); returns its
+    exit code. RuntimeError naming the process when an essential one or the ServerApp ends first, or
+    when the run ends other than `finished:completed`; TimeoutError after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    checked: set[int] = set()
+
+    def status() -> str:
+        found = re.search(r"Successfully started run (\d+)", log.read_bytes()[log_from:].decode(errors="replace"))
+        return run_status(env, found.group(1)) if found else "unknown (no run id in flwr run's output)"
+
+    while True:
+        group.record_tree()
+        for name, what in ESSENTIAL.items():
+            proc = group.proc(name)
+            if proc.poll() is not None:
+                raise RuntimeError(f"{_ended(what, proc.returncode)} (pid {proc.pid}) during the run")
+        code = flwr_run.poll()
+        if code is not None:
+            final = status() if code == 0 else ""
+            if code == 0 and final != COMPLETED:
+                raise RuntimeError(f"flwr run exited 0 but the SuperLink has the run {final}")
+            return code
+        for pid in set(group.gone(SERVERAPP)) - checked:
+            checked.add(pid)  # it pushes its final status before it exits: a run still going lost it
+            now = status()
+            if now != COMPLETED:
+                raise RuntimeError(f"the ServerApp ({SERVERAPP}, pid {pid}) ended but the SuperLink has the run {now}")
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"the run did not finish within {timeout_s:g} s (--timeout)")
+        time.sleep(0.5)
 
 
 @contextlib.contextmanager
@@ -174,14 +272,12 @@ def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, 
                                            "--port", str(port), "--node-config", node_config], env=env, cwd=out)
         if callable(on_started):
             on_started(group, {"grid": run.grid_address, "superlink": f"127.0.0.1:{link_port}"})
-        run_config = run.to_text()
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
-        cmd = [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run_config, "--stream"]
-        with (out / "logs" / "flwr-run.log").open("a") as log:
-            try:
-                result = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout_s,
-                                        check=False)
-            except subprocess.TimeoutExpired:
-                raise TimeoutError(f"the run did not finish within {timeout_s:g} s (--timeout); every process "
-                                   f"it started is stopped; logs in {out / 'logs'}") from None
-        return result.returncode
+        log = out / "logs" / "flwr-run.log"
+        log_from = log.stat().st_size if log.exists() else 0
+        flwr_run = group.start("flwr-run", [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run.to_text(),
+                                            "--stream"], env=env)
+        try:
+            return wait_for_run(group, flwr_run, env, log, log_from, timeout_s)
+        except (RuntimeError, TimeoutError) as exc:
+            raise type(exc)(f"{exc}; every process it started is stopped; logs in {out / 'logs'}") from None
