@@ -26,6 +26,7 @@ from common import task
 from common.ev_config import EVWorldConfig
 from common.proto import grid_pb2 as pb
 from common.run_config import FlowerRunConfig
+from grid.join_limit import JoinLimit
 from grid.network import load_case
 from grid.price_schedule import PriceSchedule
 from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
@@ -44,6 +45,12 @@ MAX_REQUEST_BYTES = 64 * 1024
 # An EV needs one broadcast stream, two while a reconnecting client's new stream takes over from its
 # old one; each open stream holds a coroutine and a queue here, so an EV gets no more.
 MAX_STREAMS_PER_EV = 2
+# Joins (Join, and each Session or Subscribe stream opened) per connection, before its credential is
+# checked, so that a caller cycling EV ids or credentials on one connection gets only so far. The fleet
+# may share one connection: gRPC gives a process's channels to one target one connection, so the EVs
+# run as threads of one process (a test, the Simulation Engine's workers) join through it, two joins
+# each. A connection may then take the whole fleet's joins twice over at once, and one fleet's a second.
+JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET = 4, 16, 2.0
 
 
 class _Undecodable:
@@ -89,6 +96,8 @@ class GridServicer:
         self._shared_bytes: list[bytes] = []
         self.streams = 0  # broadcast streams open now (Health)
         self._streams_of: dict[str, int] = {}  # open streams per EV
+        n = world.config.n_evs
+        self.joins = JoinLimit(JOIN_BURST_PER_EV_OF_FLEET * n + JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET * n)
 
     def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[bytes]:
         """This EV's serialized broadcasts of `results`.
@@ -121,9 +130,20 @@ class GridServicer:
             await context.abort(grpc.StatusCode.PERMISSION_DENIED,
                                 f"the client certificate names {names or 'no EV'}, not EV {ev_id!r}")
 
+    async def _admit(self, context: grpc.aio.ServicerContext) -> None:
+        """Count a join on this connection: RESOURCE_EXHAUSTED over JoinLimit's rate. Nothing of the
+        request is used, so it answers the same for any EV id or credential (none can be probed)."""
+        peer = context.peer()
+        if not self.joins.take(peer):
+            limit = self.joins
+            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
+                                f"too many joins on this connection ({peer}): at most {limit.burst:g} at once and "
+                                f"{limit.per_s:g} a second; try again in {limit.wait_s(peer):.1f} s")
+
     async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
+        await self._admit(context)
         try:
             buses = self.world.join(request.ev_id, list(request.bus_ids), request.token)
         except WorldError as exc:
@@ -184,8 +204,9 @@ class GridServicer:
     async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
         await _check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
+        await self._admit(context)
         try:
-            self.world._ev(request.ev_id, request.token)  # the credential first, then whether it joined
+            self.world.open_stream(request.ev_id, request.token)  # the credential first, then whether it joined
         except WorldError as exc:
             await _abort(context, exc)
         async for message in self._stream(request.ev_id, asyncio.Queue(), context):
@@ -228,8 +249,9 @@ class GridServicer:
             except WorldError as exc:
                 queue.put_nowait(exc)
 
+        await self._admit(context)
         try:
-            self.world._ev(first.ev_id, first.token)  # authenticate before listening
+            self.world.open_stream(first.ev_id, first.token)  # authenticate before listening
         except WorldError as exc:
             await _abort(context, exc)
         reader = asyncio.get_running_loop().create_task(read())

@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.drivers import ev_station_buses
 from common.ev_config import BatteryConfig, FleetConfig
 from common.ev_model import power_limits_mw
+from grid.join_limit import JoinLimit
 from grid.network import RadialNetwork
 from grid.power_change import PowerChange
 
@@ -123,6 +124,11 @@ class _EV:
 
 Listener = Callable[[list[SlotResult]], None]
 log = logging.getLogger("fedv2g.grid")
+# Joins of one EV (its credential's holder): a client process takes two when it starts or reconnects
+# (Join, then its Session or Subscribe stream), so 16 at once are 8 restarts back to back, and 2 a
+# second one restart each second, sustained. A loop that joins as fast as it can gets this far, no further.
+JOIN_BURST_PER_EV = 16
+JOINS_PER_S_PER_EV = 2.0
 # A slot's deadline counts the time the grid runs, not the wall clock's: it sleeps in ticks, and a tick
 # that ends STALL_S or more late (the process was stopped: SIGSTOP, a suspended container or VM; or its
 # event loop was held) does not count. The EVs' submissions that reached the grid's sockets meanwhile
@@ -169,6 +175,7 @@ class GridWorld:
         self._episode_started = 0.0
         self._episode_idle = 0
         self._first_deadline_passed = False
+        self.joins = JoinLimit(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)
 
     # ------------------------------------------------------------------ membership
     def authenticate(self, ev_id: str, token: str) -> None:
@@ -188,10 +195,12 @@ class GridWorld:
     def join(self, ev_id: str, bus_ids: list[int], token: str) -> tuple[int, ...]:
         """Admit `ev_id` at its stations `bus_ids`, or at the fleet's stations for EV K when it names none
         (ev_id "ev-K": home and office as `common.drivers.assign_buses` gives them, so that an EV never
-        needs the network to know where it charges). Returns the EV's stations."""
+        needs the network to know where it charges). Returns the EV's stations. An EV's joins are
+        rate-limited (`_admit`), after its credential is checked."""
         if not ev_id or len(ev_id) > 64 or not ev_id.isprintable():
             raise WorldError("INVALID_ARGUMENT", f"ev_id must be 1-64 printable characters, got {ev_id!r}")
         self.authenticate(ev_id, token)
+        self._admit(ev_id)
         if not bus_ids:
             bus_ids = self.fleet_buses(ev_id)
         try:
@@ -206,6 +215,19 @@ class GridWorld:
         if self._members_open():
             self.members.append(ev_id)
         return self.evs[ev_id].bus_ids
+
+    def _admit(self, ev_id: str) -> None:
+        """Count a join of `ev_id` (authenticated: one who only claims the id cannot use up its joins)."""
+        if not self.joins.take(ev_id):
+            raise WorldError("RESOURCE_EXHAUSTED", f"EV {ev_id!r} joins too often: at most {JOIN_BURST_PER_EV} "
+                             f"at once and {JOINS_PER_S_PER_EV:g} a second; try again in "
+                             f"{self.joins.wait_s(ev_id):.1f} s")
+
+    def open_stream(self, ev_id: str, token: str) -> None:
+        """A broadcast stream of `ev_id` opens (Session, Subscribe): its credential first, then whether it
+        joined, then the stream counts as one of its joins."""
+        self._ev(ev_id, token)
+        self._admit(ev_id)
 
     def fleet_buses(self, ev_id: str) -> list[int]:
         """EV K's (home, office) station buses in the fleet of `n_evs` EVs (ev_id "ev-K")."""

@@ -1,19 +1,25 @@
 """The grid service against a hostile client, as a real process: what an attacker's requests cost it.
 
 Each test reproduces a way a client could hurt the grid or the other EVs, and checks that it no
-longer does: oversized requests, a second stream of one EV, an unbounded cache.
+longer does: oversized requests, a second stream of one EV, an unbounded cache, a flood of joins.
 """
 
 from __future__ import annotations
 
-import grpc
-import pytest
-from service_helpers import SECRET, wait_until
+import threading
+import time
 
+import grpc
+import numpy as np
+import pytest
+from service_helpers import SECRET, grid_service, wait_until
+
+from client.envs.remote_grid import RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from grid.service import MAX_REQUEST_BYTES
-from grid.world import ev_token
+from grid.join_limit import JoinLimit
+from grid.service import JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET, MAX_REQUEST_BYTES
+from grid.world import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 
 
 def rss_mb(pid: int) -> float:
@@ -111,3 +117,117 @@ def test_the_episode_rpc_keeps_a_bounded_cache(service):
     assert len(schedule._days) == CACHED_EPISODES
     assert [schedule.days(e) for e in range(5 * CACHED_EPISODES)] == days
     assert s.Health(pb.HealthRequest(), timeout=5).status == "serving" and proc.poll() is None
+
+
+
+def connection(target: str) -> pb_grpc.GridStub:
+    """A stub on a connection of its own (gRPC would otherwise share one among this process's channels)."""
+    return pb_grpc.GridStub(grpc.insecure_channel(target, options=[("grpc.use_local_subchannel_pool", 1)]))
+
+
+def statuses(call, n: int) -> tuple[list[tuple[grpc.StatusCode, str]], float]:
+    """(status, details) of each of `n` calls `call(i)` (OK and "" for a success), and the seconds they took."""
+    out, t0 = [], time.monotonic()
+    for i in range(n):
+        try:
+            call(i)
+            out.append((grpc.StatusCode.OK, ""))
+        except grpc.RpcError as err:
+            out.append((err.code(), err.details()))
+    return out, time.monotonic() - t0
+
+
+def test_a_flood_of_joins_on_one_connection_is_refused_and_the_fleet_still_joins(service):
+    """200 Joins of made-up EVs with made-up credentials on one connection: past the connection's burst
+    they are RESOURCE_EXHAUSTED, without a credential check; the EVs, on their own connections, join.
+    20 forged Joins of ev-1 (on connections of their own) do not use up ev-1's joins: the credential
+    is checked before an EV's joins are counted, so ev-1 still joins and gets its credential's answer."""
+    target, _ = service
+    burst = JOIN_BURST_PER_EV_OF_FLEET * 2 + JOIN_BURST_SPARE  # the service fixture's grid: 2 EVs
+    per_s = JOINS_PER_S_PER_EV_OF_FLEET * 2
+    hostile = connection(target)
+    got, took = statuses(lambda i: hostile.Join(pb.JoinRequest(ev_id=f"ev-x{i}", token="x"), timeout=5), 200)
+    codes = [code for code, _ in got]
+    assert codes[:burst] == [grpc.StatusCode.UNAUTHENTICATED] * burst
+    assert codes.count(grpc.StatusCode.UNAUTHENTICATED) <= burst + per_s * took + 1, (codes, took)
+    exhausted = [details for code, details in got if code == grpc.StatusCode.RESOURCE_EXHAUSTED]
+    assert len(exhausted) >= 200 - burst - per_s * took - 1
+    assert "too many joins on this connection (ipv4:127.0.0.1:" in exhausted[0]
+    assert f"at most {burst} at once and {per_s:g} a second" in exhausted[0]
+    for forger in (connection(target), connection(target)):
+        got, _ = statuses(lambda i, f=forger: f.Join(pb.JoinRequest(ev_id="ev-1", token=f"forged-{i}"), timeout=5), 10)
+        assert {code for code, _ in got} == {grpc.StatusCode.UNAUTHENTICATED}
+    for ev in ("ev-0", "ev-1"):
+        assert connection(target).Join(pb.JoinRequest(ev_id=ev, token=ev_token(SECRET, ev)), timeout=5).bus_ids
+
+
+def test_an_ev_joining_in_a_loop_is_refused_past_its_burst_and_joins_again_later(service):
+    """ev-0, with its own credential, joins in a loop (Joins, and session streams that open and close):
+    each stream is a join too; past the EV's burst it is RESOURCE_EXHAUSTED with when to try again, and
+    then it joins. ev-1 is not held back by ev-0's joins."""
+    target, _ = service
+    s = connection(target)
+    tok = ev_token(SECRET, "ev-0")
+    s.Join(pb.JoinRequest(ev_id="ev-0", token=tok), timeout=5)
+
+    def join_or_stream(i: int) -> None:
+        if i % 2:
+            s.Join(pb.JoinRequest(ev_id="ev-0", token=tok), timeout=5)
+        else:  # a session stream that says at once it is leaving: it opens, counts, and ends cleanly
+            assert list(s.Session(iter([pb.Submission(ev_id="ev-0", token=tok, leaving=True)]), timeout=5)) == []
+
+    got, took = statuses(join_or_stream, 20)  # 21 joins on this connection: within its own limit
+    codes = [code for code, _ in got]
+    assert codes[:JOIN_BURST_PER_EV - 1] == [grpc.StatusCode.OK] * (JOIN_BURST_PER_EV - 1)
+    assert codes.count(grpc.StatusCode.OK) <= JOIN_BURST_PER_EV - 1 + JOINS_PER_S_PER_EV * took + 1, (codes, took)
+    details = next(d for code, d in got if code == grpc.StatusCode.RESOURCE_EXHAUSTED)
+    limit = f"at most {JOIN_BURST_PER_EV} at once and {JOINS_PER_S_PER_EV:g} a second"
+    assert f"EV 'ev-0' joins too often: {limit}" in details, details
+    wait = float(details.rsplit("try again in ", 1)[1].split()[0])
+    assert 0 < wait <= 1 / JOINS_PER_S_PER_EV
+    assert connection(target).Join(pb.JoinRequest(ev_id="ev-1", token=ev_token(SECRET, "ev-1")), timeout=5).bus_ids
+    time.sleep(wait + 0.1)
+    assert connection(target).Join(pb.JoinRequest(ev_id="ev-0", token=tok), timeout=5).bus_ids
+
+
+def test_a_fleet_of_30_joins_at_once_and_an_ev_rejoins_after_reconnecting(tmp_path):
+    """30 EV links in threads of this process (so on one shared connection: 60 joins at once, a Join
+    and a session stream each) run slot 0 together; then one EV reconnects 5 times, back to back, and
+    runs its next slot each time. None is refused."""
+    n = 30
+    with grid_service(tmp_path, "--evs", str(n), "--slots", "24", "--deadline", "30", "--first-deadline", "60",
+                      secret=SECRET) as (target, _):
+        failures: list[BaseException] = []
+
+        def ev(k: int) -> None:
+            try:
+                with RemoteGridLink(target, f"ev-{k}", None, ev_token(SECRET, f"ev-{k}"), timeout_s=60) as link:
+                    link.exchange(0, 0, np.array([link.bus_ids[0]]), np.array([0.01]))
+            except BaseException as exc:  # noqa: BLE001 - reported below
+                failures.append(exc)
+
+        threads = [threading.Thread(target=ev, args=(k,)) for k in range(n)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(120)
+        assert not failures and not any(t.is_alive() for t in threads), failures[:3]
+        for t in range(1, 6):  # a reconnecting EV; the others left: each slot closes on its submission
+            with RemoteGridLink(target, "ev-0", None, ev_token(SECRET, "ev-0"), timeout_s=60) as link:
+                link.exchange(0, t, np.array([link.bus_ids[0]]), np.array([0.01]))
+
+
+def test_the_join_limit_keeps_a_bounded_map_and_refills():
+    """A caller that cycles through keys (ids, ports) makes the limit keep max_keys buckets, no more;
+    a bucket refills at its rate (the clock is the limit's own argument: no sleeping)."""
+    now = [0.0]
+    limit = JoinLimit(3, 2.0, max_keys=100, clock=lambda: now[0])
+    for i in range(100_000):
+        assert limit.take(f"ipv4:10.0.0.1:{i}")
+    assert len(limit) == 100
+    assert [limit.take("ev-0") for _ in range(4)] == [True, True, True, False]
+    assert limit.wait_s("ev-0") == pytest.approx(0.5)
+    now[0] += 0.5
+    assert limit.take("ev-0") and not limit.take("ev-0")
+    now[0] += 100.0  # a long pause refills to the burst, not beyond
+    assert [limit.take("ev-0") for _ in range(4)] == [True, True, True, False]
