@@ -81,15 +81,17 @@ class Restarting:
     ServerApp started: its EVs replay their round on the new one, client.rounds).
 
     `cmd` starts it the first time, `restart_cmd` every later time (a grid that opens at a round's
-    first episode); at most `max_restarts` restarts, `backoff_s` after each death. Output goes to
-    `log` (an open file); `restarts` counts them.
+    first episode); at most `max_restarts` restarts, `backoff_s` after each death; `given_up` once it
+    is left down. Output goes to `log` (an open file); `restarts` counts them. A context manager that
+    stops it on exit.
     """
 
     def __init__(self, cmd: Sequence[str], restart_cmd: Sequence[str], log: IO[str], *, name: str = "service",
-                 max_restarts: int = 5, backoff_s: float = 1.0) -> None:
-        self.name, self.log, self.max_restarts, self.backoff_s = name, log, max_restarts, backoff_s
+                 env: dict[str, str] | None = None, max_restarts: int = 5, backoff_s: float = 1.0) -> None:
+        self.name, self.log, self.env, self.max_restarts, self.backoff_s = name, log, env, max_restarts, backoff_s
         self.restart_cmd = list(restart_cmd)
         self.restarts = 0
+        self.given_up = False
         self._stopping = threading.Event()
         self._lock = threading.Lock()
         self.proc = self._start(list(cmd))
@@ -97,22 +99,23 @@ class Restarting:
         self._watch.start()
 
     def _start(self, cmd: list[str]) -> subprocess.Popen:
-        return subprocess.Popen(cmd, start_new_session=True, stdout=self.log, stderr=subprocess.STDOUT)
+        return subprocess.Popen(cmd, start_new_session=True, stdout=self.log, stderr=subprocess.STDOUT, env=self.env)
 
     def _keep(self) -> None:
         while True:
             code = self.proc.wait()
-            if self._stopping.wait(self.backoff_s) or self.restarts >= self.max_restarts:
-                if not self._stopping.is_set():
-                    log.error("%s exited (code %s) and was restarted %d times already: left down", self.name, code,
-                              self.restarts)
+            if self._stopping.wait(self.backoff_s):
                 return
             with self._lock:
                 if self._stopping.is_set():
                     return
+                if self.restarts >= self.max_restarts:
+                    log.error("%s %s and was restarted %d times already: left down", self.name, ended(code),
+                              self.restarts)
+                    self.given_up = True
+                    return
                 self.restarts += 1
-                log.warning("%s exited (code %s); restart %d of %d", self.name, code, self.restarts,
-                            self.max_restarts)
+                log.warning("%s %s; restart %d of %d", self.name, ended(code), self.restarts, self.max_restarts)
                 self.proc = self._start(self.restart_cmd)
 
     def stop(self) -> None:
@@ -124,3 +127,16 @@ class Restarting:
         with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(5)
         self._watch.join(5)
+
+    def __enter__(self) -> Restarting:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def ended(code: int | None) -> str:
+    """How a process ended, from its exit code (negative: the signal that killed it)."""
+    if code is not None and code < 0:
+        return f"was killed by {signal.Signals(-code).name}"
+    return f"exited with code {code}"

@@ -5,8 +5,10 @@ against the SuperLink), then waits for it to finish. Everything it started is st
 on Ctrl-C and on SIGTERM, the processes of Flower's own that outlived their parent included. Each EV
 gets only its own grid credential.
 
-While it waits, it watches the processes the run cannot go on without: the grid service and the
-SuperLink (their death is an error naming them), and the ServerApp the SuperLink starts. A killed
+While it waits, it watches the processes the run cannot go on without: the SuperLink (its death is
+an error naming it) and the ServerApp the SuperLink starts. The grid service it restarts when it
+dies (common.processes.Restarting, as a resumed run's grid; its EVs replay their round,
+client.rounds), and names it in an error only when it is left down after 5 restarts. A killed
 ServerApp ends neither `flwr run` nor the run in the SuperLink until the SuperLink misses its
 heartbeats, about a minute later, and `flwr run` then exits 0; so the launcher asks the SuperLink for
 the run's status (`flwr ls`) when the ServerApp process is gone, and once more when `flwr run` ends,
@@ -33,7 +35,7 @@ from pathlib import Path
 from typing import IO
 
 from common.grpc_tuning import client_env
-from common.processes import process_tree, start_time, stop_tree
+from common.processes import Restarting, ended, process_tree, start_time, stop_tree
 from common.run_config import FlowerRunConfig, check_resume
 from grid.service import run_serve_command
 from grid.world import ev_token
@@ -123,13 +125,9 @@ def command_line(pid: int) -> str:
         return ""
 
 
-def _ended(name: str, code: int) -> str:
-    how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
-    return f"{name} {how}"
-
-
-# Processes the run cannot go on without: their death ends the launch.
-ESSENTIAL = {"grid": "the grid service", "superlink": "flower-superlink"}
+# The process the run cannot go on without: its death ends the launch. (The grid service, which the
+# run can lose, is started again: common.processes.Restarting; its EVs replay their round.)
+ESSENTIAL = {"superlink": "flower-superlink"}
 SERVERAPP = "flwr-serverapp"  # the ServerApp's process, the SuperLink's (via its SuperExec)
 COMPLETED = "finished:completed"
 
@@ -149,10 +147,11 @@ def run_status(env: dict[str, str], run_id: str) -> str:
 
 
 def wait_for_run(group: ProcessGroup, flwr_run: subprocess.Popen, env: dict[str, str], log: Path, log_from: int,
-                 timeout_s: float) -> int:
+                 timeout_s: float, grid: Restarting) -> int:
     """Wait for `flwr run` (its output goes to `log`, this launch's from byte `log_from`); returns its
-    exit code. RuntimeError naming the process when an essential one or the ServerApp ends first, or
-    when the run ends other than `finished:completed`; TimeoutError after `timeout_s`."""
+    exit code. RuntimeError naming the process when an essential one or the ServerApp ends first, when
+    the grid service is left down after its restarts, or when the run ends other than
+    `finished:completed`; TimeoutError after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     checked: set[int] = set()
 
@@ -165,7 +164,10 @@ def wait_for_run(group: ProcessGroup, flwr_run: subprocess.Popen, env: dict[str,
         for name, what in ESSENTIAL.items():
             proc = group.proc(name)
             if proc.poll() is not None:
-                raise RuntimeError(f"{_ended(what, proc.returncode)} (pid {proc.pid}) during the run")
+                raise RuntimeError(f"{what} {ended(proc.returncode)} (pid {proc.pid}) during the run")
+        if grid.given_up:
+            raise RuntimeError(f"the grid service {ended(grid.proc.returncode)} (pid {grid.proc.pid}) after "
+                               f"{grid.restarts} restarts during the run")
         code = flwr_run.poll()
         if code is not None:
             final = status() if code == 0 else ""
@@ -256,13 +258,16 @@ def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, 
     secret_file.chmod(0o600)
     env = flower_env(flwr_home)
     group = ProcessGroup(out / "logs")
-    with stopped_on_exit(group):
-        grid = group.start("grid", run_serve_command(run, secret_file=secret_file), env=env)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    with stopped_on_exit(group), (out / "logs" / "grid.log").open("a") as grid_log, \
+            Restarting(run_serve_command(run, secret_file=secret_file),
+                       run_serve_command(run.model_copy(update={"resume": True}), secret_file=secret_file),
+                       grid_log, name="the grid service", env=env) as grid:
         link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
                                          "--insecure", "--disable-runtime-dependency-installation",
                                          "--port", str(link_port), "--database", str(out / "superlink.db")],
                            env=env, cwd=out)
-        wait_for_port(grid_port, 120, grid, "grid service")
+        wait_for_port(grid_port, 120, grid.proc, "grid service")
         wait_for_port(link_port, 120, link, "flower-superlink")
         for k, port in enumerate(node_ports):
             node_config = (f'partition-id={k} num-partitions={run.num_evs} grid-address="{run.grid_address}" '
@@ -278,6 +283,6 @@ def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, 
         flwr_run = group.start("flwr-run", [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run.to_text(),
                                             "--stream"], env=env)
         try:
-            return wait_for_run(group, flwr_run, env, log, log_from, timeout_s)
+            return wait_for_run(group, flwr_run, env, log, log_from, timeout_s, grid)
         except (RuntimeError, TimeoutError) as exc:
             raise type(exc)(f"{exc}; every process it started is stopped; logs in {out / 'logs'}") from None

@@ -22,9 +22,11 @@ import csv
 import hashlib
 import json
 import logging
+import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from flwr.app import ConfigRecord, Context, Message, RecordDict
@@ -43,12 +45,37 @@ app = ServerApp()
 widen_simulation_thread_pool()  # no effect outside the Simulation Engine's process
 
 
-def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: list[dict]) -> Path:
+def arrays_sha256(arrays: Mapping[str, np.ndarray] | None) -> str:
+    """sha256 over named arrays in name order (name, dtype, shape, bytes); '' for none."""
+    if not arrays:
+        return ""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_round(out: Path, rnd: int, arrays: dict[str, np.ndarray] | None, rows: list[dict],
+               started_from: str = "") -> Path:
+    """Round `rnd`'s checkpoint: round-NNN.json (the replies' metrics, the sha256 of the global model
+    the round started from and of the one it made), then global-round-NNN.npz, what a resumed run
+    reads. Each file is written whole under another name and renamed: a kill leaves no half file."""
     out.mkdir(parents=True, exist_ok=True)
+    record = {"round": rnd, "started-from-sha256": started_from, "global-sha256": arrays_sha256(arrays),
+              "replies": rows}
+    _replace(out / f"round-{rnd:03d}.json", lambda f: f.write(json.dumps(record, indent=1).encode()))
     path = out / f"global-round-{rnd:03d}.npz"
-    np.savez(path, **(arrays or {}))
-    (out / f"round-{rnd:03d}.json").write_text(json.dumps({"round": rnd, "replies": rows}, indent=1))
+    _replace(path, lambda f: np.savez(f, **(arrays or {})))
     return path
+
+
+def _replace(path: Path, write: Callable[[IO[bytes]], object]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        write(f)
+    os.replace(tmp, path)
 
 
 def check_or_save_run_config(out: Path, cfg: FlowerRunConfig) -> None:
@@ -112,6 +139,9 @@ def main(grid: Grid, context: Context) -> None:
     # Before the first average there is no global model here: each EV starts round 0 from the fleet's
     # first model (Algorithm 2, line 1), which it builds itself (client.training.first_global_model).
     start, global_arrays = last_round(out) if cfg.resume else (-1, None)
+    if start >= 0:
+        log.info("resuming after round %d, global model sha256 %s", start, arrays_sha256(global_arrays))
+        rebuild_metrics(out / "metrics.csv", start)
     strategy = make_strategy(cfg)
     bound: dict[int, int] = {}  # node id -> the EV index its first usable reply named
     with spawned_grid(cfg):
@@ -126,6 +156,7 @@ def main(grid: Grid, context: Context) -> None:
             if federated and global_arrays is not None:
                 content["global"], content["global-layout"] = to_records(global_arrays)  # one object on the wire
             chosen = train_nodes(strategy, rnd, global_arrays if federated else None, conf, grid)
+            started_from = arrays_sha256(global_arrays) if federated else ""
             messages = [Message(content=content, dst_node_id=node, message_type="train") for node in chosen]
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
@@ -137,7 +168,7 @@ def main(grid: Grid, context: Context) -> None:
                     log.warning("round %d: strategy %s made no global model from %d replies; the previous one "
                                 "stays", rnd, cfg.strategy, len(good))
                 global_arrays = merged if merged is not None else global_arrays
-            save_round(out, rnd, global_arrays, rows)
+            save_round(out, rnd, global_arrays, rows, started_from)
             mean = float(np.mean([r["mean-sum"] for r in rows])) if rows else float("nan")
             log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f", rnd, len(good),
                      len(chosen), time.perf_counter() - t0, mean)
@@ -159,8 +190,7 @@ def first_model(grid: Grid, nodes: list[int], timeout_s: float) -> dict[str, np.
         except Exception as exc:  # noqa: BLE001 - as usable_replies: any unreadable reply is that reply's failure
             log.warning("node %s: first model left out: %s: %s", m.metadata.src_node_id, type(exc).__name__, exc)
             continue
-        digest = hashlib.sha256(b"".join(n.encode() + np.ascontiguousarray(a).tobytes()
-                                         for n, a in sorted(arrays.items()))).hexdigest()
+        digest = arrays_sha256(arrays)
         models[digest] = arrays
         votes[digest] = votes.get(digest, 0) + 1
     if not votes or 2 * max(votes.values()) <= len(nodes):
@@ -222,6 +252,15 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
                             "EVs sent", rnd, ev)
                 del good[ev]
     return [good[ev] for ev in sorted(good)]
+
+
+def rebuild_metrics(path: Path, last: int) -> None:
+    """metrics.csv of rounds 0..last from their round files (a run killed between a round's checkpoint
+    and its metrics rows, or after a later round's rows, resumes with exactly the saved rounds' rows)."""
+    path.unlink(missing_ok=True)
+    for rnd, file in numbered_files(path.parent, "round-*.json"):
+        if rnd <= last:
+            _append_metrics(path, rnd, json.loads(file.read_text())["replies"])
 
 
 def _append_metrics(path: Path, rnd: int, rows: list[dict]) -> None:

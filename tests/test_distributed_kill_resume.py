@@ -33,6 +33,7 @@ from test_distributed_resume import BATCH, EPISODES, EVS, LOOP
 
 from common.processes import process_tree, start_time
 from fedv2g.launch import REPO, command_line
+from server.server_app import arrays_sha256
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
@@ -99,7 +100,7 @@ class Killed:
 def kill_after_round_0_and_resume(out: Path, victim: str) -> Killed:
     proc = launcher(out)
     deadline = time.monotonic() + 600
-    while not (out / "server" / "round-000.json").exists():
+    while not (out / "server" / "global-round-000.npz").exists():  # written last, whole (renamed into place)
         assert proc.poll() is None and time.monotonic() < deadline, finish(proc, 60)[1][-2000:]
         time.sleep(0.05)
     tree = process_tree([proc.pid])
@@ -157,8 +158,12 @@ def test_resumed_run_ends_with_the_uninterrupted_runs_model(runs, victim):
     assert killed.checkpoint_kept  # round 1 started from round 0's checkpoint as the killed run wrote it
     with (killed.out / "server" / "metrics.csv").open() as f:
         rounds = [int(r["round"]) for r in csv.DictReader(f)]
-    # round 1 ran once; round 0 was not run again (its rows are missing if the kill came before they were added)
-    assert rounds.count(1) == EVS * EPISODES and rounds.count(0) in (0, EVS * EPISODES), rounds
+    # round 1 ran once; round 0 was not run again, and its rows are there (rebuilt from its round file on resume)
+    assert rounds == [0] * (EVS * EPISODES) + [1] * (EVS * EPISODES), rounds
+    # what round 1 was sent is the checkpoint, as the ServerApp records it
+    with np.load(killed.out / "server" / "global-round-000.npz") as data:
+        checkpoint = arrays_sha256({k: data[k] for k in data.files})
+    assert json.loads((killed.out / "server" / "round-001.json").read_text())["started-from-sha256"] == checkpoint
     (model, rewards), (expected, expected_rewards) = final_round(killed.out), final_round(reference)
     assert len(model) == len(expected) > 0
     assert model == expected, [k for k in model if model[k] != expected.get(k)]  # every array, bit for bit

@@ -9,8 +9,11 @@ started again on the same port (a resumed run's grid, which opens at a round's f
 
 from __future__ import annotations
 
+import json
 import multiprocessing
+import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -134,9 +137,6 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
     round 1's second episode; the ServerApp starts it again, every EV replays round 1 from its state
     of round 0, and the run's rewards equal the local engine's uninterrupted run (as the distributed
     path does, tests/test_distributed_equivalence.py)."""
-    import json
-    import os
-
     from sim_helpers import flwr_sim_run
     from test_distributed_resume import BATCH, EPISODES, EVS, LOOP, ROUNDS, local_rewards
 
@@ -170,3 +170,42 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
     assert [r["tries"] for r in rounds[0]] == [1] * EVS and all(r["tries"] >= 2 for r in rounds[1])
     dist = np.concatenate([np.mean([r["sum"] for r in replies], axis=0) for replies in rounds])
     np.testing.assert_allclose(dist, local_rewards(tmp_path), rtol=1e-5, atol=1e-5)
+
+
+def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_one(tmp_path):
+    """`fedv2g launch --local`'s grid SIGKILLed in the round's second episode: the launcher starts it
+    again, the EVs replay the round, and its rewards equal the local engine's uninterrupted round."""
+    from test_distributed_resume import BATCH, EVS, LOOP, local_rewards
+
+    from fedv2g.launch import launch_local
+
+    killed: list[int] = []
+
+    def kill_the_grid(group, addresses) -> None:
+        port = int(addresses["grid"].rsplit(":", 1)[1])
+        stub = pb_grpc.GridStub(grpc.insecure_channel(addresses["grid"]))
+
+        def watch() -> None:
+            def in_episode_1() -> bool:
+                try:
+                    health = stub.Health(pb.HealthRequest(), timeout=2)
+                except grpc.RpcError:
+                    return False
+                return health.episode == 1 and health.slot >= 8
+
+            wait_until(in_episode_1, "episode 1 reaches slot 8", timeout_s=600, poll_s=0.05)
+            killed.extend(grid_processes(port))
+            for pid in killed:
+                os.kill(pid, signal.SIGKILL)
+
+        threading.Thread(target=watch, daemon=True).start()
+
+    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES, seed=0, batch_size=BATCH,
+                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
+                          first_slot_deadline_s=150.0)
+    assert launch_local(run, tmp_path / "dist", timeout_s=900, on_started=kill_the_grid) == 0
+    assert killed, "no grid process was found to kill"
+    replies = json.loads((tmp_path / "dist" / "server" / "round-000.json").read_text())["replies"]
+    assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
+    dist = np.mean([r["sum"] for r in replies], axis=0)
+    np.testing.assert_allclose(dist, local_rewards(tmp_path)[:EPISODES], rtol=1e-5, atol=1e-5)
