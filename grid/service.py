@@ -38,6 +38,18 @@ _DOUBLE = struct.Struct("<d")
 # HTTP/2 BDP probing pings the peer after data frames to size the flow-control window: with one
 # small message per EV per slot it only adds ping round trips (wake-ups on both sides).
 CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0)]
+# Keepalive. The EVs ping every 15 s, with or without a call open (client.envs.remote_grid.KEEPALIVE_TIME_MS):
+# gRPC's default policy takes pings more often than every 5 minutes without data for abuse and ends
+# the connection after 2, so the grid permits one every 10 s. The grid pings each connection every
+# 20 s too (unanswered for 20 s: closed), so that an EV cut off without a FIN has its streams closed,
+# its place among MAX_STREAMS_PER_EV freed and Health's counts right within 40 s, not when TCP gives up
+# (the answer's wait is set twice over, as client.envs.remote_grid explains).
+SERVER_KEEPALIVE_TIME_MS, SERVER_KEEPALIVE_TIMEOUT_MS = 20_000, 20_000
+KEEPALIVE_OPTIONS: list[tuple[str, int]] = [
+    ("grpc.http2.min_recv_ping_interval_without_data_ms", 10_000), ("grpc.keepalive_permit_without_calls", 1),
+    ("grpc.keepalive_time_ms", SERVER_KEEPALIVE_TIME_MS), ("grpc.keepalive_timeout_ms", SERVER_KEEPALIVE_TIMEOUT_MS),
+    ("grpc.http2.ping_timeout_ms", SERVER_KEEPALIVE_TIMEOUT_MS), ("grpc.http2.max_pings_without_data", 0),
+]
 # The largest request a real EV sends is one episode of its actions: 24 slots of (slot, bus, MW), about
 # 0.5 KB, 16 KB for a month-long episode. gRPC refuses anything larger (RESOURCE_EXHAUSTED) before it is
 # read into memory or decoded, so a caller cannot make the grid hold or parse megabytes.
@@ -435,7 +447,7 @@ async def serve(
     """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
     world = GridWorld(load_case(config.case), config, secret)
     server = grpc.aio.server(options=[("grpc.so_reuseport", 0), ("grpc.max_receive_message_length", MAX_REQUEST_BYTES),
-                                      *CHANNEL_OPTIONS])
+                                      *CHANNEL_OPTIONS, *KEEPALIVE_OPTIONS])
     mtls = tls is not None and tls[2] is not None
     server.add_generic_rpc_handlers((generic_handler(GridServicer(world, prices, cert_identity=mtls)),))
     address = f"{host}:{port}"

@@ -14,8 +14,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import grpc
 import pytest
-from service_helpers import SECRET, ev_events, ev_finished, grid_service, start_ev, wait_until
+from service_helpers import SECRET, ev_events, ev_finished, grid_service, start_ev, tcp_proxy, wait_until
 
 from fedv2g.launch import ProcessGroup
 
@@ -65,3 +66,51 @@ def test_a_grid_frozen_for_10_s_mid_episode_loses_no_ev(tmp_path):
             assert all(e["idle"] == [] for e in events[:-1]), [e for e in events if e.get("idle")]
         # the slow EV's 0.3 s pauses make up the rest of the episode; 60 s is a bound, not a figure
         assert ev_events(slow)[-1]["at"] - resumed < 60
+
+
+def test_an_ev_whose_network_is_cut_without_a_fin_notices_and_the_other_finishes(tmp_path):
+    """ev-1 reaches the grid through a TCP forwarder that is frozen (SIGSTOP) mid-episode: its sockets
+    stay open and carry nothing, as a network that drops every packet. ev-0 gets its slot at the
+    grid's 2 s deadline, ev-1 counted idle, and finishes its episode alone. ev-1, whose read deadline
+    (300 s of margin) would let it wait 5 minutes, is told GridUnavailableError by its keepalive
+    pings (a ping every 15 s unanswered for 20 s: within 35 s), and the grid's own pings close ev-1's
+    side of the grid (its broadcast stream) within 40 s."""
+    from client.envs.remote_grid import KEEPALIVE_TIME_MS, KEEPALIVE_TIMEOUT_MS
+    from grid.service import SERVER_KEEPALIVE_TIME_MS, SERVER_KEEPALIVE_TIMEOUT_MS
+
+    deadline_s = 2.0
+    keepalive_s = (KEEPALIVE_TIME_MS + KEEPALIVE_TIMEOUT_MS) / 1000
+    grid_keepalive_s = (SERVER_KEEPALIVE_TIME_MS + SERVER_KEEPALIVE_TIMEOUT_MS) / 1000
+    with two_ev_grid(tmp_path, deadline_s=deadline_s) as (target, _, group), tcp_proxy(group, target) as (via, proxy):
+        direct = start_ev(group, target, "ev-0", pause_s=0.2)
+        cut = start_ev(group, via, "ev-1", pause_s=0.2, read_margin_s=300.0)
+        wait_until(lambda: min(slots_done(direct), slots_done(cut)) >= 4, "both EVs are mid-episode", timeout_s=90)
+        os.kill(proxy.pid, signal.SIGSTOP)
+        cut_at = time.monotonic()
+        wait_until(lambda: ev_finished(direct), "ev-0 ends its episode", timeout_s=60)
+        wait_until(lambda: ev_finished(cut), "ev-1 notices the cut", timeout_s=keepalive_s + 30)
+        noticed = ev_events(cut)[-1]
+        # ev-0's stream ended when it left; ev-1's stays open on the grid's side until the grid's pings go unanswered
+        wait_until(lambda: health(target).streams == 0, "the grid closes ev-1's stream",
+                   timeout_s=grid_keepalive_s + 30 - (time.monotonic() - cut_at))
+        closed_after = time.monotonic() - cut_at
+
+    events = ev_events(direct)
+    assert events[-1]["done"] == SLOTS and [e["slot"] for e in events[:-1]] == list(range(SLOTS))
+    first_idle = next(e for e in events if e.get("idle"))
+    assert first_idle["idle"] == ["ev-1"] and all(e["idle"] == ["ev-1"] for e in events[events.index(first_idle):-1])
+    assert first_idle["at"] - cut_at < deadline_s + 5, first_idle["at"] - cut_at  # one deadline, then no waiting
+    assert noticed["error"] == "GridUnavailableError" and "grid service unavailable" in noticed["message"], noticed
+    assert noticed["at"] - cut_at < keepalive_s + 10, noticed["at"] - cut_at
+    assert closed_after < grid_keepalive_s + 10, closed_after
+    print(f"ev-1 idle from {first_idle['at'] - cut_at:.1f} s after the cut; ev-1 noticed it after "
+          f"{noticed['at'] - cut_at:.1f} s ({noticed['message']}); the grid closed its stream after "
+          f"{closed_after:.1f} s")
+
+
+def health(target: str):
+    from common.proto import grid_pb2 as pb
+    from common.proto import grid_pb2_grpc as pb_grpc
+
+    with grpc.insecure_channel(target) as channel:
+        return pb_grpc.GridStub(channel).Health(pb.HealthRequest(), timeout=5)

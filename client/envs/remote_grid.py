@@ -34,10 +34,29 @@ from common.grpc_tuning import tune_this_process
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 
+# Keepalive pings: a network cut without a FIN (a host gone, a link down, a firewall that drops) leaves
+# the connection open and silent, and TCP alone would notice only when a write's retransmissions give up
+# (minutes). gRPC core pings the grid every KEEPALIVE_TIME_MS and closes the connection when a ping is not
+# answered within KEEPALIVE_TIMEOUT_MS; the call in flight, or the next one, then fails UNAVAILABLE
+# (GridUnavailableError), whether or not this EV was waiting on a read. gRPC core answers pings in its own
+# threads, so a grid busy in a long solve still answers: only a grid that stopped running (SIGSTOP, a
+# frozen VM) or an unreachable one does not, and 20 s tolerates a 10 s freeze twice over. The cost is
+# one 17-byte frame each way every 15 s per EV: 2 pings a second at the grid for 30 EVs, against
+# the BDP pings that would follow every broadcast. Pings go on without calls or data
+# (max_pings_without_data 0: gRPC stops after 2 otherwise), between episodes too. gRPC core (1.86)
+# waits for a ping's answer "grpc.http2.ping_timeout_ms" (1 minute by default), taking
+# keepalive_timeout_ms only in some states, so both are set.
+KEEPALIVE_TIME_MS = 15_000
+KEEPALIVE_TIMEOUT_MS = 20_000
 # No HTTP/2 BDP pings (one small message per slot needs no window sizing; each ping is a wake-up on
 # both sides) and no retry layer (it buffers every message of a stream in case of a replay; a
 # failed slot is reported, never replayed).
-CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0), ("grpc.enable_retries", 0)]
+CHANNEL_OPTIONS: list[tuple[str, int]] = [
+    ("grpc.http2.bdp_probe", 0), ("grpc.enable_retries", 0),
+    ("grpc.keepalive_time_ms", KEEPALIVE_TIME_MS), ("grpc.keepalive_timeout_ms", KEEPALIVE_TIMEOUT_MS),
+    ("grpc.http2.ping_timeout_ms", KEEPALIVE_TIMEOUT_MS), ("grpc.keepalive_permit_without_calls", 1),
+    ("grpc.http2.max_pings_without_data", 0),
+]
 
 
 T = TypeVar("T")
