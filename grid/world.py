@@ -112,6 +112,8 @@ class SlotResult:
 class _Slot:
     submissions: dict[str, tuple[int, float]] = field(default_factory=dict)  # ev -> (bus, MW)
     opened_at: float | None = None
+    # members[:checked] had submitted or were absent when last looked at (GridWorld._still_waiting)
+    checked: int = 0
 
 
 @dataclass
@@ -457,9 +459,29 @@ class GridWorld:
                 self._close_batch()
             return
         state = self._slots.get(self.slot)
-        if state is None or self._waiting_for(set(state.submissions)):
+        if state is None or self._still_waiting(state):
+            return
+        if self._waiting_for(set(state.submissions)):  # an EV before `checked` came back without submitting
+            state.checked = 0
             return
         self._close_slots([(self.slot, state.submissions)])
+
+    def _still_waiting(self, state: _Slot) -> bool:
+        """Whether the slot waits for a member, looking on from where the last look stopped: each
+        submission then costs O(1) on average, not a scan of every member (1,000 EVs: 1,000 scans of
+        1,000 per slot). Members only ever get added at the end; one before `checked` that comes
+        back without submitting is what the full check before closing (`_waiting_for`) finds."""
+        members, submitted = self.members, state.submissions
+        i = state.checked
+        while i < len(members):
+            e = members[i]
+            if e not in submitted and not self.evs[e].absent:
+                break
+            i += 1
+        state.checked = i
+        if i < len(members):
+            return True
+        return self.slot == 0 and len(members) < self.config.n_evs and not self._first_deadline_passed
 
     def _close_batch(self) -> None:
         n = self.config.slots_per_episode
