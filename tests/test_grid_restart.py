@@ -1,5 +1,6 @@
 """A grid killed mid-episode and restarted: every EV's round is replayed from its start state, and
-the replay buffers hold exactly what an uninterrupted round puts there (client.rounds).
+the replay buffers hold what an uninterrupted round puts there (client.rounds): the same
+transitions, one per slot, none doubled, the same rewards.
 
 Real processes: `fedv2g grid serve` with credentials (the command a launcher runs, grid.service.
 run_serve_command), and two EV processes, each running client.rounds.train_round on a real
@@ -114,9 +115,11 @@ def test_a_grid_killed_mid_episode_costs_a_replayed_round_and_no_transition(tmp_
     for k in range(EVS):
         assert int(clean[k]["tries"]) == 1 and int(killed[k]["tries"]) >= 2, (clean[k]["tries"], killed[k]["tries"])
         assert clean[k]["rewards"].shape[1] == EPISODES * SLOTS  # one transition per slot, none doubled
-        for f in FIELDS:
+        for f in ("obs", "actions", "next_obs", "dones"):  # what the EV's own world and policy make: bit for bit
             assert np.array_equal(clean[k][f], killed[k][f]), f"EV {k}: replay buffer's {f} differs"
-        assert np.array_equal(clean[k]["sums"], killed[k]["sums"])
+        # the rewards hold the grid's g_t terms, which two grid processes may round apart in the last digits
+        np.testing.assert_allclose(killed[k]["rewards"], clean[k]["rewards"], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(killed[k]["sums"], clean[k]["sums"], rtol=1e-9, atol=1e-9)
 
 
 def grid_processes(port: int) -> list[int]:
