@@ -37,8 +37,8 @@ streams for the fleet's EVs with another EV's credential and for never-joined EV
 and the Episode RPC (negative episodes, refused; any other episode, answered: the RPC is public, so
 that spam is counted apart). `hostile_slowdown` = 1 - (fleet slots/s with hostiles / fleet slots/s
 alone), over all rounds of each (`hostile_slowdown_by_round`: each round's own); `hostile_statuses`
-counts each kind's statuses, and `hostile_all_refused` says whether every request got the status of
-its kind. The hostile processes share this machine's cores with the grid, which an attacker's do not:
+counts each kind's statuses, and `hostile_all_refused` says whether every request got a status of
+its kind (HOSTILE_KINDS). The hostile processes share this machine's cores with the grid, which an attacker's do not:
 `--hostile-nice 19` gives them only the CPU the grid and the fleet leave. `--profile-grid PATH` runs
 each grid under cProfile.
 
@@ -81,18 +81,21 @@ SLOTS = 24
 GRID_METHOD = "/fedv2g.grid.v1.Grid/"
 CALL_TIMEOUT_S = 30.0  # a single unary call of a client (Join, Episode, a hostile request)
 # Each hostile kind and the status the grid must answer it with ("OK": answered, by design).
-HOSTILE_KINDS: dict[str, str] = {
-    "oversized": "RESOURCE_EXHAUSTED",
-    "malformed_submit": "INVALID_ARGUMENT",
-    "malformed_session": "INVALID_ARGUMENT",
-    "join_wrong_token": "UNAUTHENTICATED",
-    "submit_other_ev": "UNAUTHENTICATED",
-    "submit_not_joined": "NOT_FOUND",
-    "session_other_ev": "UNAUTHENTICATED",
-    "stream_other_ev": "UNAUTHENTICATED",
-    "stream_not_joined": "NOT_FOUND",
-    "episode_negative": "INVALID_ARGUMENT",
-    "episode_spam": "OK",
+# Each kind's refusal; a join (Join, or a Session or Subscribe stream opened) may also meet the grid's
+# join rate limit first (grid.join_limit: per connection, before the credential), RESOURCE_EXHAUSTED.
+JOIN_LIMITED = "RESOURCE_EXHAUSTED"
+HOSTILE_KINDS: dict[str, tuple[str, ...]] = {
+    "oversized": ("RESOURCE_EXHAUSTED",),
+    "malformed_submit": ("INVALID_ARGUMENT",),
+    "malformed_session": ("INVALID_ARGUMENT",),
+    "join_wrong_token": ("UNAUTHENTICATED", JOIN_LIMITED),
+    "submit_other_ev": ("UNAUTHENTICATED",),
+    "submit_not_joined": ("NOT_FOUND",),
+    "session_other_ev": ("UNAUTHENTICATED", JOIN_LIMITED),
+    "stream_other_ev": ("UNAUTHENTICATED", JOIN_LIMITED),
+    "stream_not_joined": ("NOT_FOUND", JOIN_LIMITED),
+    "episode_negative": ("INVALID_ARGUMENT",),
+    "episode_spam": ("OK",),
 }
 
 
@@ -668,7 +671,7 @@ def hostile_part(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     # the fleet's own clock: its phases' slots over their spans (first submission to last broadcast)
     rate_alone = sum(f["slots"] for f in alone) / sum(f["span_s"] for f in alone)
     rate_with = sum(f["slots"] for f in beside) / sum(f["span_s"] for f in beside)
-    unexpected = {kind: {st: c for st, c in counts.items() if st != HOSTILE_KINDS[kind]}
+    unexpected = {kind: {st: c for st, c in counts.items() if st not in HOSTILE_KINDS[kind]}
                   for kind, counts in statuses.items()}
     requests = sum(sum(c.values()) for c in statuses.values())
     hostile_cpu = sum(v for name, v in cpu[True].items() if name.startswith("hostile"))

@@ -40,7 +40,8 @@ def test_a_tiny_run_reports_every_figure_and_loses_nothing():
     # every kind was sent, and each got the status the grid must answer it with
     expected = result["hostile_expected"]
     assert len(expected) >= 10 and set(result["hostile_statuses"]) == set(expected)
-    assert all(result["hostile_statuses"][kind].get(status, 0) > 0 for kind, status in expected.items())
+    # each kind met its refusal (a join may meet the join rate limit instead, also a refusal of its kind)
+    assert all(result["hostile_statuses"][kind].get(statuses[0], 0) > 0 for kind, statuses in expected.items())
     assert result["hostile_all_refused"] and result["hostile_unexpected"] == {}
 
 
