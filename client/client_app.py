@@ -22,7 +22,6 @@ import torch
 from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
-from client.agents import make_agent
 from client.envs.remote_grid import RemoteGridLink
 from client.rounds import agent_config_for, train_round
 from client.training import first_global_model
@@ -30,10 +29,6 @@ from common.model_wire import from_records, to_records
 from common.run_config import FlowerRunConfig, numbered_files
 
 app = ClientApp()
-
-
-def agent_for(cfg: FlowerRunConfig, k: int):
-    return make_agent(agent_config_for(cfg), [k], cfg.seed)
 
 
 def ev_of_node(node_config: Mapping[str, object], num_evs: int) -> tuple[int, int]:

@@ -57,11 +57,16 @@ def agent_config_for(cfg: FlowerRunConfig):
     return parse_agent_config(task.agent_settings(cfg))
 
 
+def agent_for(cfg: FlowerRunConfig, k: int):
+    """EV k's fresh agent (its initial weights depend on the run seed and k alone)."""
+    return make_agent(agent_config_for(cfg), [k], cfg.seed)
+
+
 def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Path | None,
                       global_arrays: Mapping[str, np.ndarray] | None):
     """EV k's agent as the round starts: its state at the end of its previous round (None: a fresh
     agent), then the round's global model (fedsac), or in round 0 the fleet's first one."""
-    agent = make_agent(agent_config_for(cfg), [k], cfg.seed)
+    agent = agent_for(cfg, k)
     first_round = start_state is None
     if start_state is not None:
         agent.load_state_dict(torch.load(start_state, map_location="cpu", weights_only=False))

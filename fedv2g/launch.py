@@ -37,7 +37,7 @@ from typing import IO
 from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
 from common.run_config import FlowerRunConfig, check_resume
-from grid.service import run_serve_command
+from grid.service import kept_grid
 from grid.world import ev_token
 
 REPO = Path(__file__).resolve().parents[1]
@@ -260,9 +260,7 @@ def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, 
     group = ProcessGroup(out / "logs")
     (out / "logs").mkdir(parents=True, exist_ok=True)
     with stopped_on_exit(group), (out / "logs" / "grid.log").open("a") as grid_log, \
-            Restarting(run_serve_command(run, secret_file=secret_file),
-                       run_serve_command(run.model_copy(update={"resume": True}), secret_file=secret_file),
-                       grid_log, name="the grid service", env=env) as grid:
+            kept_grid(run, grid_log, secret_file=secret_file, env=env) as grid:
         link = group.start("superlink", [shutil.which("flower-superlink", path=env["PATH"]) or "flower-superlink",
                                          "--insecure", "--disable-runtime-dependency-installation",
                                          "--port", str(link_port), "--database", str(out / "superlink.db")],

@@ -17,13 +17,14 @@ import statistics
 import struct
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import grpc
 from google.protobuf.message import DecodeError
 
 from common import task
 from common.ev_config import EVWorldConfig
+from common.processes import Restarting
 from common.proto import grid_pb2 as pb
 from common.run_config import FlowerRunConfig
 from grid.join_limit import JoinLimit
@@ -403,6 +404,15 @@ def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: 
     secret = secret_file or run.grid_secret_file
     # A run without a grid secret (the Simulation Engine's spawned grid on this machine) says so.
     return cmd + (["--secret-file", str(secret)] if secret else ["--insecure"])
+
+
+def kept_grid(run: FlowerRunConfig, log: IO[str], *, secret_file: str | Path | None = None,
+              env: dict[str, str] | None = None) -> Restarting:
+    """The run's grid service, started again whenever it dies during the run, as a resumed run's grid
+    (it opens at a round's first episode, where the EVs replay their round: client.rounds)."""
+    return Restarting(run_serve_command(run, secret_file=secret_file),
+                      run_serve_command(run.model_copy(update={"resume": True}), secret_file=secret_file),
+                      log, name="the grid service", env=env)
 
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",

@@ -104,18 +104,13 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[Restarting | None]:
     if not cfg.grid_spawn:
         yield None
         return
-    from grid.service import run_serve_command
+    from grid.service import kept_grid
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "grid.log").open("a") as log_file:
-        # the grid reads the run config as every EV does (common.task)
-        grid = Restarting(run_serve_command(cfg), run_serve_command(cfg.model_copy(update={"resume": True})),
-                          log_file, name="grid service")
-        try:
-            yield grid
-        finally:
-            grid.stop()
+    # the grid reads the run config as every EV does (common.task)
+    with (out / "grid.log").open("a") as log_file, kept_grid(cfg, log_file) as grid:
+        yield grid
 
 
 def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:

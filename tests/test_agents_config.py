@@ -64,7 +64,7 @@ def test_parse_picks_the_model_by_algo_and_rejects_unknown_algo() -> None:
 
 
 def test_flower_run_config_carries_the_initial_temperature_to_sac_clients_only() -> None:
-    from client.client_app import agent_for
+    from client.rounds import agent_for
     from common.run_config import FlowerRunConfig
 
     sac = agent_for(FlowerRunConfig.from_flower({"init-alpha": 0.02, "num-evs": 3}), 0)

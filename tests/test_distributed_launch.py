@@ -83,7 +83,7 @@ def test_run_completes_and_changes_the_global_model(run):
     assert run["rc"] == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
     r0 = np.load(out / "server" / "global-round-000.npz")
     r1 = np.load(out / "server" / "global-round-001.npz")
-    from client.client_app import agent_for
+    from client.rounds import agent_for
 
     init = agent_for(FlowerRunConfig(num_evs=3, batch_size=16), 0).federated_arrays()
     assert set(r0.files) == set(init) and r0.files
