@@ -40,18 +40,30 @@ def run_config(port: int, secret: Path, resume: bool = False) -> FlowerRunConfig
                            grid_address=f"127.0.0.1:{port}", grid_secret_file=str(secret), resume=resume)
 
 
-def ev_round_main(cfg: FlowerRunConfig, k: int, out: str) -> None:
-    """EV k's round 0 (a fresh agent, the fleet's first model), its replay buffer and rewards to `out`."""
+def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int, str] | None) -> None:
+    """EV k's round 0 (a fresh agent, the fleet's first model), its replay buffer and rewards to `out`.
+
+    With `pause` = (slot, folder), the EV's first link stops before submitting that slot of the
+    round's second episode: it writes `folder`/paused and waits for `folder`/go, so the test kills
+    the grid at that slot whatever the machine's speed (the other EV waits on the slot's barrier)."""
     import torch
 
     from client.envs.remote_grid import RemoteGridLink
     from client.rounds import train_round
     from grid.world import ev_token
 
+    class PausingLink(RemoteGridLink):
+        def exchange(self, episode, slot, ev_bus_ids, ev_power_mw):  # type: ignore[no-untyped-def]
+            if pause is not None and (episode, slot) == (1, pause[0]) and not (Path(pause[1]) / "go").exists():
+                (Path(pause[1]) / "paused").touch()
+                while not (Path(pause[1]) / "go").exists():
+                    time.sleep(0.02)
+            return super().exchange(episode, slot, ev_bus_ids, ev_power_mw)
+
     torch.set_num_threads(1)
     ev_id = f"ev-{k}"
     done = train_round(cfg, k, 0, EPISODES, None, None,
-                       lambda: RemoteGridLink(cfg.grid_address, ev_id, None, ev_token(SECRET, ev_id), timeout_s=60),
+                       lambda: PausingLink(cfg.grid_address, ev_id, None, ev_token(SECRET, ev_id), timeout_s=60),
                        backoff_s=(1.0, 2.0), grid_wait_s=120.0)
     replay = done.agent.replay.state_dict()
     np.savez(out, tries=done.tries, sums=np.array(done.sum), **{f: replay[f].numpy() for f in FIELDS})
@@ -86,18 +98,21 @@ def fleet_round(tmp_path: Path, *, kill_at_slot: int | None) -> list[dict[str, n
     ctx = multiprocessing.get_context("spawn")
     try:
         grid, stub = start_grid(group, cfg, "grid")
-        evs = [ctx.Process(target=ev_round_main, args=(cfg, k, str(tmp_path / f"ev-{k}.npz"))) for k in range(EVS)]
+        pause = None if kill_at_slot is None else (kill_at_slot, str(tmp_path))
+        evs = [ctx.Process(target=ev_round_main,
+                           args=(cfg, k, str(tmp_path / f"ev-{k}.npz"), pause if k == 0 else None))
+               for k in range(EVS)]
         for p in evs:
             p.start()
         if kill_at_slot is not None:
-            def reached() -> bool:
-                health = stub.Health(pb.HealthRequest(), timeout=5)
-                return health.episode == 1 and health.slot >= kill_at_slot
-
-            wait_until(reached, f"episode 1 reaches slot {kill_at_slot}", timeout_s=240, poll_s=0.05)
+            wait_until((tmp_path / "paused").exists, f"EV 0 reaches episode 1's slot {kill_at_slot}",
+                       timeout_s=240, poll_s=0.05)
+            health = stub.Health(pb.HealthRequest(), timeout=5)
+            assert (health.episode, health.slot) == (1, kill_at_slot), health  # EV 0 holds the slot open
             grid.send_signal(signal.SIGKILL)
             grid.wait(10)
-            time.sleep(1.0)  # the EVs find it gone and back off
+            (tmp_path / "go").touch()  # EV 0 submits to the dead grid; both back off
+            time.sleep(1.0)
             start_grid(group, run_config(port, secret, resume=True), "grid-restarted")
         for p in evs:
             p.join(300)
