@@ -34,8 +34,8 @@ back to back (or at `--hostile-rate` per client and second): oversized Submits (
 grid.service.MAX_REQUEST_BYTES), undecodable bytes on Submit and as a Session's first message, Joins
 and Submits naming the fleet's EVs with wrong or other EVs' credentials, Session and Subscribe
 streams for the fleet's EVs with another EV's credential and for never-joined EVs with their own,
-and the Episode RPC (negative episodes, refused; any other episode, answered: the RPC is public, so
-that spam is counted apart). `hostile_slowdown` = 1 - (fleet slots/s with hostiles / fleet slots/s
+and the Episode RPC (negative episodes, refused; any other below 10**6: the RPC is public and answers
+an episode of the run, refuses one beyond). `hostile_slowdown` = 1 - (fleet slots/s with hostiles / fleet slots/s
 alone), over all rounds of each (`hostile_slowdown_by_round`: each round's own); `hostile_statuses`
 counts each kind's statuses, and `hostile_all_refused` says whether every request got a status of
 its kind (HOSTILE_KINDS). The hostile processes share this machine's cores with the grid, which an attacker's do not:
@@ -82,7 +82,7 @@ GRID_METHOD = "/fedv2g.grid.v1.Grid/"
 CALL_TIMEOUT_S = 30.0  # a single unary call of a client (Join, Episode, a hostile request)
 # Each hostile kind and the status the grid must answer it with ("OK": answered, by design).
 # Each kind's refusal; a join (Join, or a Session or Subscribe stream opened) may also meet the grid's
-# join rate limit first (grid.join_limit: per connection, before the credential), RESOURCE_EXHAUSTED.
+# join rate limit first (grid.rate_limit: per connection, before the credential), RESOURCE_EXHAUSTED.
 JOIN_LIMITED = "RESOURCE_EXHAUSTED"
 HOSTILE_KINDS: dict[str, tuple[str, ...]] = {
     "oversized": ("RESOURCE_EXHAUSTED",),
@@ -95,7 +95,7 @@ HOSTILE_KINDS: dict[str, tuple[str, ...]] = {
     "stream_other_ev": ("UNAUTHENTICATED", JOIN_LIMITED),
     "stream_not_joined": ("NOT_FOUND", JOIN_LIMITED),
     "episode_negative": ("INVALID_ARGUMENT",),
-    "episode_spam": ("OK",),
+    "episode_spam": ("OK", "INVALID_ARGUMENT"),  # answered within the run's episodes, refused beyond
 }
 
 

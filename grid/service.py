@@ -27,9 +27,9 @@ from common.ev_config import EVWorldConfig
 from common.processes import Restarting
 from common.proto import grid_pb2 as pb
 from common.run_config import FlowerRunConfig
-from grid.join_limit import JoinLimit
 from grid.network import load_case
 from grid.price_schedule import PriceSchedule
+from grid.rate_limit import TokenBuckets
 from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
 
 log = logging.getLogger("fedv2g.grid")
@@ -64,6 +64,13 @@ MAX_STREAMS_PER_EV = 2
 # run as threads of one process (a test, the Simulation Engine's workers) join through it, two joins
 # each. A connection may then take the whole fleet's joins twice over at once, and one fleet's a second.
 JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET = 4, 16, 2.0
+# The tarpit. gRPC's Python layer costs the grid about 0.7 ms of CPU for every call it reads, refused
+# or not (bench.grid_load), on the event loop that serves the fleet: callers sending refused requests
+# back to back would take most of it. So refusals are counted per connection, and past n_evs + 16 of
+# them a refusal is sent only after a wait that holds the connection to 2 refusals a second (at most
+# 5 s each). A real EV is refused a few times in a run at most (a submission for a slot that closed,
+# before its re-join to a restarted grid); its answers are never slowed.
+REFUSAL_BURST_PER_EV_OF_FLEET, REFUSAL_BURST_SPARE, REFUSALS_PER_S, MAX_REFUSAL_WAIT_S = 1, 16, 2.0, 5.0
 
 
 class _Undecodable:
@@ -79,15 +86,6 @@ def _safe(message_type: Any) -> Callable[[bytes], Any]:
             return _Undecodable(f"request is not a valid {message_type.DESCRIPTOR.full_name}: {exc}")
 
     return deserialize
-
-
-async def _abort(context: grpc.aio.ServicerContext, exc: WorldError) -> None:
-    await context.abort(getattr(grpc.StatusCode, exc.code), str(exc))
-
-
-async def _check_decoded(request: Any, context: grpc.aio.ServicerContext) -> None:
-    if isinstance(request, _Undecodable):
-        await context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.error)
 
 
 def _check_leaving(request: Any) -> None:
@@ -110,7 +108,28 @@ class GridServicer:
         self.streams = 0  # broadcast streams open now (Health)
         self._streams_of: dict[str, int] = {}  # open streams per EV
         n = world.config.n_evs
-        self.joins = JoinLimit(JOIN_BURST_PER_EV_OF_FLEET * n + JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET * n)
+        self.joins = TokenBuckets(JOIN_BURST_PER_EV_OF_FLEET * n + JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET * n)
+        self.refusals = TokenBuckets(REFUSAL_BURST_PER_EV_OF_FLEET * n + REFUSAL_BURST_SPARE, REFUSALS_PER_S,
+                                     max_wait_s=MAX_REFUSAL_WAIT_S)
+        self.refused = 0  # refusals sent (Health)
+        self.tarpitted = 0  # of them, sent after a wait
+
+    async def _refuse(self, context: grpc.aio.ServicerContext, code: grpc.StatusCode, message: str) -> None:
+        """End the call with `code`: every refusal of the service goes through here, and a connection
+        over its rate of refusals waits first (the tarpit, REFUSALS_PER_S)."""
+        self.refused += 1
+        wait_s = self.refusals.owe(context.peer())
+        if wait_s > 0:
+            self.tarpitted += 1
+            await asyncio.sleep(wait_s)
+        await context.abort(code, message)
+
+    async def _abort(self, context: grpc.aio.ServicerContext, exc: WorldError) -> None:
+        await self._refuse(context, getattr(grpc.StatusCode, exc.code), str(exc))
+
+    async def _check_decoded(self, request: Any, context: grpc.aio.ServicerContext) -> None:
+        if isinstance(request, _Undecodable):
+            await self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, request.error)
 
     def _broadcasts(self, ev_id: str, results: list[SlotResult]) -> list[bytes]:
         """This EV's serialized broadcasts of `results`.
@@ -140,27 +159,27 @@ class GridServicer:
             return
         names = [n.decode(errors="replace") for n in context.auth_context().get("x509_common_name", [])]
         if names != [ev_id]:
-            await context.abort(grpc.StatusCode.PERMISSION_DENIED,
+            await self._refuse(context, grpc.StatusCode.PERMISSION_DENIED,
                                 f"the client certificate names {names or 'no EV'}, not EV {ev_id!r}")
 
     async def _admit(self, context: grpc.aio.ServicerContext) -> None:
-        """Count a join on this connection: RESOURCE_EXHAUSTED over JoinLimit's rate. Nothing of the
+        """Count a join on this connection: RESOURCE_EXHAUSTED over the join rate. Nothing of the
         request is used, so it answers the same for any EV id or credential (none can be probed)."""
         peer = context.peer()
         if not self.joins.take(peer):
             limit = self.joins
-            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
+            await self._refuse(context, grpc.StatusCode.RESOURCE_EXHAUSTED,
                                 f"too many joins on this connection ({peer}): at most {limit.burst:g} at once and "
                                 f"{limit.per_s:g} a second; try again in {limit.wait_s(peer):.1f} s")
 
     async def Join(self, request: Any, context: grpc.aio.ServicerContext) -> pb.JoinReply:  # noqa: N802
-        await _check_decoded(request, context)
+        await self._check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         await self._admit(context)
         try:
             buses = self.world.join(request.ev_id, list(request.bus_ids), request.token)
         except WorldError as exc:
-            await _abort(context, exc)
+            await self._abort(context, exc)
         cfg = self.world.config
         return pb.JoinReply(
             case_name=self.world.network.name, station_bus_ids=self.world.network.station_bus_ids.tolist(),
@@ -175,7 +194,7 @@ class GridServicer:
         return self.world.submit(ev_id, "", request.episode, actions, authenticated=True)
 
     async def Submit(self, request: Any, context: grpc.aio.ServicerContext) -> pb.SubmitReply:  # noqa: N802
-        await _check_decoded(request, context)
+        await self._check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         try:
             self.world.authenticate(request.ev_id, request.token)  # before any work on the actions
@@ -185,7 +204,7 @@ class GridServicer:
                 return pb.SubmitReply(episode=request.episode, accepted=0)
             accepted = self._submit(request, request.ev_id)
         except WorldError as exc:
-            await _abort(context, exc)
+            await self._abort(context, exc)
         return pb.SubmitReply(episode=request.episode, accepted=accepted)
 
     async def _stream(
@@ -195,7 +214,7 @@ class GridServicer:
             queue.put_nowait(self._broadcasts(ev_id, results))
 
         if self._streams_of.get(ev_id, 0) >= MAX_STREAMS_PER_EV:
-            await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED,
+            await self._refuse(context, grpc.StatusCode.RESOURCE_EXHAUSTED,
                                 f"EV {ev_id!r} already has {MAX_STREAMS_PER_EV} broadcast streams open")
         self.world.listen(ev_id, listener)
         self.streams += 1
@@ -203,7 +222,7 @@ class GridServicer:
         try:
             while (item := await queue.get()) is not None:  # None: the EV said it is leaving
                 if isinstance(item, WorldError):
-                    await _abort(context, item)
+                    await self._abort(context, item)
                 for message in item:
                     yield message
         finally:
@@ -215,13 +234,13 @@ class GridServicer:
                 del self._streams_of[ev_id]
 
     async def Subscribe(self, request: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[pb.Broadcast]:  # noqa: N802
-        await _check_decoded(request, context)
+        await self._check_decoded(request, context)
         await self._check_certificate(request.ev_id, context)
         await self._admit(context)
         try:
             self.world.open_stream(request.ev_id, request.token)  # the credential first, then whether it joined
         except WorldError as exc:
-            await _abort(context, exc)
+            await self._abort(context, exc)
         async for message in self._stream(request.ev_id, asyncio.Queue(), context):
             yield message
 
@@ -231,7 +250,7 @@ class GridServicer:
         first = await anext(aiter(request_iterator), None)
         if first is None:
             return
-        await _check_decoded(first, context)
+        await self._check_decoded(first, context)
         await self._check_certificate(first.ev_id, context)
         queue: asyncio.Queue[Any] = asyncio.Queue()
 
@@ -266,7 +285,7 @@ class GridServicer:
         try:
             self.world.open_stream(first.ev_id, first.token)  # authenticate before listening
         except WorldError as exc:
-            await _abort(context, exc)
+            await self._abort(context, exc)
         reader = asyncio.get_running_loop().create_task(read())
         try:
             async for message in self._stream(first.ev_id, queue, context):
@@ -275,23 +294,26 @@ class GridServicer:
             reader.cancel()
 
     async def Episode(self, request: Any, context: grpc.aio.ServicerContext) -> pb.EpisodeInfo:  # noqa: N802
-        await _check_decoded(request, context)
-        if request.episode < 0:
-            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"episode must be >= 0, got {request.episode}")
+        await self._check_decoded(request, context)
+        try:
+            self.world.check_episode(request.episode)
+        except WorldError as exc:
+            await self._abort(context, exc)
         start, n_days = self.prices.days(request.episode)
         if 24 * n_days != self.world.config.slots_per_episode:
             slots = self.world.config.slots_per_episode
-            await context.abort(grpc.StatusCode.FAILED_PRECONDITION,
+            await self._refuse(context, grpc.StatusCode.FAILED_PRECONDITION,
                                 f"{n_days} price day(s) per episode do not fill {slots} slots")
         return pb.EpisodeInfo(episode=request.episode, first_date=start.isoformat(), n_days=n_days,
                               price=self.prices.slot_prices(request.episode).tolist())
 
     async def Health(self, request: Any, context: grpc.aio.ServicerContext) -> pb.HealthReply:  # noqa: N802
-        await _check_decoded(request, context)
+        await self._check_decoded(request, context)
         w = self.world
         p50 = statistics.median(w.solve_ms[-1000:]) if w.solve_ms else 0.0
         return pb.HealthReply(status="serving", episode=w.episode, slot=w.slot, joined=len(w.evs), solve_ms_p50=p50,
-                              connected=w.connected, streams=self.streams)
+                              connected=w.connected, streams=self.streams, refused=self.refused,
+                              tarpitted=self.tarpitted)
 
 
 def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:

@@ -29,9 +29,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.drivers import ev_station_buses
 from common.ev_config import BatteryConfig, FleetConfig
 from common.ev_model import power_limits_mw
-from grid.join_limit import JoinLimit
 from grid.network import RadialNetwork
 from grid.power_change import PowerChange
+from grid.rate_limit import TokenBuckets
 
 
 def _battery_limits_mw(b: BatteryConfig) -> tuple[float, float]:
@@ -177,7 +177,7 @@ class GridWorld:
         self._episode_started = 0.0
         self._episode_idle = 0
         self._first_deadline_passed = False
-        self.joins = JoinLimit(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)
+        self.joins = TokenBuckets(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)
 
     # ------------------------------------------------------------------ membership
     def authenticate(self, ev_id: str, token: str) -> None:
@@ -352,6 +352,15 @@ class GridWorld:
             raise WorldError("FAILED_PRECONDITION", f"episode {episode}: a run resumes at a round's first episode "
                              f"(a multiple of {cfg.episodes_per_round})")
 
+    def check_episode(self, episode: int, who: str = "") -> None:
+        """An episode of the run: >= 0 and, for a grid given the run config, within the run's episodes
+        (a submission's check, and the public Episode RPC's, so that asking costs nothing beyond them)."""
+        if episode < 0:
+            raise WorldError("INVALID_ARGUMENT", f"{who}episode must be >= 0, got {episode}")
+        if self.config.run_episodes is not None and episode >= self.config.run_episodes:
+            raise WorldError("INVALID_ARGUMENT", f"{who}episode {episode} is beyond the run's episodes "
+                             f"0..{self.config.run_episodes - 1}")
+
     def submit(self, ev_id: str, token: str, episode: int, actions: list[tuple[int, int, float]], *,
                authenticated: bool = False) -> int:
         """Accept one slot's action (per-slot mode) or all slots of an episode (episode batching).
@@ -360,11 +369,7 @@ class GridWorld:
         once, on its first message), so only the EV's existence is checked here.
         """
         ev = self._ev(ev_id, token) if not authenticated else self._known_ev(ev_id)
-        if episode < 0:
-            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: episode must be >= 0, got {episode}")
-        if self.config.run_episodes is not None and episode >= self.config.run_episodes:
-            raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: episode {episode} is beyond the run's episodes "
-                             f"0..{self.config.run_episodes - 1}")
+        self.check_episode(episode, f"EV {ev_id!r}: ")
         if not actions:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
         for slot, bus, power in actions:

@@ -1,7 +1,8 @@
 """The grid service against a hostile client, as a real process: what an attacker's requests cost it.
 
 Each test reproduces a way a client could hurt the grid or the other EVs, and checks that it no
-longer does: oversized requests, a second stream of one EV, an unbounded cache, a flood of joins.
+longer does: oversized requests, a second stream of one EV, an unbounded cache, a flood of joins,
+refused requests back to back (the tarpit).
 """
 
 from __future__ import annotations
@@ -17,8 +18,17 @@ from service_helpers import SECRET, grid_service, wait_until
 from client.envs.remote_grid import RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from grid.join_limit import JoinLimit
-from grid.service import JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET, MAX_REQUEST_BYTES
+from grid.rate_limit import TokenBuckets
+from grid.service import (
+    JOIN_BURST_PER_EV_OF_FLEET,
+    JOIN_BURST_SPARE,
+    JOINS_PER_S_PER_EV_OF_FLEET,
+    MAX_REFUSAL_WAIT_S,
+    MAX_REQUEST_BYTES,
+    REFUSAL_BURST_PER_EV_OF_FLEET,
+    REFUSAL_BURST_SPARE,
+    REFUSALS_PER_S,
+)
 from grid.world import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 
 
@@ -138,20 +148,24 @@ def statuses(call, n: int) -> tuple[list[tuple[grpc.StatusCode, str]], float]:
 
 
 def test_a_flood_of_joins_on_one_connection_is_refused_and_the_fleet_still_joins(service):
-    """200 Joins of made-up EVs with made-up credentials on one connection: past the connection's burst
-    they are RESOURCE_EXHAUSTED, without a credential check; the EVs, on their own connections, join.
-    20 forged Joins of ev-1 (on connections of their own) do not use up ev-1's joins: the credential
-    is checked before an EV's joins are counted, so ev-1 still joins and gets its credential's answer."""
+    """200 Joins of made-up EVs with made-up credentials at once on one connection: past the
+    connection's burst they are RESOURCE_EXHAUSTED, without a credential check; the EVs, on their own
+    connections, join. 20 forged Joins of ev-1 (on connections of their own) do not use up ev-1's
+    joins: the credential is checked before an EV's joins are counted, so ev-1 still joins and gets
+    its credential's answer."""
     target, _ = service
     burst = JOIN_BURST_PER_EV_OF_FLEET * 2 + JOIN_BURST_SPARE  # the service fixture's grid: 2 EVs
     per_s = JOINS_PER_S_PER_EV_OF_FLEET * 2
     hostile = connection(target)
-    got, took = statuses(lambda i: hostile.Join(pb.JoinRequest(ev_id=f"ev-x{i}", token="x"), timeout=5), 200)
+    t0 = time.monotonic()
+    # at once (the tarpit would hold a caller that waits for each answer below the join rate)
+    calls = [hostile.Join.future(pb.JoinRequest(ev_id=f"ev-x{i}", token="x"), timeout=30) for i in range(200)]
+    got = [(c.code(), c.details()) for c in calls]
+    took = time.monotonic() - t0
     codes = [code for code, _ in got]
-    assert codes[:burst] == [grpc.StatusCode.UNAUTHENTICATED] * burst
-    assert codes.count(grpc.StatusCode.UNAUTHENTICATED) <= burst + per_s * took + 1, (codes, took)
+    assert burst <= codes.count(grpc.StatusCode.UNAUTHENTICATED) <= burst + per_s * took + 1, (codes, took)
     exhausted = [details for code, details in got if code == grpc.StatusCode.RESOURCE_EXHAUSTED]
-    assert len(exhausted) >= 200 - burst - per_s * took - 1
+    assert len(exhausted) == 200 - codes.count(grpc.StatusCode.UNAUTHENTICATED)
     assert "too many joins on this connection (ipv4:127.0.0.1:" in exhausted[0]
     assert f"at most {burst} at once and {per_s:g} a second" in exhausted[0]
     for forger in (connection(target), connection(target)):
@@ -217,11 +231,77 @@ def test_a_fleet_of_30_joins_at_once_and_an_ev_rejoins_after_reconnecting(tmp_pa
                 link.exchange(0, t, np.array([link.bus_ids[0]]), np.array([0.01]))
 
 
+def test_a_connection_past_its_refusals_is_answered_slowly_and_the_others_at_once(service):
+    """The tarpit: refused calls (here Episode -1, INVALID_ARGUMENT) on one connection, one after
+    another: the connection's burst is answered at once, each refusal past it after about
+    1 / REFUSALS_PER_S; the same connection's calls that are not refused, and another connection's
+    refusals, are answered at once. 40 refusals at once on a third connection each wait at most
+    MAX_REFUSAL_WAIT_S. Health counts the refusals and the tarpitted ones."""
+    target, _ = service
+    burst = REFUSAL_BURST_PER_EV_OF_FLEET * 2 + REFUSAL_BURST_SPARE  # the service fixture's grid: 2 EVs
+    slow, other, crowd = connection(target), connection(target), connection(target)
+    before = slow.Health(pb.HealthRequest(), timeout=5)
+
+    def refused(stub: pb_grpc.GridStub) -> float:
+        t0 = time.monotonic()
+        with pytest.raises(grpc.RpcError) as err:
+            stub.Episode(pb.EpisodeRequest(episode=-1), timeout=30)
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT, err.value.details()
+        return time.monotonic() - t0
+
+    fast = [refused(slow) for _ in range(burst)]
+    assert max(fast) < 0.4, fast
+    paced = [refused(slow) for _ in range(6)]
+    assert all(0.7 / REFUSALS_PER_S < t < 1.5 / REFUSALS_PER_S + 0.3 for t in paced), paced
+    answered = time.monotonic()
+    assert slow.Episode(pb.EpisodeRequest(episode=0), timeout=5).n_days >= 1  # answered, not refused
+    assert time.monotonic() - answered < 0.4
+    assert refused(other) < 0.4
+    t0 = time.monotonic()
+    calls = [crowd.Episode.future(pb.EpisodeRequest(episode=-1), timeout=30) for _ in range(40)]
+    assert {c.code() for c in calls} == {grpc.StatusCode.INVALID_ARGUMENT}
+    assert time.monotonic() - t0 < MAX_REFUSAL_WAIT_S + 2.0
+    after = slow.Health(pb.HealthRequest(), timeout=5)
+    assert after.refused - before.refused == burst + 6 + 1 + 40
+    assert after.tarpitted - before.tarpitted >= 6 + 40 - burst
+
+
+def test_the_public_episode_rpc_answers_the_runs_episodes_and_refuses_the_others(tmp_path):
+    """Anyone may ask the Episode RPC (no credential); a grid given the run config answers its episodes
+    only, so asking for others is a refusal, counted by the tarpit like any other."""
+    run = "num-evs=2 num-server-rounds=2 episodes-per-round=2"
+    with grid_service(tmp_path, "--run-config", run, secret=SECRET) as (target, _):
+        stub = connection(target)
+        assert stub.Episode(pb.EpisodeRequest(episode=3), timeout=5).n_days == 1
+        for episode, text in [(4, "episode 4 is beyond the run's episodes 0..3"), (10**6, "beyond the run's"),
+                              (-1, "episode must be >= 0, got -1")]:
+            with pytest.raises(grpc.RpcError) as err:
+                stub.Episode(pb.EpisodeRequest(episode=episode), timeout=5)
+            assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT and text in err.value.details()
+        assert stub.Health(pb.HealthRequest(), timeout=5).refused == 3
+
+
+def test_the_tarpit_holds_a_caller_to_its_rate_and_its_wait_to_the_cap():
+    """TokenBuckets.owe on its own clock: a bucket's tokens are answered at once, then each request
+    that waits for the one before is held to per_s; requests at once queue up to max_wait_s, no more;
+    a pause pays the debt back."""
+    now = [0.0]
+    tarpit = TokenBuckets(3, 2.0, max_wait_s=5.0, clock=lambda: now[0])
+    assert [tarpit.owe("c") for _ in range(3)] == [0.0, 0.0, 0.0]
+    for _ in range(10):  # one after another, each after the wait it was given
+        wait = tarpit.owe("c")
+        assert wait == pytest.approx(0.5)
+        now[0] += wait
+    assert [tarpit.owe("c") for _ in range(12)] == pytest.approx([0.5 * k for k in range(1, 11)] + [5.0, 5.0])
+    now[0] += 5.0 + 1.5  # the debt paid back, and 3 tokens refilled
+    assert [tarpit.owe("c") for _ in range(4)] == pytest.approx([0.0, 0.0, 0.0, 0.5])
+
+
 def test_the_join_limit_keeps_a_bounded_map_and_refills():
     """A caller that cycles through keys (ids, ports) makes the limit keep max_keys buckets, no more;
     a bucket refills at its rate (the clock is the limit's own argument: no sleeping)."""
     now = [0.0]
-    limit = JoinLimit(3, 2.0, max_keys=100, clock=lambda: now[0])
+    limit = TokenBuckets(3, 2.0, max_keys=100, clock=lambda: now[0])
     for i in range(100_000):
         assert limit.take(f"ipv4:10.0.0.1:{i}")
     assert len(limit) == 100

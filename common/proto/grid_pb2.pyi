@@ -125,7 +125,7 @@ class HealthRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class HealthReply(_message.Message):
-    __slots__ = ("status", "episode", "slot", "joined", "solve_ms_p50", "connected", "streams")
+    __slots__ = ("status", "episode", "slot", "joined", "solve_ms_p50", "connected", "streams", "refused", "tarpitted")
     STATUS_FIELD_NUMBER: _ClassVar[int]
     EPISODE_FIELD_NUMBER: _ClassVar[int]
     SLOT_FIELD_NUMBER: _ClassVar[int]
@@ -133,6 +133,8 @@ class HealthReply(_message.Message):
     SOLVE_MS_P50_FIELD_NUMBER: _ClassVar[int]
     CONNECTED_FIELD_NUMBER: _ClassVar[int]
     STREAMS_FIELD_NUMBER: _ClassVar[int]
+    REFUSED_FIELD_NUMBER: _ClassVar[int]
+    TARPITTED_FIELD_NUMBER: _ClassVar[int]
     status: str
     episode: int
     slot: int
@@ -140,4 +142,6 @@ class HealthReply(_message.Message):
     solve_ms_p50: float
     connected: int
     streams: int
-    def __init__(self, status: _Optional[str] = ..., episode: _Optional[int] = ..., slot: _Optional[int] = ..., joined: _Optional[int] = ..., solve_ms_p50: _Optional[float] = ..., connected: _Optional[int] = ..., streams: _Optional[int] = ...) -> None: ...
+    refused: int
+    tarpitted: int
+    def __init__(self, status: _Optional[str] = ..., episode: _Optional[int] = ..., slot: _Optional[int] = ..., joined: _Optional[int] = ..., solve_ms_p50: _Optional[float] = ..., connected: _Optional[int] = ..., streams: _Optional[int] = ..., refused: _Optional[int] = ..., tarpitted: _Optional[int] = ...) -> None: ...
