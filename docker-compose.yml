@@ -82,6 +82,9 @@ services:
       - /var/lib/fedv2g/grid/grid.key
       - --run-config
       - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-2} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-2} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-6} learning-starts=${FEDV2G_LEARNING_STARTS:-512} batch-size=${FEDV2G_BATCH_SIZE:-512} init-alpha=${FEDV2G_INIT_ALPHA:-1.0} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} world=\"${FEDV2G_WORLD:-table-i}\" fleet-seed=${FEDV2G_FLEET_SEED:-0} strategy=\"${FEDV2G_STRATEGY:-fedavg}\" trim-beta=${FEDV2G_TRIM_BETA:-0.2} byzantine-nodes=${FEDV2G_BYZANTINE_NODES:-0} dp-clipping-norm=${FEDV2G_DP_CLIPPING_NORM:-0.0} dp-noise-multiplier=${FEDV2G_DP_NOISE_MULTIPLIER:-0.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - --restart-marker
+      - /var/lib/fedv2g/grid-started
+    restart: on-failure
     volumes:
       - grid-secret:/var/lib/fedv2g/grid:ro
       - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"

@@ -255,8 +255,10 @@ class HostileClient:
         from common.proto import grid_pb2_grpc as pb_grpc
         from grid.service import MAX_REQUEST_BYTES
 
-        # The channel itself would refuse to send what the grid must refuse to read.
-        self.channel = grpc.aio.insecure_channel(self.target, options=[("grpc.max_send_message_length", 16 << 20)])
+        # The channel itself would refuse to send what the grid must refuse to read. A connection of its
+        # own, as each of 50 attackers has (gRPC would give one process's channels one connection).
+        self.channel = grpc.aio.insecure_channel(self.target, options=[("grpc.max_send_message_length", 16 << 20),
+                                                                       ("grpc.use_local_subchannel_pool", 1)])
         self.stub = pb_grpc.GridStub(self.channel)
         self.raw_submit = self.channel.unary_unary(GRID_METHOD + "Submit")  # bytes in, bytes out
         self.raw_session = self.channel.stream_stream(GRID_METHOD + "Session")

@@ -38,6 +38,9 @@ IMAGE = "fedv2g:local"
 APP = "/app"  # the repository inside the image
 DATA = "/var/lib/fedv2g"  # every other path a container uses lives below this
 GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
+# In the grid container's own files, not a volume: a container started again by its restart policy
+# keeps them (the grid finds the marker and serves as a resumed run's grid), a new stack has none.
+GRID_RESTART_MARKER = f"{DATA}/grid-started"
 # The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
 # CSV files, by default the ISO-NE prices shipped with the project (common/data/isone).
 PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/data/isone}}:{DATA}/prices:ro"
@@ -124,7 +127,10 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
         "command": ["fedv2g", "grid", "serve", "--host", "0.0.0.0", "--port", str(GRID_PORT),
                     "--solver", "${FEDV2G_SOLVER:-sweep}", "--secret-file", f"{DATA}/grid/grid.secret",
                     *(["--tls-cert", f"{DATA}/grid/grid.pem", "--tls-key", f"{DATA}/grid/grid.key"] if secure else []),
-                    "--run-config", run],
+                    "--run-config", run, "--restart-marker", GRID_RESTART_MARKER],
+        # A grid that dies is started again in its own container, whose files outlive the process:
+        # it finds the marker and serves as a resumed run's grid, where the EVs replay their round.
+        "restart": "on-failure",
         "volumes": [f"grid-secret:{DATA}/grid:ro", PRICES_MOUNT],
         "expose": [str(GRID_PORT)],
         "depends_on": completed,

@@ -64,13 +64,24 @@ MAX_STREAMS_PER_EV = 2
 # run as threads of one process (a test, the Simulation Engine's workers) join through it, two joins
 # each. A connection may then take the whole fleet's joins twice over at once, and one fleet's a second.
 JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET = 4, 16, 2.0
-# The tarpit. gRPC's Python layer costs the grid about 0.7 ms of CPU for every call it reads, refused
-# or not (bench.grid_load), on the event loop that serves the fleet: callers sending refused requests
-# back to back would take most of it. So refusals are counted per connection, and past n_evs + 16 of
-# them a refusal is sent only after a wait that holds the connection to 2 refusals a second (at most
-# 5 s each). A real EV is refused a few times in a run at most (a submission for a slot that closed,
-# before its re-join to a restarted grid); its answers are never slowed.
+# The tarpit. gRPC's Python layer costs the grid about 0.4-0.7 ms of CPU for every call it reads,
+# refused or not (bench.grid_load), on the event loop that serves the fleet: callers sending refused
+# requests back to back would take most of it. So refusals are counted per caller address (a caller
+# that opens a new connection keeps its count), and past n_evs + 16 of them a refusal is sent only
+# after a wait that holds the address to 2 refusals a second (at most 5 s each). A real EV is refused
+# a few times in a run at most (a submission for a slot that closed, before its re-join to a
+# restarted grid), a whole fleet behind one address once each without a wait; answers that are not
+# refusals are never slowed, whoever shares the address.
 REFUSAL_BURST_PER_EV_OF_FLEET, REFUSAL_BURST_SPARE, REFUSALS_PER_S, MAX_REFUSAL_WAIT_S = 1, 16, 2.0, 5.0
+
+
+def caller_address(peer: str) -> str:
+    """The address of a gRPC peer, without its port: "ipv4:10.0.0.5:41234" -> "ipv4:10.0.0.5",
+    "ipv6:[::1]:41234" -> "ipv6:[::1]"; any other form (a unix socket) whole."""
+    kind, _, rest = peer.partition(":")
+    if kind in ("ipv4", "ipv6") and ":" in rest:
+        return f"{kind}:{rest.rsplit(':', 1)[0]}"
+    return peer
 
 
 class _Undecodable:
@@ -115,10 +126,10 @@ class GridServicer:
         self.tarpitted = 0  # of them, sent after a wait
 
     async def _refuse(self, context: grpc.aio.ServicerContext, code: grpc.StatusCode, message: str) -> None:
-        """End the call with `code`: every refusal of the service goes through here, and a connection
-        over its rate of refusals waits first (the tarpit, REFUSALS_PER_S)."""
+        """End the call with `code`: every refusal of the service goes through here, and a caller
+        address over its rate of refusals waits first (the tarpit, REFUSALS_PER_S)."""
         self.refused += 1
-        wait_s = self.refusals.owe(context.peer())
+        wait_s = self.refusals.owe(caller_address(context.peer()))
         if wait_s > 0:
             self.tarpitted += 1
             await asyncio.sleep(wait_s)
@@ -377,6 +388,10 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-cert", type=Path, default=None, help="server certificate (PEM) for TLS")
     parser.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
     parser.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
+    parser.add_argument("--restart-marker", type=Path, default=None, metavar="PATH",
+                        help="a file the grid creates when it starts; a grid that finds it was started again "
+                        "(a container's restart policy) and serves as a resumed run's grid, which opens at a "
+                        "round's first episode, where the EVs replay their round")
 
 
 def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorldConfig]:
@@ -387,6 +402,8 @@ def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorld
         if given:
             raise ValueError(f"{', '.join(given)}: the run config (--run-config) sets these; give one or the other")
         run = FlowerRunConfig.from_text(args.run_config)
+        if args.restart_marker is not None and args.restart_marker.exists():
+            run = run.model_copy(update={"resume": True})  # as kept_grid starts it again
         return (GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots,
                                   **task.grid_settings(run)), task.world_config(run))
     world_data = json.loads(args.config.read_text()) if args.config else {}

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from service_helpers import grid_service
 
 KEYS = {"case", "solver", "status", "p_sub_mw", "loss_mw", "v_min_pu", "v_max_pu", "solve_ms"}
 
@@ -117,6 +118,29 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     assert world == task.world_config(run) and world.preset == "alternative"
     with pytest.raises(ValueError, match="--evs, --seed: the run config"):
         serve_settings(parser.parse_args([*cmd[5:], "--evs", "5", "--seed", "1"]))
+
+
+def test_a_grid_that_finds_its_restart_marker_serves_as_a_resumed_runs_grid(tmp_path):
+    """`--restart-marker`: the first start creates the file and serves the run as given (it opens at
+    episode 0 only); a start that finds it (a container started again by its restart policy) serves as
+    a resumed run's grid, which opens at a round's first episode, and says so in its log."""
+    import argparse
+
+    from grid.service import add_serve_arguments, serve_settings
+
+    marker = tmp_path / "grid-started"
+    parser = argparse.ArgumentParser()
+    add_serve_arguments(parser)
+    argv = ["--run-config", "num-evs=2 num-server-rounds=2 episodes-per-round=2", "--restart-marker", str(marker)]
+    assert serve_settings(parser.parse_args(argv))[0].resumed is False
+    for start in ("first", "again"):
+        (tmp_path / start).mkdir()
+        with grid_service(tmp_path / start, *argv, secret=b"k" * 32):
+            assert marker.exists()
+        logs = "".join(p.read_text() for p in (tmp_path / start).glob("grid-*.log"))
+        assert ("started again" in logs) == (start == "again"), logs
+    config = serve_settings(parser.parse_args(argv))[0]
+    assert config.resumed is True and config.episodes_per_round == 2
 
 
 def test_grid_serve_needs_credentials_unless_told_otherwise(tmp_path):

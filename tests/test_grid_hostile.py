@@ -28,6 +28,7 @@ from grid.service import (
     REFUSAL_BURST_PER_EV_OF_FLEET,
     REFUSAL_BURST_SPARE,
     REFUSALS_PER_S,
+    caller_address,
 )
 from grid.world import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 
@@ -231,16 +232,16 @@ def test_a_fleet_of_30_joins_at_once_and_an_ev_rejoins_after_reconnecting(tmp_pa
                 link.exchange(0, t, np.array([link.bus_ids[0]]), np.array([0.01]))
 
 
-def test_a_connection_past_its_refusals_is_answered_slowly_and_the_others_at_once(service):
-    """The tarpit: refused calls (here Episode -1, INVALID_ARGUMENT) on one connection, one after
-    another: the connection's burst is answered at once, each refusal past it after about
-    1 / REFUSALS_PER_S; the same connection's calls that are not refused, and another connection's
-    refusals, are answered at once. 40 refusals at once on a third connection each wait at most
-    MAX_REFUSAL_WAIT_S. Health counts the refusals and the tarpitted ones."""
+def test_an_address_past_its_refusals_is_answered_slowly_whatever_its_connection(service):
+    """The tarpit: refused calls (here Episode -1, INVALID_ARGUMENT) from one address, one after
+    another: the address's burst is answered at once, each refusal past it after about
+    1 / REFUSALS_PER_S, also on a new connection (reconnecting does not reset the count); calls that
+    are not refused are answered at once. 40 refusals at once each wait at most MAX_REFUSAL_WAIT_S.
+    Health counts the refusals and the tarpitted ones."""
     target, _ = service
     burst = REFUSAL_BURST_PER_EV_OF_FLEET * 2 + REFUSAL_BURST_SPARE  # the service fixture's grid: 2 EVs
-    slow, other, crowd = connection(target), connection(target), connection(target)
-    before = slow.Health(pb.HealthRequest(), timeout=5)
+    first = connection(target)
+    before = first.Health(pb.HealthRequest(), timeout=5)
 
     def refused(stub: pb_grpc.GridStub) -> float:
         t0 = time.monotonic()
@@ -249,21 +250,27 @@ def test_a_connection_past_its_refusals_is_answered_slowly_and_the_others_at_onc
         assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT, err.value.details()
         return time.monotonic() - t0
 
-    fast = [refused(slow) for _ in range(burst)]
+    fast = [refused(first) for _ in range(burst)]
     assert max(fast) < 0.4, fast
-    paced = [refused(slow) for _ in range(6)]
+    paced = [refused(first) for _ in range(3)] + [refused(connection(target)) for _ in range(3)]
     assert all(0.7 / REFUSALS_PER_S < t < 1.5 / REFUSALS_PER_S + 0.3 for t in paced), paced
     answered = time.monotonic()
-    assert slow.Episode(pb.EpisodeRequest(episode=0), timeout=5).n_days >= 1  # answered, not refused
+    assert connection(target).Episode(pb.EpisodeRequest(episode=0), timeout=5).n_days >= 1  # not refused
     assert time.monotonic() - answered < 0.4
-    assert refused(other) < 0.4
     t0 = time.monotonic()
+    crowd = connection(target)
     calls = [crowd.Episode.future(pb.EpisodeRequest(episode=-1), timeout=30) for _ in range(40)]
     assert {c.code() for c in calls} == {grpc.StatusCode.INVALID_ARGUMENT}
     assert time.monotonic() - t0 < MAX_REFUSAL_WAIT_S + 2.0
-    after = slow.Health(pb.HealthRequest(), timeout=5)
-    assert after.refused - before.refused == burst + 6 + 1 + 40
-    assert after.tarpitted - before.tarpitted >= 6 + 40 - burst
+    after = first.Health(pb.HealthRequest(), timeout=5)
+    assert after.refused - before.refused == burst + 6 + 40
+    assert after.tarpitted - before.tarpitted == 6 + 40
+
+
+def test_a_callers_address_leaves_out_its_port():
+    assert caller_address("ipv4:10.0.0.5:41234") == "ipv4:10.0.0.5"
+    assert caller_address("ipv6:[::1]:41234") == "ipv6:[::1]"
+    assert caller_address("unix:/run/grid.sock") == "unix:/run/grid.sock"
 
 
 def test_the_public_episode_rpc_answers_the_runs_episodes_and_refuses_the_others(tmp_path):

@@ -167,7 +167,17 @@ def run_serve(args: argparse.Namespace) -> int:
     except (ValidationError, ValueError, OSError) as exc:
         print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
         return 2
-    logging.getLogger("fedv2g.grid").info("prices: %s", prices.prices.report.summary())
+    grid_log = logging.getLogger("fedv2g.grid")
+    grid_log.info("prices: %s", prices.prices.report.summary())
+    if args.restart_marker is not None:
+        if args.restart_marker.exists():
+            grid_log.warning("started again (%s exists): serving as a resumed run's grid", args.restart_marker)
+        try:
+            args.restart_marker.parent.mkdir(parents=True, exist_ok=True)
+            args.restart_marker.touch()
+        except OSError as exc:
+            print(f"fedv2g grid serve: error: --restart-marker: {exc}", file=sys.stderr)
+            return 2
     try:  # the case is read and the port bound inside serve: a bad case or a taken port ends here
         asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
     except (ValueError, OSError) as exc:
