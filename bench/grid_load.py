@@ -43,8 +43,8 @@ its kind (HOSTILE_KINDS). The hostile processes share this machine's cores with 
 each grid under cProfile.
 
     .venv/bin/python -m bench.grid_load [--clients 1000] [--workers 4] [--episodes 20]
-        [--fleet 30] [--hostile 50] [--hostile-episodes 3] [--hostile-rounds 6] [--hostile-rate 0]
-        [--hostile-nice 0] [--parts load,hostile] [--profile-grid PATH]
+        [--fleet 30] [--hostile 50] [--hostile-episodes 10] [--hostile-rounds 12] [--hostile-rate 0]
+        [--hostile-addresses own] [--hostile-nice 0] [--parts load,hostile] [--profile-grid PATH]
 
 Progress goes to stderr; the last line printed is one JSON object. Every process started is stopped
 on exit, error, Ctrl-C or SIGTERM (common.processes.stop_tree).
@@ -75,6 +75,7 @@ import numpy as np
 from bench.distributed import pct, process_cpu_s, tail, wait_serving
 from common.grpc_tuning import client_env
 from common.processes import stop_tree
+from common.stats import mean_ci
 
 ROOT = Path(__file__).resolve().parents[1]
 SLOTS = 24
@@ -95,7 +96,7 @@ HOSTILE_KINDS: dict[str, tuple[str, ...]] = {
     "stream_other_ev": ("UNAUTHENTICATED", JOIN_LIMITED),
     "stream_not_joined": ("NOT_FOUND", JOIN_LIMITED),
     "episode_negative": ("INVALID_ARGUMENT",),
-    "episode_spam": ("OK", "INVALID_ARGUMENT"),  # answered within the run's episodes, refused beyond
+    "episode_spam": ("INVALID_ARGUMENT", "OK"),  # refused beyond the run's episodes, answered within
 }
 
 
@@ -236,11 +237,38 @@ async def fleet_worker(args: argparse.Namespace) -> None:
     emit("bye")
 
 
-class HostileClient:
-    """One hostile caller on a channel of its own, cycling through HOSTILE_KINDS and counting the statuses."""
+async def forward_from(source_ip: str, target: str) -> str:
+    """A TCP forwarder on this machine whose connections reach `target` from `source_ip` (an address of
+    127.0.0.0/8, bound before connecting): the grid sees a caller of that address. gRPC cannot choose a
+    channel's source address; the grid counts refusals per caller address (its tarpit), so a bench
+    of 50 attackers on 50 machines needs 50 addresses. Returns the forwarder's address."""
+    host, port = target.rsplit(":", 1)
 
-    def __init__(self, target: str, index: int, own: tuple[str, str], fleet_ids: list[str], rate: float) -> None:
-        self.target, self.index, self.rate = target, index, rate
+    async def pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while data := await reader.read(65536):
+                writer.write(data)
+                await writer.drain()
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            writer.close()
+
+    async def forward(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        up_reader, up_writer = await asyncio.open_connection(host, int(port), local_addr=(source_ip, 0))
+        await asyncio.gather(pipe(reader, up_writer), pipe(up_reader, writer))
+
+    server = await asyncio.start_server(forward, "127.0.0.1", 0)
+    return f"127.0.0.1:{server.sockets[0].getsockname()[1]}"
+
+
+class HostileClient:
+    """One hostile caller on a channel of its own, cycling through HOSTILE_KINDS and counting the
+    statuses; with `source_ip`, its connection comes from that address (forward_from)."""
+
+    def __init__(self, target: str, index: int, own: tuple[str, str], fleet_ids: list[str], rate: float,
+                 source_ip: str | None = None) -> None:
+        self.target, self.index, self.rate, self.source_ip = target, index, rate, source_ip
         self.own_id, self.own_token = own
         self.fleet_ids = fleet_ids
         self.rng = random.Random(index)
@@ -257,8 +285,9 @@ class HostileClient:
 
         # The channel itself would refuse to send what the grid must refuse to read. A connection of its
         # own, as each of 50 attackers has (gRPC would give one process's channels one connection).
-        self.channel = grpc.aio.insecure_channel(self.target, options=[("grpc.max_send_message_length", 16 << 20),
-                                                                       ("grpc.use_local_subchannel_pool", 1)])
+        target = self.target if self.source_ip is None else await forward_from(self.source_ip, self.target)
+        self.channel = grpc.aio.insecure_channel(target, options=[("grpc.max_send_message_length", 16 << 20),
+                                                                  ("grpc.use_local_subchannel_pool", 1)])
         self.stub = pb_grpc.GridStub(self.channel)
         self.raw_submit = self.channel.unary_unary(GRID_METHOD + "Submit")  # bytes in, bytes out
         self.raw_session = self.channel.stream_stream(GRID_METHOD + "Session")
@@ -346,8 +375,9 @@ async def hostile_worker(args: argparse.Namespace) -> None:
     "go" (hammer), "pause", and "quit" (then one line "counts {kind: {status: n}}")."""
     os.nice(args.hostile_nice)
     spec = json.loads(Path(args.tokens).read_text())
-    clients = [HostileClient(args.target, args.seed * 1000 + i, (own[0], own[1]), spec["fleet"], args.hostile_rate)
-               for i, own in enumerate(spec["own"])]
+    clients = [HostileClient(args.target, args.seed * 1000 + i, (own[0], own[1]), spec["fleet"], args.hostile_rate,
+                             source)
+               for i, (own, source) in enumerate(zip(spec["own"], spec["sources"], strict=True))]
     for c in clients:
         await c.open()
     running, stop = asyncio.Event(), asyncio.Event()
@@ -631,7 +661,12 @@ def hostile_part(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         fleet = fleet_workers(s, target, secret, n, args.fleet_workers, total, args)
         own = [[f"intruder-{h}", ev_token(secret, f"intruder-{h}")] for h in range(args.hostile)]
         fleet_ids = [f"ev-{i}" for i in range(n)]
+        # Each hostile client's address: its own (127.0.0.2, ...: 50 attackers on 50 machines), or the
+        # machine's (--hostile-addresses one: 50 attackers on one machine, one count in the grid's tarpit).
+        sources = [f"127.0.{(h + 2) // 256}.{(h + 2) % 256}" if args.hostile_addresses == "own" else None
+                   for h in range(args.hostile)]
         hostiles = [s.start_worker(f"hostile{i}", "hostile", target, {"own": own[i::args.hostile_workers],
+                                                                      "sources": sources[i::args.hostile_workers],
                                                                       "fleet": fleet_ids},
                                    ["--seed", str(i), "--hostile-rate", str(args.hostile_rate),
                                     "--hostile-nice", str(args.hostile_nice)])
@@ -678,14 +713,17 @@ def hostile_part(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     requests = sum(sum(c.values()) for c in statuses.values())
     hostile_cpu = sum(v for name, v in cpu[True].items() if name.startswith("hostile"))
     say(f"hostile: fleet {rate_alone:.2f} slots/s alone, {rate_with:.2f} with hostiles; {requests} hostile requests")
+    by_round = [1 - b["slots_per_s"] / a["slots_per_s"] for a, b in zip(alone, beside, strict=True)]
     return {
         "fleet": n, "hostile": args.hostile, "hostile_episodes": k, "hostile_rounds": rounds,
         "hostile_rate_per_client": args.hostile_rate, "hostile_nice": args.hostile_nice,
+        "hostile_addresses": args.hostile_addresses,
         "slot_rate_alone": rate_alone, "slot_rate_with_hostiles": rate_with,
         "hostile_slowdown": 1 - rate_with / rate_alone,
         # each round's own slowdown (a phase alone, then one beside the hostiles): how much the machine drifts
-        "hostile_slowdown_by_round": [1 - b["slots_per_s"] / a["slots_per_s"]
-                                      for a, b in zip(alone, beside, strict=True)],
+        "hostile_slowdown_by_round": by_round,
+        # the rounds' mean and its 95 % interval (Student's t): how sure the figure is on this machine
+        "hostile_slowdown_round_mean_ci95": list(mean_ci(by_round)) if len(by_round) > 1 else None,
         "fleet_slot_p50_ms_alone": float(np.median([f["slot_p50_ms"] for f in alone])),
         "fleet_slot_p50_ms_with_hostiles": float(np.median([f["slot_p50_ms"] for f in beside])),
         "fleet_slot_p99_ms_alone": max(f["slot_p99_ms"] for f in alone),
@@ -724,12 +762,15 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--fleet-workers", type=int, default=2, help="processes of the hostile part's fleet (default 2)")
     p.add_argument("--hostile", type=int, default=50, help="hostile clients (default 50)")
     p.add_argument("--hostile-workers", type=int, default=2, help="processes of the hostile clients (default 2)")
-    p.add_argument("--hostile-episodes", type=int, default=3, help="fleet episodes per phase (default 3)")
-    p.add_argument("--hostile-rounds", type=int, default=6,
+    p.add_argument("--hostile-episodes", type=int, default=10, help="fleet episodes per phase (default 10)")
+    p.add_argument("--hostile-rounds", type=int, default=12,
                    help="rounds of a phase alone then one beside the hostiles, alternating so that the "
                    "machine's drift falls on both alike (default 6)")
     p.add_argument("--hostile-rate", type=float, default=0.0,
                    help="requests per second of each hostile client; 0: back to back (default)")
+    p.add_argument("--hostile-addresses", choices=("own", "one"), default="own",
+                   help="own: each hostile client connects from an address of its own (127.0.0.2, ...), as 50 "
+                   "attackers on 50 machines; one: all from this machine's (default own)")
     p.add_argument("--hostile-nice", type=int, default=0,
                    help="niceness added to the hostile processes: an attacker's CPU is not the grid's machine's "
                    "(default 0)")

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from common.algorithms import ALGOS
+from common.stats import mean_ci
 from fedv2g.engine import PROFILES, LocalEngine, TrainConfig, build_config
 
 EXPERIMENT_FILE = "experiment.json"
@@ -222,18 +223,6 @@ def collect(out: Path) -> list[dict[str, Any]]:
     if clairvoyant.exists():  # one row: the test world is the same for every seed
         rows.append({**json.loads(clairvoyant.read_text()), "algo": "clairvoyant", "seed": 0})
     return rows
-
-
-def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
-    """Mean and the half-width of its confidence interval (Student's t, n - 1 degrees of freedom)."""
-    from scipy import stats
-
-    n = len(values)
-    m = sum(values) / n
-    if n < 2:
-        return m, float("nan")
-    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1))
-    return m, float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / math.sqrt(n)
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:

@@ -68,11 +68,11 @@ JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET = 4, 1
 # refused or not (bench.grid_load), on the event loop that serves the fleet: callers sending refused
 # requests back to back would take most of it. So refusals are counted per caller address (a caller
 # that opens a new connection keeps its count), and past n_evs + 16 of them a refusal is sent only
-# after a wait that holds the address to 2 refusals a second (at most 5 s each). A real EV is refused
+# after a wait that holds the address to 1 refusal a second (at most 5 s each). A real EV is refused
 # a few times in a run at most (a submission for a slot that closed, before its re-join to a
 # restarted grid), a whole fleet behind one address once each without a wait; answers that are not
 # refusals are never slowed, whoever shares the address.
-REFUSAL_BURST_PER_EV_OF_FLEET, REFUSAL_BURST_SPARE, REFUSALS_PER_S, MAX_REFUSAL_WAIT_S = 1, 16, 2.0, 5.0
+REFUSAL_BURST_PER_EV_OF_FLEET, REFUSAL_BURST_SPARE, REFUSALS_PER_S, MAX_REFUSAL_WAIT_S = 1, 16, 1.0, 5.0
 
 
 def caller_address(peer: str) -> str:

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 from conftest import REPO
 
-from fedv2g.experiment import mean_ci, summarise
+from common.stats import mean_ci
+from fedv2g.experiment import summarise
 
 CMD = [sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "tiny", "--seeds", "0", "1",
        "--algos", "sac-marl", "fedsac", "--no-progress"]
