@@ -5,7 +5,8 @@ registry is reachable), `deploy/compose.py --evs 3` into a temporary file with i
 (every service on the host's network, so the traffic stays on loopback), then Debian's
 `docker-compose` 1.29 against `podman system service` (the Docker API; docker-compose honours
 `service_completed_successfully`, which the credentials and register steps need and podman-compose
-1.0.3 ignores): `up -d`, wait for the `run` container, `down -v`. TLS and SuperNode authentication
+1.0.3 ignores): `up -d`, wait for the `run` container (its grid's process SIGKILLed mid-round on the
+way, which the grid container's restart policy recovers), `down -v`. TLS and SuperNode authentication
 are on (the stack's default). Needs root, podman, debootstrap (apt-get install podman runc
 debootstrap uidmap fuse-overlayfs slirp4netns); skipped with the reason where they are missing.
 
@@ -17,8 +18,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -29,7 +32,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 # The fleet (FEDV2G_COMPOSE_TEST_EVS=30 brings up the default 30-EV stack; its figures are in the README).
 EVS = int(os.environ.get("FEDV2G_COMPOSE_TEST_EVS", "3"))
-TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "2", "FEDV2G_LEARNING_STARTS": "24",
+# Three episodes in the round: the grid is killed once episode 0 has closed (kill_the_grid_in_round_0),
+# and episodes 1 and 2 leave the kill seconds to land in the round.
+TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "3", "FEDV2G_LEARNING_STARTS": "24",
         "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_SEED": "3",
         "FEDV2G_FIRST_SLOT_DEADLINE_S": str(max(120, 10 * EVS))}  # 30 ClientApps take minutes to start
 
@@ -89,8 +94,14 @@ def stack(docker_api, tmp_path_factory):
         assert up.returncode == 0, up.stderr[-3000:]
         up_s = time.monotonic() - t1
         wait = subprocess.Popen(["podman", "wait", f"{project}_run_1"], stdout=subprocess.PIPE, text=True)
+        killed: dict[str, object] = {}
+        killer = threading.Thread(target=kill_the_grid_in_round_0, args=(f"{project}_grid_1", killed), daemon=True)
+        killer.start()
         peak = peak_memory(project, wait)
         wait.wait(600)
+        killer.join(5)
+        restarts = subprocess.run(["podman", "inspect", "--format", "{{.RestartCount}}", f"{project}_grid_1"],
+                                  capture_output=True, text=True, check=False).stdout.strip()
         run_s = time.monotonic() - t1
         logs = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True, timeout=120,
                               check=False).stdout
@@ -111,7 +122,22 @@ def stack(docker_api, tmp_path_factory):
     print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
           f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
     return {"run_rc": (wait.stdout.read() if wait.stdout else "").strip(), "logs": logs, "out": out, "down": down,
-            "left": left}
+            "left": left, "grid_killed": killed, "grid_restarts": restarts}
+
+
+def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
+    """Once the grid container has closed episode 0, SIGKILL its process from the host: a crash (a
+    `podman kill` or `stop` is the user's own stop, which a restart policy leaves alone)."""
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        logs = subprocess.run(["podman", "logs", container], capture_output=True, text=True, check=False)
+        if "episode 0: " in logs.stdout + logs.stderr:
+            pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container],
+                                     capture_output=True, text=True, check=True).stdout)
+            os.kill(pid, signal.SIGKILL)
+            killed.update(pid=pid, at=time.monotonic())
+            return
+        time.sleep(0.3)
 
 
 def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
@@ -143,8 +169,19 @@ def test_the_stack_runs_to_the_end_in_containers(stack):
     assert f"register: {EVS} SuperNode keys registered" in logs
 
 
+def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(stack):
+    """The grid's process SIGKILLed in round 0's episode 1: its container's restart policy starts it
+    again, the grid finds its restart marker and serves as a resumed run's grid, and every EV replays
+    the round (tries >= 2) to the run's end."""
+    assert stack["grid_killed"], "the grid never closed episode 0"
+    assert stack["grid_restarts"] not in ("", "0"), stack["grid_restarts"]
+    assert "started again (/var/lib/fedv2g/grid-started exists)" in stack["logs"]
+    replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
+    assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
+
+
 def test_the_global_model_differs_from_the_initial_one(stack):
-    from client.client_app import agent_config_for
+    from client.rounds import agent_config_for
     from client.training import first_global_model
     from common.run_config import FlowerRunConfig
 
