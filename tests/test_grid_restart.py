@@ -169,9 +169,9 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
                 health = stub.Health(pb.HealthRequest(), timeout=2)
             except grpc.RpcError:
                 return False
-            return health.episode == EPISODES + 1 and health.slot >= 8
+            return health.episode == EPISODES + 1 and health.slot >= 2  # 22 slots left for the kill to land in
 
-        wait_until(in_round_1, "round 1's second episode reaches slot 8", timeout_s=600, poll_s=0.05)
+        wait_until(in_round_1, "round 1's second episode reaches slot 2", timeout_s=600, poll_s=0.02)
         killed.extend(grid_processes(grid_port))
         for pid in killed:
             os.kill(pid, signal.SIGKILL)
@@ -209,9 +209,9 @@ def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_o
                     health = stub.Health(pb.HealthRequest(), timeout=2)
                 except grpc.RpcError:
                     return False
-                return health.episode == 1 and health.slot >= 8
+                return health.episode == 1 and health.slot >= 2  # 22 slots left for the kill to land in
 
-            wait_until(in_episode_1, "episode 1 reaches slot 8", timeout_s=600, poll_s=0.05)
+            wait_until(in_episode_1, "episode 1 reaches slot 2", timeout_s=600, poll_s=0.02)
             killed.extend(grid_processes(port))
             for pid in killed:
                 os.kill(pid, signal.SIGKILL)
