@@ -41,20 +41,22 @@ def rss_mb(pid: int) -> float:
     raise AssertionError("no VmRSS")
 
 
+@pytest.mark.slow  # 100 transfers of 4 MB: 10-30 s
 def test_an_oversized_request_is_refused_before_it_is_read(service):
-    """4 MB Submits for an unknown EV without a credential: each is refused by size, none is decoded,
+    """100 Submits of 4 MB for an unknown EV without a credential: each is refused by size, none is decoded,
     and the grid's memory stays where it was (it grew by gigabytes when they were read and decoded)."""
     target, proc = service
     channel = grpc.insecure_channel(target, options=[("grpc.max_send_message_length", 8 << 20)])
     stub = pb_grpc.GridStub(channel)
+    submit = channel.unary_unary("/fedv2g.grid.v1.Grid/Submit")  # bytes as they are: encoded once, here
     actions = [pb.SlotAction(slot=0, bus_id=2, power_mw=0.01)] * 320_000
-    big = pb.Submission(ev_id="ev-nobody", token="x", episode=0, actions=actions)
-    assert big.ByteSize() > 4_000_000 > MAX_REQUEST_BYTES
+    big = pb.Submission(ev_id="ev-nobody", token="x", episode=0, actions=actions).SerializeToString()
+    assert len(big) > 4_000_000 > MAX_REQUEST_BYTES
     stub.Health(pb.HealthRequest(), timeout=5)
     before = rss_mb(proc.pid)
-    for _ in range(30):
+    for _ in range(100):
         with pytest.raises(grpc.RpcError) as err:
-            stub.Submit(big, timeout=10)
+            submit(big, timeout=10)
         assert err.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, err.value.details()
     assert rss_mb(proc.pid) - before < 50
     assert stub.Health(pb.HealthRequest(), timeout=5).status == "serving"
