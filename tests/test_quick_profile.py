@@ -1,7 +1,7 @@
 """The README's main job: FedSAC on the quick profile beats both reference policies on held-out days.
 
 This runs the README's command itself (`fedv2g train --algo fedsac --profile quick`) on seeds 0, 1
-and 2, about 3 minutes each on 2 cores, on the prices shipped with the project (no price folder is
+and 2, 3 to 6 minutes each on 2 cores, on the prices shipped with the project (no price folder is
 named, as on a fresh clone), and reads each run's eval.json and metrics.csv: the 100 held-out
 weekdays, the trained policy's deterministic action beside a uniform random policy and an
 always-charge-at-maximum policy on the same days, and the stochastic training curve. It fails when
