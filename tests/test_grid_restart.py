@@ -152,7 +152,8 @@ def grid_processes(port: int) -> list[int]:
 
 def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupted_one_does(tmp_path):
     """The Simulation Engine's run (`flwr run .`, grid-spawn): the ServerApp's grid is SIGKILLed in
-    round 1's second episode; the ServerApp starts it again, every EV replays round 1 from its state
+    round 1's first episode (the second still needs the grid, so the EVs notice whenever the kill
+    lands); the ServerApp starts it again, every EV replays round 1 from its state
     of round 0, and the run's rewards equal the local engine's uninterrupted run (as the distributed
     path does, tests/test_distributed_equivalence.py)."""
     from sim_helpers import flwr_sim_run
@@ -169,9 +170,9 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
                 health = stub.Health(pb.HealthRequest(), timeout=2)
             except grpc.RpcError:
                 return False
-            return health.episode == EPISODES + 1 and health.slot >= 2  # 22 slots left for the kill to land in
+            return health.episode == EPISODES and health.slot >= 2  # the round's first episode
 
-        wait_until(in_round_1, "round 1's second episode reaches slot 2", timeout_s=600, poll_s=0.02)
+        wait_until(in_round_1, "round 1's first episode reaches slot 2", timeout_s=600, poll_s=0.02)
         killed.extend(grid_processes(grid_port))
         for pid in killed:
             os.kill(pid, signal.SIGKILL)
@@ -191,7 +192,8 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
 
 
 def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_one(tmp_path):
-    """`fedv2g launch --local`'s grid SIGKILLed in the round's second episode: the launcher starts it
+    """`fedv2g launch --local`'s grid SIGKILLed in the round's first episode (the second still needs
+    the grid, so the EVs notice whenever the kill lands): the launcher starts it
     again, the EVs replay the round, and its rewards equal the local engine's uninterrupted round."""
     from test_distributed_resume import BATCH, EVS, LOOP, local_rewards
 
@@ -204,14 +206,14 @@ def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_o
         stub = pb_grpc.GridStub(grpc.insecure_channel(addresses["grid"]))
 
         def watch() -> None:
-            def in_episode_1() -> bool:
+            def in_episode_0() -> bool:
                 try:
                     health = stub.Health(pb.HealthRequest(), timeout=2)
                 except grpc.RpcError:
                     return False
-                return health.episode == 1 and health.slot >= 2  # 22 slots left for the kill to land in
+                return health.episode == 0 and health.slot >= 2
 
-            wait_until(in_episode_1, "episode 1 reaches slot 2", timeout_s=600, poll_s=0.02)
+            wait_until(in_episode_0, "episode 0 reaches slot 2", timeout_s=600, poll_s=0.02)
             killed.extend(grid_processes(port))
             for pid in killed:
                 os.kill(pid, signal.SIGKILL)
