@@ -1,12 +1,13 @@
 """The README's main job: FedSAC on the quick profile beats both reference policies on held-out days.
 
 This runs the README's command itself (`fedv2g train --algo fedsac --profile quick`) on seeds 0, 1
-and 2, 3 to 6 minutes each on 2 cores, on the prices shipped with the project (no price folder is
-named, as on a fresh clone), and reads each run's eval.json and metrics.csv: the 100 held-out
-weekdays, the trained policy's deterministic action beside a uniform random policy and an
-always-charge-at-maximum policy on the same days, and the stochastic training curve. It fails when
-a change to the world, the agent or the quick profile leaves the trained fleet no better than either
-reference on any seed, or leaves its training curve lower at the end than after the warm-up.
+and 2, all three at once (one run keeps about 1.2 of 2 cores busy; three keep both), on the prices
+shipped with the project (no price folder is named, as on a fresh clone), and reads each run's
+eval.json and metrics.csv: the 100 held-out weekdays, the trained policy's deterministic action
+beside a uniform random policy and an always-charge-at-maximum policy on the same days, and the
+stochastic training curve. It fails when a change to the world, the agent or the quick profile
+leaves the trained fleet no better than either reference on any seed, or leaves its training curve
+lower at the end than after the warm-up.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -24,16 +26,32 @@ from conftest import REPO
 
 from fedv2g.engine import build_config
 
+SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def main_jobs(tmp_path_factory) -> Iterator[dict[int, tuple[Path, subprocess.Popen]]]:
+    """The README's main job on each seed, all started at once, each with its output folder. A run's
+    numbers do not depend on what runs beside it (the same seed and the same torch threads)."""
+    env = {k: v for k, v in os.environ.items() if k != "FEDV2G_PRICE_DIR"}
+    jobs = {}
+    for seed in SEEDS:
+        out = tmp_path_factory.mktemp(f"seed-{seed}") / "fedsac-quick"
+        cmd = [sys.executable, "-m", "fedv2g.cli", "train", "--algo", "fedsac", "--profile", "quick", "--seed",
+               str(seed), "--out", str(out), "--no-progress"]
+        with (out.parent / "train.log").open("w") as log:
+            jobs[seed] = out, subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    yield jobs
+    for _, job in jobs.values():
+        job.kill()
+        job.wait()
+
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_quick_fedsac_beats_random_and_always_max(tmp_path: Path, seed: int) -> None:
-    out = tmp_path / "fedsac-quick"
-    env = {k: v for k, v in os.environ.items() if k != "FEDV2G_PRICE_DIR"}
-    cmd = [sys.executable, "-m", "fedv2g.cli", "train", "--algo", "fedsac", "--profile", "quick", "--seed", str(seed),
-           "--out", str(out), "--no-progress"]
-    done = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=1500)
-    assert done.returncode == 0, done.stderr[-3000:]
+@pytest.mark.parametrize("seed", SEEDS)
+def test_quick_fedsac_beats_random_and_always_max(main_jobs, seed: int) -> None:
+    out, job = main_jobs[seed]
+    assert job.wait(timeout=2400) == 0, (out.parent / "train.log").read_text()[-3000:]
     report = json.loads((out / "eval.json").read_text())
     fed, rnd, top = (report[k]["sum"] for k in ("fedsac", "random", "always-max"))
     assert report["fedsac"]["price_source"] == "isone" and report["fedsac"]["days"] == 100
