@@ -76,6 +76,7 @@ from bench.distributed import pct, process_cpu_s, tail, wait_serving
 from common.grpc_tuning import client_env
 from common.processes import stop_tree
 from common.stats import mean_ci
+from common.tcp_forward import start_forwarder
 
 ROOT = Path(__file__).resolve().parents[1]
 SLOTS = 24
@@ -239,26 +240,10 @@ async def fleet_worker(args: argparse.Namespace) -> None:
 
 async def forward_from(source_ip: str, target: str) -> str:
     """A TCP forwarder on this machine whose connections reach `target` from `source_ip` (an address of
-    127.0.0.0/8, bound before connecting): the grid sees a caller of that address. gRPC cannot choose a
-    channel's source address; the grid counts refusals per caller address (its tarpit), so a bench
-    of 50 attackers on 50 machines needs 50 addresses. Returns the forwarder's address."""
-    host, port = target.rsplit(":", 1)
-
-    async def pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        try:
-            while data := await reader.read(65536):
-                writer.write(data)
-                await writer.drain()
-        except (ConnectionError, OSError):
-            pass
-        finally:
-            writer.close()
-
-    async def forward(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        up_reader, up_writer = await asyncio.open_connection(host, int(port), local_addr=(source_ip, 0))
-        await asyncio.gather(pipe(reader, up_writer), pipe(up_reader, writer))
-
-    server = await asyncio.start_server(forward, "127.0.0.1", 0)
+    127.0.0.0/8): the grid sees a caller of that address. gRPC cannot choose a channel's source address;
+    the grid counts refusals per caller address (its tarpit), so a bench of 50 attackers on 50 machines
+    needs 50 addresses. Returns the forwarder's address."""
+    server = await start_forwarder(target, source_ip=source_ip)
     return f"127.0.0.1:{server.sockets[0].getsockname()[1]}"
 
 
@@ -765,7 +750,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--hostile-episodes", type=int, default=10, help="fleet episodes per phase (default 10)")
     p.add_argument("--hostile-rounds", type=int, default=12,
                    help="rounds of a phase alone then one beside the hostiles, alternating so that the "
-                   "machine's drift falls on both alike (default 6)")
+                   "machine's drift falls on both alike (default 12)")
     p.add_argument("--hostile-rate", type=float, default=0.0,
                    help="requests per second of each hostile client; 0: back to back (default)")
     p.add_argument("--hostile-addresses", choices=("own", "one"), default="own",

@@ -162,24 +162,10 @@ def proxy_main(argv: list[str]) -> None:
     """Forward every connection to 127.0.0.1:argv[0] to argv[1] ("host:port"), bytes as they come."""
     import asyncio
 
-    port, (host, target_port) = int(argv[0]), argv[1].rsplit(":", 1)
-
-    async def pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        try:
-            while data := await reader.read(1 << 16):
-                writer.write(data)
-                await writer.drain()
-        except ConnectionError:
-            pass
-        finally:
-            writer.close()
-
-    async def forward(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        up_reader, up_writer = await asyncio.open_connection(host, int(target_port))
-        await asyncio.gather(pipe(reader, up_writer), pipe(up_reader, writer))
+    from common.tcp_forward import start_forwarder
 
     async def serve() -> None:
-        server = await asyncio.start_server(forward, "127.0.0.1", port)
+        server = await start_forwarder(argv[1], port=int(argv[0]))
         print("listening", flush=True)
         await server.serve_forever()
 
