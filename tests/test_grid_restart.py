@@ -150,6 +150,25 @@ def grid_processes(port: int) -> list[int]:
     return found
 
 
+def kill_the_grid_in(address: str, episode: int, killed: list[int]) -> None:
+    """Once the grid at `address` reaches slot 2 of `episode` (a round's first: the round's second
+    episode still needs the grid, so the EVs notice wherever the kill lands), SIGKILL every grid
+    process on its port; their pids go to `killed`."""
+    stub = pb_grpc.GridStub(grpc.insecure_channel(address))
+
+    def reached() -> bool:
+        try:
+            health = stub.Health(pb.HealthRequest(), timeout=2)
+        except grpc.RpcError:
+            return False
+        return health.episode == episode and health.slot >= 2
+
+    wait_until(reached, f"episode {episode} reaches slot 2", timeout_s=600, poll_s=0.02)
+    killed.extend(grid_processes(int(address.rsplit(":", 1)[1])))
+    for pid in killed:
+        os.kill(pid, signal.SIGKILL)
+
+
 def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupted_one_does(tmp_path):
     """The Simulation Engine's run (`flwr run .`, grid-spawn): the ServerApp's grid is SIGKILLed in
     round 1's first episode (the second still needs the grid, so the EVs notice whenever the kill
@@ -162,27 +181,12 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
     grid_port = free_port()
     killed: list[int] = []
 
-    def kill_the_grid() -> None:
-        stub = pb_grpc.GridStub(grpc.insecure_channel(f"127.0.0.1:{grid_port}"))
-
-        def in_round_1() -> bool:
-            try:
-                health = stub.Health(pb.HealthRequest(), timeout=2)
-            except grpc.RpcError:
-                return False
-            return health.episode == EPISODES and health.slot >= 2  # the round's first episode
-
-        wait_until(in_round_1, "round 1's first episode reaches slot 2", timeout_s=600, poll_s=0.02)
-        killed.extend(grid_processes(grid_port))
-        for pid in killed:
-            os.kill(pid, signal.SIGKILL)
-
     run = flwr_sim_run(tmp_path, EVS, {
         "num-server-rounds": ROUNDS, "episodes-per-round": EPISODES, "num-evs": EVS, "batch-size": BATCH,
         "learning-starts": LOOP["learning_starts"], "gradient-steps": LOOP["gradient_steps_per_episode"],
         "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}", "first-slot-deadline-s": 150.0,
         "out-dir": str(tmp_path / "server"), "state-dir": str(tmp_path / "state"),
-    }, during=kill_the_grid)
+    }, during=lambda: kill_the_grid_in(f"127.0.0.1:{grid_port}", EPISODES, killed))
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     assert killed, "no grid process was found to kill"
     rounds = [json.loads((tmp_path / "server" / f"round-{r:03d}.json").read_text())["replies"] for r in range(ROUNDS)]
@@ -202,23 +206,7 @@ def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_o
     killed: list[int] = []
 
     def kill_the_grid(group, addresses) -> None:
-        port = int(addresses["grid"].rsplit(":", 1)[1])
-        stub = pb_grpc.GridStub(grpc.insecure_channel(addresses["grid"]))
-
-        def watch() -> None:
-            def in_episode_0() -> bool:
-                try:
-                    health = stub.Health(pb.HealthRequest(), timeout=2)
-                except grpc.RpcError:
-                    return False
-                return health.episode == 0 and health.slot >= 2
-
-            wait_until(in_episode_0, "episode 0 reaches slot 2", timeout_s=600, poll_s=0.02)
-            killed.extend(grid_processes(port))
-            for pid in killed:
-                os.kill(pid, signal.SIGKILL)
-
-        threading.Thread(target=watch, daemon=True).start()
+        threading.Thread(target=kill_the_grid_in, args=(addresses["grid"], 0, killed), daemon=True).start()
 
     run = FlowerRunConfig(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES, seed=0, batch_size=BATCH,
                           gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
