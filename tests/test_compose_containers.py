@@ -121,6 +121,7 @@ def stack(docker_api, tmp_path_factory):
     print(f"{EVS} EVs: `up -d` {up_s:.0f} s, to the run's end {run_s:.0f} s; {rounds[-1] if rounds else 'no round'}")
     print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
           f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
+    (tmp / "compose.log").write_text(logs)  # the whole stack's logs, for a failure's reader
     return {"run_rc": (wait.stdout.read() if wait.stdout else "").strip(), "logs": logs, "out": out, "down": down,
             "left": left, "grid_killed": killed, "grid_restarts": restarts}
 
@@ -160,10 +161,17 @@ def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
     return peak
 
 
+def failures(logs: str) -> str:
+    """The stack's log lines that say why an EV or a reply failed (the whole log is in the stack's folder)."""
+    lines = [line for line in logs.splitlines()
+             if any(w in line for w in ("Error", "error", "Traceback", "left out", "the round runs again"))]
+    return "\n".join(lines)[-5000:]
+
+
 def test_the_stack_runs_to_the_end_in_containers(stack):
     assert stack["run_rc"] == "0", stack["logs"][-5000:]
     replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
-    assert sorted(r["ev"] for r in replies) == list(range(EVS))
+    assert sorted(r["ev"] for r in replies) == list(range(EVS)), failures(stack["logs"])
     logs = stack["logs"]
     assert "(TLS)" in logs and "running on https://" in logs  # the grid and the SuperLink serve TLS
     assert f"register: {EVS} SuperNode keys registered" in logs
@@ -177,6 +185,7 @@ def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(
     assert stack["grid_restarts"] not in ("", "0"), stack["grid_restarts"]
     assert "started again (/var/lib/fedv2g/grid-started exists)" in stack["logs"]
     replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
+    assert sorted(r["ev"] for r in replies) == list(range(EVS)), failures(stack["logs"])
     assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
 
 

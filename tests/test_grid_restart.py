@@ -31,6 +31,7 @@ from fedv2g.launch import ProcessGroup
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
 EVS, EPISODES, SLOTS = 2, 2, 24
+BETWEEN_EPISODES = "between episodes"  # a kill after an episode closes, before an EV asks for the next
 FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
 
 
@@ -40,24 +41,32 @@ def run_config(port: int, secret: Path, resume: bool = False) -> FlowerRunConfig
                            grid_address=f"127.0.0.1:{port}", grid_secret_file=str(secret), resume=resume)
 
 
-def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int, str] | None) -> None:
+def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int | str, str] | None) -> None:
     """EV k's round 0 (a fresh agent, the fleet's first model), its replay buffer and rewards to `out`.
 
-    With `pause` = (slot, folder), the EV's first link stops before submitting that slot of the
-    round's second episode: it writes `folder`/paused and waits for `folder`/go, so the test kills
-    the grid at that slot whatever the machine's speed (the other EV waits on the slot's barrier)."""
+    With `pause` = (where, folder), the EV's first link stops before submitting slot `where` of the
+    round's second episode, or with `where` = BETWEEN_EPISODES before asking the grid for that
+    episode: it writes `folder`/paused and waits for `folder`/go, so the test kills the grid there
+    whatever the machine's speed (the other EV waits on the grid's barrier)."""
     import torch
 
     from client.envs.remote_grid import RemoteGridLink
     from client.rounds import train_round
     from grid.world import ev_token
 
+    def wait_here(episode: int, where: int | str) -> None:
+        if pause is not None and (episode, where) == (1, pause[0]) and not (Path(pause[1]) / "go").exists():
+            (Path(pause[1]) / "paused").touch()
+            while not (Path(pause[1]) / "go").exists():
+                time.sleep(0.02)
+
     class PausingLink(RemoteGridLink):
+        def begin_episode(self, episode, n_slots):  # type: ignore[no-untyped-def]
+            wait_here(episode, BETWEEN_EPISODES)
+            return super().begin_episode(episode, n_slots)
+
         def exchange(self, episode, slot, ev_bus_ids, ev_power_mw):  # type: ignore[no-untyped-def]
-            if pause is not None and (episode, slot) == (1, pause[0]) and not (Path(pause[1]) / "go").exists():
-                (Path(pause[1]) / "paused").touch()
-                while not (Path(pause[1]) / "go").exists():
-                    time.sleep(0.02)
+            wait_here(episode, slot)
             return super().exchange(episode, slot, ev_bus_ids, ev_power_mw)
 
     torch.set_num_threads(1)
@@ -87,9 +96,9 @@ def start_grid(group: ProcessGroup, cfg: FlowerRunConfig, name: str):
     return proc, stub
 
 
-def fleet_round(tmp_path: Path, *, kill_at_slot: int | None) -> list[dict[str, np.ndarray]]:
-    """Both EVs' round against one grid; with `kill_at_slot`, the grid dies at that slot of the
-    round's second episode and a new one is started on its port."""
+def fleet_round(tmp_path: Path, *, kill_at: int | str | None) -> list[dict[str, np.ndarray]]:
+    """Both EVs' round against one grid; with `kill_at` (a slot, or BETWEEN_EPISODES), the grid dies
+    there in the round's second episode and a new one is started on its port."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     port, secret = free_port(), tmp_path / "grid.secret"
     secret.write_bytes(SECRET)
@@ -98,17 +107,20 @@ def fleet_round(tmp_path: Path, *, kill_at_slot: int | None) -> list[dict[str, n
     ctx = multiprocessing.get_context("spawn")
     try:
         grid, stub = start_grid(group, cfg, "grid")
-        pause = None if kill_at_slot is None else (kill_at_slot, str(tmp_path))
+        pause = None if kill_at is None else (kill_at, str(tmp_path))
         evs = [ctx.Process(target=ev_round_main,
                            args=(cfg, k, str(tmp_path / f"ev-{k}.npz"), pause if k == 0 else None))
                for k in range(EVS)]
         for p in evs:
             p.start()
-        if kill_at_slot is not None:
-            wait_until((tmp_path / "paused").exists, f"EV 0 reaches episode 1's slot {kill_at_slot}",
-                       timeout_s=240, poll_s=0.05)
+        if kill_at is not None:
+            wait_until((tmp_path / "paused").exists, f"EV 0 reaches episode 1 at {kill_at}", timeout_s=240,
+                       poll_s=0.05)
             health = stub.Health(pb.HealthRequest(), timeout=5)
-            assert (health.episode, health.slot) == (1, kill_at_slot), health  # EV 0 holds the slot open
+            # EV 0 holds the slot open; between episodes, episode 0 is closed and episode 1's first slot
+            # open or not yet opened (EV 1 may not have asked for it yet)
+            held = {(0, SLOTS), (1, 0)} if kill_at == BETWEEN_EPISODES else {(1, kill_at)}
+            assert (health.episode, health.slot) in held, health
             grid.send_signal(signal.SIGKILL)
             grid.wait(10)
             (tmp_path / "go").touch()  # EV 0 submits to the dead grid; both back off
@@ -124,9 +136,17 @@ def fleet_round(tmp_path: Path, *, kill_at_slot: int | None) -> list[dict[str, n
         group.stop()
 
 
-def test_a_grid_killed_mid_episode_costs_a_replayed_round_and_no_transition(tmp_path):
-    clean = fleet_round(tmp_path / "clean", kill_at_slot=None)
-    killed = fleet_round(tmp_path / "killed", kill_at_slot=10)
+@pytest.fixture(scope="module")
+def clean_round(tmp_path_factory) -> list[dict[str, np.ndarray]]:
+    return fleet_round(tmp_path_factory.mktemp("clean"), kill_at=None)
+
+
+@pytest.mark.parametrize("kill_at", [10, BETWEEN_EPISODES])
+def test_a_grid_killed_mid_round_costs_a_replayed_round_and_no_transition(clean_round, kill_at, tmp_path):
+    """Killed at slot 10 of the round's second episode, or between its two episodes (every EV has
+    closed the first; EV 0 has yet to ask for the second, which the Episode call's failure tells it)."""
+    clean = clean_round
+    killed = fleet_round(tmp_path / "killed", kill_at=kill_at)
     for k in range(EVS):
         assert int(clean[k]["tries"]) == 1 and int(killed[k]["tries"]) >= 2, (clean[k]["tries"], killed[k]["tries"])
         assert clean[k]["rewards"].shape[1] == EPISODES * SLOTS  # one transition per slot, none doubled

@@ -73,8 +73,8 @@ class GridUnavailableError(GridServiceError):
 
 
 # The statuses the grid gives on purpose (grid.world.WorldError, gRPC's own size limit): a refusal.
-# Anything else on a stream (UNAVAILABLE, INTERNAL after a reset connection, CANCELLED, ...) means
-# the service is not there to answer.
+# Anything else, on any call (Join, Episode, the session stream: UNAVAILABLE, INTERNAL after a reset
+# connection, CANCELLED, ...), means the service is not there to answer.
 REFUSALS = frozenset({grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.FAILED_PRECONDITION,
                       grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNAUTHENTICATED,
                       grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED})
@@ -164,8 +164,8 @@ class RemoteGridLink:
                                          timeout=self.timeout_s)
         except TimeoutError:
             raise GridServiceError(f"grid service at {target} did not answer within {self.timeout_s} s") from None
-        except grpc.RpcError as exc:
-            raise GridServiceError(f"grid service refused EV {self.ev_id!r} joining: {_status(exc)}") from None
+        except grpc.RpcError as exc:  # a refusal, or a grid that went away while this EV joined
+            raise _failure(exc, f"EV {self.ev_id!r} joining") from None
 
     def read_deadline_s(self, slot: int) -> float:
         """How long slot `slot`'s broadcast may take: the grid's deadline for it (an episode's first slot
@@ -190,8 +190,8 @@ class RemoteGridLink:
     async def _episode(self, episode: int) -> Any:
         try:
             return await self._stub.Episode(pb.EpisodeRequest(episode=episode), timeout=self.timeout_s)
-        except grpc.RpcError as exc:
-            raise GridServiceError(f"grid service has no episode {episode}: {_status(exc)}") from None
+        except grpc.RpcError as exc:  # "no such episode", or a grid killed between two episodes
+            raise _failure(exc, f"the start of episode {episode}") from None
 
     def exchange(self, episode: int, slot: int, ev_bus_ids: NDArray[np.int64],
                  ev_power_mw: NDArray[np.float64]) -> GridReply:
