@@ -4,7 +4,9 @@
 
 Each world is the `alternative` preset with one reading switched to the paper's side, then the `paper`
 preset with every reading on the paper's side and `table-i`, the default, which tests on independent
-days (common.ev_config.WORLD_PRESETS). For each world: the
+days (common.ev_config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
+`centre-rolling` with the z-score price scale (prices.normalisation), and `train-continuous` changes
+only training, so its random and always-max rows equal `alternative`'s. For each world: the
 random policy, always-charge-at-maximum and the README's main job (fedsac, quick profile) per seed,
 evaluated on the world's 100 held-out weekdays with its own test protocol. One JSON file per world
 and seed goes into --out (a world already there is not run again, so a stopped run resumes, and two
@@ -40,6 +42,13 @@ WORLDS: list[tuple[str, str, dict[str, Any]]] = [
     ("centre-rolling", "xi = (price - mean of the last 24 h) / 100", {"prices": {"centre": "rolling-24h"}}),
     ("test-chronological", "the first 100 weekdays are the test days", {"prices": {"test_days": "chronological"}}),
     ("test-continuous", "one uninterrupted 100-weekday test", {"test_protocol": "continuous"}),
+    ("train-continuous", "training episodes carried from day to day (SoC and overnight session)",
+     {"train_protocol": "continuous"}),
+    # Sensitivity rows (not a side of the paper): centre-window and centre-rolling with the z-score scale.
+    ("zscore-window", "xi = (price - window mean) / window std",
+     {"prices": {"centre": "window-mean", "normalisation": "z-score"}}),
+    ("zscore-rolling", "xi = (price - mean of the last 24 h) / std of the last 24 h",
+     {"prices": {"centre": "rolling-24h", "normalisation": "z-score"}}),
     ("paper", "every reading on the paper's side, the test one continuous simulation", {"preset": "paper"}),
     ("table-i", "the paper's readings, the test on independent days (the default world)", {"preset": "table-i"}),
 ]

@@ -72,7 +72,8 @@ def train(msg: Message, context: Context) -> Message:
 
     done = train_round(cfg, k, first, episodes, previous, global_arrays, open_link)
     agent = done.agent
-    save_state(state_dir, rnd, agent.state_dict(), previous)
+    carry = done.carry.to_arrays() if done.carry is not None else None
+    save_state(state_dir, rnd, {**agent.state_dict(), "fleet_carry": carry}, previous)
     packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_wire)
     content = RecordDict({
         "arrays": packed, "arrays-layout": layout,

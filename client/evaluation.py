@@ -1,7 +1,8 @@
 """Evaluation on the held-out weekdays (§IV.E, Table I): rewards per component, sigma_g, voltages.
 
 A policy here is anything with `act(obs (N, 53), deterministic) -> actions (N, 1)`: a trained
-agent (its deterministic, squashed-mean action), or one of the reference policies below.
+agent (its deterministic, squashed-mean action), or one of the reference policies below (random,
+always-charge, and a rule-based charger of the kind the field's simulators ship).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from client.envs.fleet_env import FleetEnv
 from common.scenarios import OneDay
+from common.spaces import OBS_DIM_EXTRA
 
 
 class Policy(Protocol):
@@ -50,6 +52,63 @@ class RandomPolicy:
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         return self.rng.uniform(self.low, self.high, (len(obs), 1)).astype(np.float32)
+
+
+@dataclass
+class RuleBasedPolicy:
+    """A rule-based charger, each EV on its own observation: the reference the field's simulators ship
+    beside learned controllers (CityLearn's RBC, a time-of-use rule; ACN-Sim's EDF / LLF deadline
+    schedulers, whose least-laxity test is the `need` below).
+
+    Per slot, with H = obs.shape[1] - 5 past prices, xi_t = obs[:, H - 1] the slot's own price, the
+    window the last `window_hours` (24) prices xi_{t-23..t}, and the need: the least SoC the EV may hold
+    at the end of this slot and still reach its SoC^d by its anxiety onset t_x charging at a_max,
+
+        need_t = SoC^d - a_max * max(hours until t_x - slot_hours, 0),   hours until t_x = 24 * obs[:, H + 1]
+
+    (so need_t = SoC^d in the slot before t_x and from t_x on), an EV
+      * charges at a_max when SoC_t < need_t (waiting would leave it behind) or xi_t < the window's median;
+      * else discharges at a_min (V2G) when xi_t > the window's 75th percentile (numpy's default
+        method) and SoC_t + a_min * slot_hours > need_t (it stays above its need after the discharge);
+      * else waits (a = 0).
+    The slot counted off matters: SoC_{t_x}, which eq. (12) first judges, is the SoC after slot t_x - 1, so
+    a need of SoC^d - a_max * (hours until t_x) would start charging one slot too late (on the table-i
+    world's 100 test days that costs ten times a random policy's anxiety; this rule costs none).
+    A driving EV's action is ignored by the environment, so it needs no case of its own. Deterministic:
+    `deterministic` is accepted for the Policy interface and changes nothing.
+    """
+
+    a_min: float
+    a_max: float
+    window_hours: int = 24
+    slot_hours: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.a_min < 0.0 < self.a_max:
+            raise ValueError(f"RuleBasedPolicy needs a_min < 0 < a_max, got [{self.a_min}, {self.a_max}]")
+        if self.window_hours < 1:
+            raise ValueError(f"window_hours must be at least 1, got {self.window_hours}")
+
+    @classmethod
+    def over(cls, action_space: gym.spaces.Box, window_hours: int = 24, slot_hours: float = 1.0) -> RuleBasedPolicy:
+        """The rule with an environment's action bounds."""
+        return cls(float(action_space.low.min()), float(action_space.high.max()), window_hours, slot_hours)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim != 2 or obs.shape[1] <= OBS_DIM_EXTRA:
+            raise ValueError(f"observations must be (N, history + {OBS_DIM_EXTRA}), got {obs.shape}")
+        h = obs.shape[1] - OBS_DIM_EXTRA
+        window = obs[:, max(0, h - self.window_hours):h]
+        price = obs[:, h - 1]
+        hours_to_onset = np.round(24.0 * obs[:, h + 1], 6)  # float32's round-off off whole hours
+        hours_left = np.maximum(hours_to_onset - self.slot_hours, 0.0)  # to t_x after this slot
+        soc, soc_d = obs[:, h + 2], obs[:, h + 4]
+        need = soc_d - self.a_max * hours_left
+        charge = (soc < need) | (price < np.median(window, axis=1))
+        discharge = ~charge & (price > np.percentile(window, 75, axis=1)) & (soc + self.a_min * self.slot_hours > need)
+        rate = np.where(charge, self.a_max, np.where(discharge, self.a_min, 0.0))
+        return rate.astype(np.float32).reshape(-1, 1)
 
 
 @dataclass

@@ -30,6 +30,7 @@ from client.envs.fleet_env import FleetEnv
 from client.envs.remote_grid import GridUnavailableError, RemoteGridLink
 from client.training import LoopConfig, algo_spec, first_global_model, run_episode
 from common import task
+from common.drivers import Carry
 from common.run_config import FlowerRunConfig
 
 log = logging.getLogger("fedv2g.client")
@@ -50,6 +51,7 @@ class RoundResult:
     anxiety: list[float] = field(default_factory=list)
     grid: list[float] = field(default_factory=list)
     tries: int = 1
+    carry: Carry | None = None  # where the EV's continuous training simulation stands (train_protocol)
 
 
 def agent_config_for(cfg: FlowerRunConfig):
@@ -97,6 +99,9 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
             with open_link() as link:
                 env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
                 check_same_stations(env, link.bus_ids)
+                carried = saved_carry(start_state)
+                if carried is not None:
+                    env.restore_carry(carried)
                 for e in range(first, first + episodes):
                     m = run_episode(env, result.agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True,
                                     loop=loop)
@@ -105,6 +110,7 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
                     result.power.append(m.power)
                     result.anxiety.append(m.anxiety)
                     result.grid.append(m.grid)
+                result.carry = env.carry_state() if env.can_carry else None
             return result
         except GridUnavailableError as exc:
             pause = backoff_s[min(tries - 1, len(backoff_s) - 1)]
@@ -115,6 +121,14 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
                         pause, tries + 1)
             time.sleep(pause)
             waited += pause
+
+
+def saved_carry(state: Path | None) -> Carry | None:
+    """The continuous training simulation's state an EV's round state file holds (None: none)."""
+    if state is None:
+        return None
+    arrays = torch.load(state, map_location="cpu", weights_only=False).get("fleet_carry")
+    return Carry.from_arrays(arrays) if arrays is not None else None
 
 
 def check_same_stations(env: FleetEnv, grid_buses: list[int]) -> None:

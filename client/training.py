@@ -148,7 +148,12 @@ def run_episode(
 ) -> EpisodeMetrics:
     """Run one episode (and, when `learn`, store its transitions and take its gradient steps)."""
     w = env.config.reward
-    obs = env.reset(seed=episode_seed(run_seed, episode), options={"episode": episode, **(options or {})})
+    # A continuous training simulation (EVWorldConfig.train_protocol): each episode starts from the SoC and
+    # the overnight home session the EV's previous episode ended with; the first one, and an EV that has
+    # no earlier episode of this run (one that joins late), start afresh at 00:00.
+    carry = learn and env.config.train_protocol == "continuous" and env.can_carry
+    obs = env.reset(seed=episode_seed(run_seed, episode),
+                    options={"episode": episode, "carry": carry, **(options or {})})
     n, slots = env.n, env.n_slots
     exploring = learn and len(agent.replay) < loop.learning_starts
     if exploring:

@@ -90,6 +90,15 @@ class Carry:
     beta2: NDArray[np.float64]
     soc: NDArray[np.float64]
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays, for a checkpoint or an EV's round state (from_arrays reads them back)."""
+        return {f: np.array(getattr(self, f)) for f in ("t_a", "t_d", "t_x", "beta1", "beta2", "soc")}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Carry:
+        ints = ("t_a", "t_d", "t_x")
+        return cls(**{f: np.asarray(v, dtype=np.int64 if f in ints else np.float64) for f, v in arrays.items()})
+
     @classmethod
     def from_episode(cls, sessions: Sessions, n_slots: int, soc: NDArray[np.float64]) -> Carry:
         """The last session of an episode of `n_slots` slots (its home stay across the episode's end)."""

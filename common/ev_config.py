@@ -114,6 +114,13 @@ class PriceConfig(_Frozen):
         "mean of the 24 hours up to and including the price's hour (causal). Applied to the hub price before "
         "each station's offset and noise.",
     )
+    normalisation: Literal["fixed-scale", "z-score"] = Field(
+        "fixed-scale",
+        description="How the paper's 'normalized' price is scaled after its centre is subtracted: 'fixed-scale', "
+        "divided by price_scale_usd_per_mwh (one constant for every day); 'z-score', divided by the standard "
+        "deviation over the same span the centre is the mean of ('window-mean': the window's; 'rolling-24h': the "
+        "24 hours up to the price's hour; 'daily-mean': the price's own day; 'none': the window's).",
+    )
     synthetic_seed: int = Field(7, description="Seed of the synthetic price year (source 'synthetic').")
     max_fill_gap_hours: int = Field(
         12, ge=0, description="Longest run of missing hours filled by linear interpolation; longer: error."
@@ -219,24 +226,27 @@ class FleetConfig(_Frozen):
 
 
 # Each reading of the paper where it is ambiguous, as the fields that carry it (docs/modeling-choices.md,
-# "Readings of the paper"). "paper" takes every sentence literally; "table-i" (the default) is "paper" with
-# the test run as 100 independent days, the protocol whose magnitudes match the paper's Table I;
-# "alternative" is the other side of each reading, kept selectable.
+# "Readings of the paper"). "paper" (the default) takes every sentence literally: one simulation carried from
+# day to day in training and test, the initial SoC drawn once; "table-i" is "paper" with every training
+# episode and test day started afresh at 00:00, the protocol whose magnitudes match the paper's Table I (the
+# fixed yardstick); "alternative" is the other side of each reading, kept selectable.
 _PAPER: dict[str, dict[str, object] | object] = {
     "drivers": {"anxiety_onset": "window"},
     "battery": {"min_rate": 0.0},
     "reward": {"anxiety_judged": "slot-start"},
     "prices": {"centre": "rolling-24h", "test_days": "chronological"},
+    "train_protocol": "continuous",
     "test_protocol": "continuous",
 }
 WORLD_PRESETS: dict[str, dict[str, dict[str, object] | object]] = {
-    "table-i": {**_PAPER, "test_protocol": "independent-days"},
+    "table-i": {**_PAPER, "train_protocol": "independent-days", "test_protocol": "independent-days"},
     "paper": _PAPER,
     "alternative": {
         "drivers": {"anxiety_onset": "stay"},
         "battery": {"min_rate": 0.05},
         "reward": {"anxiety_judged": "slot-end"},
         "prices": {"centre": "none", "test_days": "random"},
+        "train_protocol": "independent-days",
         "test_protocol": "independent-days",
     },
 }
@@ -250,15 +260,29 @@ class EVWorldConfig(_Frozen):
     """
 
     preset: Literal["table-i", "paper", "alternative"] = Field(
-        "table-i", description="The readings of the paper this world starts from (WORLD_PRESETS); fields given "
+        "paper", description="The readings of the paper this world starts from (WORLD_PRESETS); fields given "
         "beside it override single readings.")
     battery: BatteryConfig = Field(default_factory=BatteryConfig, description="Battery and charger.")
     reward: RewardConfig = Field(default_factory=RewardConfig, description="Reward weights.")
     prices: PriceConfig = Field(default_factory=PriceConfig, description="Prices and station noise.")
     drivers: DriverConfig = Field(default_factory=DriverConfig, description="Driver habits.")
     fleet: FleetConfig = Field(default_factory=FleetConfig, description="Fleet size, case and seed.")
+    observe_grid: bool = Field(
+        False,
+        description="Beyond the paper's state: two more observations, the last broadcast power change g_{t-1} "
+        "(eq. (15), in units of the whole fleet charging at its maximum power) and the EV's own g_i,{t-1} (in units "
+        "of one EV at its maximum power); both 0 in an episode's first slot. The paper's EVs receive g_t every slot "
+        "but its state leaves it out. Needs the grid's answer before the next action: no episode batching.",
+    )
+    train_protocol: Literal["continuous", "independent-days"] = Field(
+        "continuous",
+        description="How training episodes follow one another: 'continuous', each episode starts from the SoC and "
+        "the overnight home session the fleet's previous episode ended with (one simulation carried from day to "
+        "day; the initial SoC is drawn once, at the first episode); 'independent-days', every episode starts "
+        "afresh at 00:00 with every EV at home and a fresh SoC draw.",
+    )
     test_protocol: Literal["continuous", "independent-days"] = Field(
-        "independent-days",
+        "continuous",
         description="How the held-out weekdays are run: 'continuous', one uninterrupted simulation (the paper's "
         "'100-weekday charging control simulation'), each day starting with the SoC and the overnight home "
         "session the day before ended with; 'independent-days', one fresh one-day episode per test day.",
@@ -269,7 +293,7 @@ class EVWorldConfig(_Frozen):
     def _apply_preset(cls, data: object) -> object:
         if not isinstance(data, dict):
             return data
-        name = data.get("preset", "table-i")
+        name = data.get("preset", "paper")
         if name not in WORLD_PRESETS:
             raise ValueError(f"unknown world preset {name!r}; choose one of {', '.join(WORLD_PRESETS)}")
         merged: dict[str, object] = {}
@@ -288,6 +312,6 @@ class EVWorldConfig(_Frozen):
         return self.model_copy(update={"prices": prices})
 
 
-def world_config(preset: str = "table-i", **overrides: object) -> EVWorldConfig:
+def world_config(preset: str = "paper", **overrides: object) -> EVWorldConfig:
     """The world of a preset with some sections overridden, e.g. world_config("paper", battery={"min_rate": 0.05})."""
     return EVWorldConfig.model_validate({"preset": preset, **overrides})

@@ -20,8 +20,8 @@ from common.algorithms import algorithm
 RUN_CONFIG_FILE = "run-config.json"
 # Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
 RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
-                "init-alpha", "reward-scale", "num-evs", "fleet-seed", "price-source", "world", "strategy",
-                "trim-beta", "byzantine-nodes", "dp-clipping-norm", "dp-noise-multiplier")
+                "init-alpha", "reward-scale", "observe-grid", "num-evs", "fleet-seed", "price-source", "world",
+                "strategy", "trim-beta", "byzantine-nodes", "dp-clipping-norm", "dp-noise-multiplier")
 
 
 class FlowerRunConfig(BaseModel):
@@ -43,7 +43,9 @@ class FlowerRunConfig(BaseModel):
     reward_scale: float = Field(1.0, gt=0.0, le=1.0, description="factor on the reward the EVs learn from "
                                 "(client.training.LoopConfig.reward_scale); reported rewards keep eq. (17)'s scale")
     world: Literal["table-i", "paper", "alternative"] = Field(
-        "table-i", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
+        "paper", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
+    observe_grid: bool = Field(False, description="EVs: g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the "
+                               "paper (common.ev_config.EVWorldConfig.observe_grid); not with episode-batching")
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")
     fleet_seed: int = Field(0, ge=0, description="EVs and grid: which stations each EV is given "
                             "(common.ev_config.FleetConfig.fleet_seed)")
@@ -84,6 +86,13 @@ class FlowerRunConfig(BaseModel):
         if self.episode_wire == "slots" and not self.episode_batching:
             raise ValueError("episode-wire 'slots' sends an episode chosen in advance: "
                              "it needs episode-batching = true")
+        return self
+
+    @model_validator(mode="after")
+    def _grid_signal_needs_slots(self) -> FlowerRunConfig:
+        if self.observe_grid and self.episode_batching:
+            raise ValueError("observe-grid puts g_{t-1} in the state, so each action waits for the grid's answer "
+                             "to the slot before: it cannot run with episode-batching = true")
         return self
 
     @model_validator(mode="after")

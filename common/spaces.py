@@ -15,13 +15,17 @@ import numpy as np
 from common.ev_config import EVWorldConfig
 
 OBS_DIM_EXTRA = 5  # t_d, t_x, SoC, SoC^x, SoC^d
+OBS_DIM_GRID = 2  # g_{t-1}, g_i,{t-1} (EVWorldConfig.observe_grid)
 
 
-def observation_space(history_hours: int = 48) -> gym.spaces.Box:
-    """Box(history + 5,) float32: prices unbounded (normalised $/MWh), times and SoCs bounded."""
-    low = np.full(history_hours + OBS_DIM_EXTRA, -np.inf, dtype=np.float32)
-    high = np.full(history_hours + OBS_DIM_EXTRA, np.inf, dtype=np.float32)
-    low[-5:], high[-5:] = (0.0, -1.0, 0.0, 0.0, 0.0), (2.0, 1.0, 1.0, 1.0, 1.0)
+def observation_space(history_hours: int = 48, observe_grid: bool = False) -> gym.spaces.Box:
+    """Box(history + 5 (+ 2),) float32: prices unbounded (normalised $/MWh), times and SoCs bounded, then
+    with `observe_grid` the last broadcast g_{t-1} and the EV's own g_i,{t-1} (scaled, unbounded)."""
+    extra = OBS_DIM_EXTRA + (OBS_DIM_GRID if observe_grid else 0)
+    low = np.full(history_hours + extra, -np.inf, dtype=np.float32)
+    high = np.full(history_hours + extra, np.inf, dtype=np.float32)
+    h = history_hours
+    low[h:h + 5], high[h:h + 5] = (0.0, -1.0, 0.0, 0.0, 0.0), (2.0, 1.0, 1.0, 1.0, 1.0)
     return gym.spaces.Box(low, high, dtype=np.float32)
 
 
@@ -32,7 +36,8 @@ def action_space(a_min: float, a_max: float) -> gym.spaces.Box:
 
 def world_spaces(world: EVWorldConfig) -> tuple[gym.spaces.Box, gym.spaces.Box]:
     """(observation space, action space) of one EV of the world: the source of the agents' shapes."""
-    return observation_space(world.prices.history_hours), action_space(world.battery.a_min, world.battery.a_max)
+    return (observation_space(world.prices.history_hours, world.observe_grid),
+            action_space(world.battery.a_min, world.battery.a_max))
 
 
 def space_fields(observation_space: gym.spaces.Box, action_space: gym.spaces.Box) -> dict[str, Any]:

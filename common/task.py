@@ -33,7 +33,7 @@ def world_config(run: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVW
     base = base or EVWorldConfig(preset=run.world)
     world = base.with_prices(**run.price_overrides())
     fleet = base.fleet.model_copy(update={"n_evs": run.num_evs, "fleet_seed": run.fleet_seed})
-    return world.model_copy(update={"fleet": fleet})
+    return world.model_copy(update={"fleet": fleet, "observe_grid": run.observe_grid or base.observe_grid})
 
 
 def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:

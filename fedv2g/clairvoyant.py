@@ -186,11 +186,12 @@ def plan_day(problem: DayProblem, world: EVWorldConfig, sweeps: int = 3) -> DayP
 class ClairvoyantPolicy:
     """Acts on ``env`` by the day's plan, made at each episode's first slot from ``env.day_problem()``.
 
+    One day at a time: in a continuous test (test_protocol 'continuous') each day's plan starts from the
+    SoC and overnight session the previous day's plan left, and values nothing after the day's end, so
+    the schedule stays feasible (a lower bound on the best) under either protocol.
     ``upper_bounds`` collects each day's fleet-wide grid-free optimum (a reward summed over EVs)."""
 
     def __init__(self, env: FleetEnv, sweeps: int = 3) -> None:
-        if env.config.test_protocol != "independent-days":
-            raise ValueError("the clairvoyant reference plans one day at a time: test_protocol = 'independent-days'")
         self.env, self.sweeps = env, sweeps
         self.plan: DayPlan | None = None
         self.upper_bounds: list[float] = []

@@ -24,6 +24,7 @@ from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_a
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import EpisodeMetrics, LoopConfig, algo_spec, first_global_model, run_episode
+from common.drivers import Carry
 from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
 from common.run_config import numbered_files
@@ -145,8 +146,11 @@ class LocalEngine:
     def save(self, rnd: int) -> Path:
         path = self.checkpoint_path(rnd)
         path.parent.mkdir(parents=True, exist_ok=True)
+        # A continuous training simulation goes on from where the fleet stands: its state is part of the run's.
+        carry = self.env.carry_state().to_arrays() if self.env.can_carry else None
         torch.save({"version": CHECKPOINT_VERSION, "round": rnd, "train_config": self.config.model_dump(mode="json"),
-                    "ev_indices": self.env.ev_indices.tolist(), "agent": self.agent.state_dict()}, path)
+                    "ev_indices": self.env.ev_indices.tolist(), "agent": self.agent.state_dict(),
+                    "fleet_carry": carry}, path)
         return path
 
     def resume(self) -> int:
@@ -161,6 +165,8 @@ class LocalEngine:
                 exclude={"rounds", "device", "torch_threads"}):
             raise ValueError(f"--resume: {done[-1]} was written by another configuration; use a new --out")
         self.agent.load_state_dict(state["agent"])
+        if state.get("fleet_carry") is not None:
+            self.env.restore_carry(Carry.from_arrays(state["fleet_carry"]))
         self.next_round = int(state["round"]) + 1
         self._truncate_metrics(self.next_round)
         return self.next_round

@@ -8,9 +8,9 @@ A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the prof
 held-out evaluation of its last round (deterministic policy, the world's test protocol). Every run keeps
 its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eval.json); a finished run
 (one with eval.json) is never redone, a stopped one resumes from its last round, and a changed setting
-is refused naming it (the experiment's settings are recorded in `<out>/experiment.json`). The random and
-always-charge references are evaluated once per seed on the same days, the clairvoyant reference
-(fedv2g.clairvoyant) once, since the test days do not depend on the seed.
+is refused naming it (the experiment's settings are recorded in `<out>/experiment.json`). The random,
+always-charge and rule-based references (REFERENCES) are evaluated once per seed on the same days, the
+clairvoyant reference (fedv2g.clairvoyant) once, since the test days do not depend on the seed.
 
 The table gives mean ± 95 % confidence interval over seeds (Student's t with n - 1 degrees of freedom)
 for every reward component and sigma_g, sigma_g's decline against `sac` (Table I (b)), Welch's t test
@@ -128,20 +128,43 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     return collect(out)
 
 
+# The reference policies evaluated once per seed (runs/references-seed{S}.json), in table order.
+REFERENCES = ("random", "always-max", "rule-based")
+
+
+def reference_policy(name: str, action_space: Any, seed: int) -> Any:
+    """A reference policy by name: uniform random (seeded), always charge at the maximum, or the rule."""
+    from client.evaluation import ConstantPolicy, RandomPolicy, RuleBasedPolicy
+
+    if name == "random":
+        return RandomPolicy.over(action_space, seed)
+    if name == "always-max":
+        return ConstantPolicy(1.0)
+    if name == "rule-based":
+        return RuleBasedPolicy.over(action_space)
+    raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(REFERENCES)}")
+
+
 def write_references(profile: str, seed: int, out: Path, device: str = "cpu") -> Path:
-    """The random and always-charge policies on the experiment's test days, once per seed."""
+    """The reference policies (REFERENCES) on the experiment's test days, once per seed. A file written
+    before a reference was added is completed: only the missing references are evaluated."""
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
-    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+    from client.evaluation import evaluate
 
     path = Path(out) / "runs" / f"references-seed{seed}.json"
-    if not path.exists():
+    refs: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+    missing = [name for name in REFERENCES if name not in refs]
+    if missing:
         cfg = run_config(profile, "fedsac", seed, device)
         env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
-        refs = {"random": evaluate(env, RandomPolicy.over(env.action_space, seed), cfg.eval_days),
-                "always-max": evaluate(env, ConstantPolicy(1.0), cfg.eval_days)}
+        for name in missing:
+            refs[name] = evaluate(env, reference_policy(name, env.action_space, seed), cfg.eval_days).as_dict()
+        ordered = {**{name: refs[name] for name in REFERENCES}, **refs}
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({k: v.as_dict() for k, v in refs.items()}, indent=1))
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(ordered, indent=1))
+        tmp.replace(path)
     return path
 
 
@@ -166,17 +189,16 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
 
 
 def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 10) -> Path:
-    """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of the references `random`
-    and `always-max`) on the first `days` test days: <out>/runs/deviation-<algo>-seed<S>.json."""
+    """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of a reference: `random`,
+    `always-max` or `rule-based`) on the first `days` test days: <out>/runs/deviation-<algo>-seed<S>.json."""
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
-    from client.evaluation import ConstantPolicy, RandomPolicy
     from fedv2g.clairvoyant import unilateral_gains
 
-    cfg = run_config(profile, "fedsac" if algo in ("random", "always-max") else algo, seed)
-    if algo in ("random", "always-max"):
+    cfg = run_config(profile, "fedsac" if algo in REFERENCES else algo, seed)
+    if algo in REFERENCES:
         env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
-        policy = RandomPolicy.over(env.action_space, seed) if algo == "random" else ConstantPolicy(1.0)
+        policy = reference_policy(algo, env.action_space, seed)
     else:
         folder = run_dir(out, algo, seed)
         if not (folder / "eval.json").exists():
@@ -214,7 +236,7 @@ def _episodes_left(cfg: TrainConfig, folder: Path) -> int:
 
 
 def collect(out: Path) -> list[dict[str, Any]]:
-    """Every finished run's evaluation, and the references as algos 'random' and 'always-max'."""
+    """Every finished run's evaluation, and the references (REFERENCES) as algos of their own names."""
     rows = [json.loads(p.read_text()) for p in sorted((Path(out) / "runs").glob("*/eval.json"))]
     for p in sorted((Path(out) / "runs").glob("references-seed*.json")):
         seed = int(p.stem.rsplit("seed", 1)[1])
@@ -270,7 +292,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"algorithms": table, "fedsac_vs_sac_marl": test}
 
 
-ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", "random", "always-max", "clairvoyant")
+ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES, "clairvoyant")
 
 
 def markdown(summary: dict[str, Any]) -> str:

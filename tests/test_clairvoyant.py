@@ -66,10 +66,27 @@ def test_coordination_lowers_the_grid_penalty(env: FleetEnv) -> None:
     assert charging(coordinated.rates).max() < charging(alone.rates).max()
 
 
+def test_a_continuous_test_plans_each_day_from_where_the_plan_left_the_fleet() -> None:
+    """test_protocol 'continuous': day k's plan starts from the SoC day k - 1's plan ended with, and the
+    schedule beats the references over the days it carries."""
+    env = FleetEnv(world_config("paper", fleet={"n_evs": 6}), InProcessGridLink())
+    assert env.config.test_protocol == "continuous"
+    policy = ClairvoyantPolicy(env, sweeps=2)
+    starts, ends = [], []
+    for k in range(DAYS):
+        obs = env.reset(seed=10_000 + k, options={"scenario": OneDay("test", date=env.split.test[k]), "carry": k > 0})
+        starts.append(env.day_problem().soc0.copy())
+        for _ in range(env.n_slots):
+            obs, *_ = env.step(policy.act(obs)[:, 0])
+        ends.append(env.carry_state().soc.copy())
+    np.testing.assert_array_equal(starts[1], ends[0])
+    report = reference_report(env, DAYS, sweeps=2)
+    assert report["sum"] > evaluate(env, RandomPolicy.over(env.action_space, 0), DAYS).sum
+    assert report["sum"] > evaluate(env, ConstantPolicy(1.0), DAYS).sum
+    assert report["sum"] <= report["upper_bound_sum"] + 1e-6
+
+
 def test_refuses_what_it_does_not_model() -> None:
-    continuous = FleetEnv(world_config("paper", fleet={"n_evs": 2}), InProcessGridLink())
-    with pytest.raises(ValueError, match="independent-days"):
-        ClairvoyantPolicy(continuous)
     slot_end = FleetEnv(world_config("table-i", fleet={"n_evs": 2}, reward={"anxiety_judged": "slot-end"}),
                         InProcessGridLink())
     slot_end.reset(seed=1)

@@ -156,7 +156,7 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
     # the same policies under the other test protocol: one simulation carried across the days
     done = fedv2g("--checkpoint", str(uninterrupted / "checkpoints" / "round-002.pt"),
                   "--against", str(sac / "checkpoints" / "round-000.pt"), "--out", str(tmp_path / "cont"),
-                  "--test-protocol", "continuous")
+                  "--test-protocol", "independent-days")
     assert done.returncode == 0, done.stderr
     cont = json.loads((tmp_path / "cont" / "eval.json").read_text())["fedsac"]
     assert cont["days"] == 3 and cont["sum"] != fed["sum"]
@@ -189,3 +189,40 @@ def test_the_agents_shapes_come_from_the_worlds_spaces(tmp_path):
     obs = engine.env.reset(seed=0)
     a = engine.agent.act(obs)
     assert obs.shape == (2, 29) and np.all((a >= -0.1) & (a <= 1.0))
+
+
+def test_continuous_training_carries_each_ev_from_one_episode_into_the_next(tmp_path):
+    """train_protocol 'continuous': episode e starts with the SoC episode e - 1 ended with, across rounds and
+    through a resume (the fleet's state is in the checkpoint); 'independent-days' draws it afresh."""
+    from client.envs.fleet_env import FleetEnv
+    from client.envs.grid_link import InProcessGridLink
+    from client.training import run_episode
+
+    cfg = small_config(rounds=1, episodes_per_round=3)
+    assert cfg.world.train_protocol == "continuous"
+    engine = LocalEngine(cfg, tmp_path / "run", progress=False)
+    ends = []
+    for e in range(3):
+        run_episode(engine.env, engine.agent, cfg.seed, e, grid_reward=True, learn=True, loop=cfg.loop)
+        ends.append(engine.env.carry_state().soc.copy())
+        nxt = FleetEnv(cfg.world, InProcessGridLink())
+        nxt.restore_carry(engine.env.carry_state())
+        nxt.reset(seed=1, options={"carry": True})
+        np.testing.assert_array_equal(nxt._soc, ends[-1])  # noqa: SLF001 - the state the next slot starts from
+    fresh = small_config(world={"preset": "paper", "train_protocol": "independent-days",
+                                "fleet": {"n_evs": 4}}, rounds=1, episodes_per_round=2)
+    other = LocalEngine(fresh, tmp_path / "fresh", progress=False)
+    run_episode(other.env, other.agent, cfg.seed, 0, grid_reward=True, learn=True, loop=cfg.loop)
+    soc_end = other.env.carry_state().soc.copy()
+    other.env.reset(seed=5, options={"episode": 1})
+    assert not np.array_equal(other.env._soc, soc_end)  # noqa: SLF001
+
+    # resume: a run stopped after round 0 continues the simulation where the uninterrupted one does
+    full, part = tmp_path / "full", tmp_path / "part"
+    LocalEngine(small_config(rounds=2), full, progress=False).train()
+    LocalEngine(small_config(rounds=1), part, progress=False).train()
+    assert load_checkpoint(part / "checkpoints" / "round-000.pt")["fleet_carry"] is not None
+    resumed = LocalEngine(small_config(rounds=2), part, progress=False)
+    assert resumed.resume() == 1
+    resumed.train()
+    assert rows(part) == rows(full)

@@ -20,14 +20,16 @@ def grid():
     return InProcessGridLink("case74ds")
 
 
-def test_default_world_is_the_table_i_preset_and_presets_differ_where_they_say():
-    assert EVWorldConfig() == world_config("table-i") and EVWorldConfig().preset == "table-i"
+def test_default_world_is_the_paper_preset_and_presets_differ_where_they_say():
+    assert EVWorldConfig() == world_config("paper") and EVWorldConfig().preset == "paper"
     paper, table_i, alt = (world_config(n) for n in ("paper", "table-i", "alternative"))
-    assert paper.test_protocol == "continuous" and table_i.test_protocol == "independent-days"
-    same = {"preset", "test_protocol"}
+    assert paper.test_protocol == paper.train_protocol == "continuous"
+    assert table_i.test_protocol == table_i.train_protocol == "independent-days"
+    same = {"preset", "test_protocol", "train_protocol"}
     assert paper.model_dump(exclude=same) == table_i.model_dump(exclude=same)
     assert (alt.drivers.anxiety_onset, alt.battery.min_rate, alt.reward.anxiety_judged, alt.prices.centre,
-            alt.prices.test_days, alt.test_protocol) == ("stay", 0.05, "slot-end", "none", "random", "independent-days")
+            alt.prices.test_days, alt.test_protocol, alt.train_protocol) == (
+        "stay", 0.05, "slot-end", "none", "random", "independent-days", "independent-days")
     # a field beside the preset overrides that reading alone, and a dumped world reads back the same
     one = world_config("alternative", battery={"min_rate": 0.0})
     assert one.battery.min_rate == 0.0 and one.prices.centre == "none"
@@ -108,7 +110,7 @@ def test_anxiety_judged_at_slot_start_or_end(grid, judged):
 def test_carried_day_continues_soc_and_the_overnight_session(grid):
     env = FleetEnv(world_config("paper", prices=SYNTH, fleet={"n_evs": 5}), grid=grid)
     env.reset(seed=1, options={"scenario": OneDay("test", date=env.split.test[0])})
-    with pytest.raises(RuntimeError, match="continues an episode that has ended"):
+    with pytest.raises(RuntimeError, match="continues one that has ended"):
         env.reset(seed=2, options={"carry": True})
     for _ in range(env.n_slots):
         _, _, _, _, info = env.step(np.full(env.n, -0.1))

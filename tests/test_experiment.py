@@ -44,7 +44,8 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
             assert json.loads((run / "eval.json").read_text())["days"] == 3
             assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["round-000.pt", "round-001.pt"]
     table = json.loads((out / "table.json").read_text())
-    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max", "clairvoyant"}
+    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max", "rule-based", "clairvoyant"}
+    assert "place" in table["algorithms"]["rule-based"] and "| rule-based |" in (out / "table.md").read_text()
     ref = table["algorithms"]["clairvoyant"]
     assert ref["place"]["mean"] == 1.0 and ref["upper_bound_place"]["mean"] >= 1.0
     assert table["algorithms"]["always-max"]["sum"]["mean"] <= ref["upper_bound_sum"]

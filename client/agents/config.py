@@ -31,6 +31,9 @@ class _AgentConfigBase(BaseModel):
     critic_hidden: tuple[PositiveInt, ...] = Field(
         PAPER_CRITIC_HIDDEN, min_length=1, description="Critic hidden layer widths (paper: 3 x 128, ReLU)."
     )
+    critic_layer_norm: bool = Field(
+        False, description="LayerNorm (no affine parameters) before each hidden ReLU of the critics: a regularised "
+        "critic (RLPD, CrossQ), beyond the paper; the federated weights are the same arrays either way.")
     gamma: float = Field(0.99, ge=0.0, le=1.0, description="Discount factor gamma (paper: 0.99).")
     tau: float = Field(
         0.005,

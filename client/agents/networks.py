@@ -53,16 +53,23 @@ class BatchedLinear(nn.Module):
 class BatchedMLP(nn.Module):
     """ReLU MLP trunk with an agent axis: (N, B, in) -> (N, B, hidden[-1])."""
 
-    def __init__(self, in_features: int, hidden: Sequence[int], generators: Sequence[torch.Generator]) -> None:
+    def __init__(self, in_features: int, hidden: Sequence[int], generators: Sequence[torch.Generator],
+                 layer_norm: bool = False) -> None:
         super().__init__()
         sizes = [in_features, *hidden]
         self.layers = nn.ModuleList(BatchedLinear(a, b, generators) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        # LayerNorm without affine parameters before each ReLU (a regularised critic, as in Ball et al. 2023's
+        # RLPD and CrossQ): the federated arrays stay the same set of weights and biases.
+        self.layer_norm = layer_norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers:
+            x = layer(x)
+            if self.layer_norm:
+                x = torch.nn.functional.layer_norm(x, (x.shape[-1],))
             # In place: baddbmm's backward does not need its output, and skipping one (N, B, 128)
             # allocation per layer measurably helps on CPU where these ops are memory-bound.
-            x = torch.relu_(layer(x))
+            x = torch.relu_(x)
         return x
 
 
@@ -70,10 +77,11 @@ class Critic(nn.Module):
     """Q(s, a): hidden ReLU layers on the concatenation [s, a] and a linear output (§IV.A)."""
 
     def __init__(
-        self, obs_dim: int, act_dim: int, hidden: Sequence[int], generators: Sequence[torch.Generator]
+        self, obs_dim: int, act_dim: int, hidden: Sequence[int], generators: Sequence[torch.Generator],
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
-        self.trunk = BatchedMLP(obs_dim + act_dim, hidden, generators)
+        self.trunk = BatchedMLP(obs_dim + act_dim, hidden, generators, layer_norm)
         self.q = BatchedLinear(hidden[-1], 1, generators)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:

@@ -126,15 +126,15 @@ class SACAgent(BatchedAgent):
         self.low, self.high = c.action_low, c.action_high
         self.scale = (c.action_high - c.action_low) / 2.0
         actor = GaussianActor(c.obs_dim, c.act_dim, c.actor_hidden, g, c.log_std_min, c.log_std_max)
-        critic1 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g)
-        critic2 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g)
+        critic1 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm)
+        critic2 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm)
         self.nets.update(
             dict(
                 actor=actor,
                 critic1=critic1,
                 critic2=critic2,
-                critic1_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
-                critic2_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g),
+                critic1_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm),
+                critic2_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm),
                 temperature=Temperature(self.n_agents, c.init_alpha),
             )
         )

@@ -44,9 +44,10 @@ class TD3Agent(BatchedAgent):
         c, g = config, self.init_generators
         self.low, self.high, self.scale = c.action_low, c.action_high, (c.action_high - c.action_low) / 2.0
         nets: dict[str, torch.nn.Module] = {"actor": DeterministicActor(c.obs_dim, c.act_dim, c.actor_hidden, g)}
-        nets.update({k: Critic(c.obs_dim, c.act_dim, c.critic_hidden, g) for k in self.CRITICS})
+        critic = lambda: Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm)  # noqa: E731
+        nets.update({k: critic() for k in self.CRITICS})
         nets["actor_target"] = DeterministicActor(c.obs_dim, c.act_dim, c.actor_hidden, g)
-        nets.update({f"{k}_target": Critic(c.obs_dim, c.act_dim, c.critic_hidden, g) for k in self.CRITICS})
+        nets.update({f"{k}_target": critic() for k in self.CRITICS})
         self.nets.update(nets)
         self.nets.to(self.device)
         self.copy_online_to_targets()

@@ -8,7 +8,8 @@ gymnasium face of the same class.
 Modelling choices (docs/modeling-choices.md gives each reading of the paper and its alternative):
 * State (53 floats, float32): 48 normalised past prices xi_{t-47..t} of the station the EV is at (the
   destination station while driving), then (t_d - t)/24 clipped to [0, 2], (t_x - t)/24 clipped to
-  [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session.
+  [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session;
+  with EVWorldConfig.observe_grid (beyond the paper) two more: g_{t-1} / (N P_max) and g_i,{t-1} / P_max.
 * Action a_t in [-0.2, 1.0] SoC/h. NaN/inf raise ValueError; finite out-of-range values are clipped
   (BatteryConfig.out_of_range_action). While driving the applied rate is 0. The part of a rate that
   would leave SoC outside [0, 1] is cut (neither paid nor delivered). info has requested and applied.
@@ -17,8 +18,9 @@ Modelling choices (docs/modeling-choices.md gives each reading of the paper and 
   with, in the reward of the slot it leaves in); 'slot-end' at tau = t + 1 on SoC_{t+1}. The power
   reward (11) uses the applied rate and the slot's normalised price xi_t; the grid reward (16) the
   grid's g_t and g_i,t for the slot.
-* reset(options={"carry": True}) continues the EV's life from the previous episode (the continuous
-  test): its SoC and its overnight home session go on into the new episode.
+* reset(options={"carry": True}) continues the EV's life from the previous episode (a continuous
+  simulation: EVWorldConfig.train_protocol and test_protocol): its SoC and its overnight home session go
+  on into the new episode; carry_state() / restore_carry() move that state through a checkpoint.
 * Randomness: EV k of the fleet draws its sessions and initial SoC from Generator([seed, k]); the
   world (price day, station offsets and noise) from Generator([seed, WORLD]). So EV k is the same EV
   whether simulated in the fleet or alone (EVEnv(ev_index=k)), and one seed gives one episode.
@@ -41,7 +43,7 @@ from common.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slo
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
-from common.spaces import OBS_DIM_EXTRA, world_spaces
+from common.spaces import OBS_DIM_EXTRA, OBS_DIM_GRID, world_spaces
 
 REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
 
@@ -94,6 +96,13 @@ class FleetEnv:
         # Episode batching: g_t is not in the state, so an episode's actions do not depend on the other
         # EVs; the grid is asked once, after the last slot, for every slot (settle_grid()).
         self.episode_batching = episode_batching
+        if episode_batching and cfg.observe_grid:
+            raise ValueError("observe_grid puts g_{t-1} in the state, so each action waits for the grid's answer to "
+                             "the slot before: it cannot run with episode batching")
+        self._restored_carry: Carry | None = None
+        # observe_grid's scales: the whole fleet at full charge, and one EV at full charge (MW)
+        self._grid_scale = (n_fleet * self.p_limits_mw[1], self.p_limits_mw[1])
+        self._last_grid = np.zeros((self.n, OBS_DIM_GRID))
 
     # ------------------------------------------------------------------ episode setup
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> NDArray[np.float32]:
@@ -121,11 +130,8 @@ class FleetEnv:
         H = cfg.prices.history_hours
         # (n_stations, L, H): the state's price window of each station at each slot, as a view.
         self._windows = np.lib.stride_tricks.sliding_window_view(table, H, axis=1)
-        carry = None
-        if options.get("carry"):
-            if self._t != self.n_slots or self.n_slots == 0:
-                raise RuntimeError("reset(carry=True) continues an episode that has ended; step it to its end first")
-            carry = Carry.from_episode(self.sessions, self.n_slots, self._soc)
+        carry = self.carry_state() if options.get("carry") else None
+        self._restored_carry = None
         ev_rngs = [np.random.default_rng([seed, int(k)]) for k in self.ev_indices]
         kinds = [cfg.drivers.kinds[int(k)] for k in self.kind]
         sess, self._soc = sample_sessions(ev_rngs, kinds, cfg.drivers, n_days, carry)
@@ -147,7 +153,7 @@ class FleetEnv:
         # The state at times 0..L, all but SoC_t known now; time L repeats slot L-1's session.
         col = np.minimum(np.arange(L + 1), L - 1)
         tt = np.arange(L + 1)[:, None]
-        obs = np.empty((L + 1, self.n, H + OBS_DIM_EXTRA), dtype=np.float32)
+        obs = np.zeros((L + 1, self.n, self.observation_space.shape[0]), dtype=np.float32)
         obs[:, :, :H] = self._windows[station[col], col[:, None]]
         obs[:, :, H] = np.clip((td[col] - tt) / 24.0, 0.0, 2.0)
         obs[:, :, H + 1] = np.clip((tx[col] - tt) / 24.0, -1.0, 1.0)
@@ -158,14 +164,40 @@ class FleetEnv:
         self._obs = obs
         self._pending_power = np.zeros((L, self.n))
         self._pending_rate = np.zeros((L, self.n))
+        self._last_grid = np.zeros((self.n, OBS_DIM_GRID))  # no broadcast yet in this episode
         self.sessions = sess
         self.n_slots = L
         self._t = 0
         return self._observe(0)
 
+    def carry_state(self) -> Carry:
+        """What the next episode inherits in a continuous simulation (reset(options={"carry": True})): the
+        overnight home session and SoC of the episode that just ended, or the state `restore_carry` set."""
+        if self._restored_carry is not None:
+            return self._restored_carry
+        if self._t != self.n_slots or self.n_slots == 0:
+            raise RuntimeError("a carried episode continues one that has ended: step the previous episode to its "
+                               "end first, or restore_carry() the state it ended in")
+        return Carry.from_episode(self.sessions, self.n_slots, self._soc)
+
+    @property
+    def can_carry(self) -> bool:
+        """Whether carry_state() has something to continue from."""
+        return self._restored_carry is not None or (self.n_slots > 0 and self._t == self.n_slots)
+
+    def restore_carry(self, carry: Carry) -> None:
+        """Continue a simulation saved elsewhere (a checkpoint, an EV's round state): the next
+        reset(options={"carry": True}) starts from `carry` (arrays over this environment's EVs)."""
+        if carry.soc.shape != (self.n,):
+            raise ValueError(f"carried state holds {carry.soc.shape[0]} EVs, this environment {self.n}")
+        self._restored_carry = carry
+
     def _observe(self, t: int) -> NDArray[np.float32]:
         obs = self._obs[t].copy()
-        obs[:, -3] = self._soc
+        H = self.config.prices.history_hours
+        obs[:, H + 2] = self._soc
+        if self.config.observe_grid:
+            obs[:, H + OBS_DIM_EXTRA:] = self._last_grid
         return obs
 
     # ------------------------------------------------------------------ one slot
@@ -209,6 +241,9 @@ class FleetEnv:
         r_g = np.zeros(self.n) if self.episode_batching else em.grid_reward(reply.g_mw, reply.g_i_mw, a)
         r = em.sum_reward(r_p, r_a, r_g, w.lambda_p, w.lambda_a, w.lambda_g)
         self._soc = soc_next
+        if cfg.observe_grid:
+            self._last_grid = np.stack([np.full(self.n, reply.g_mw / self._grid_scale[0]),
+                                        np.asarray(reply.g_i_mw, dtype=np.float64) / self._grid_scale[1]], axis=1)
         self._t = tau
         done = tau >= self.n_slots
         infos: dict[str, Any] = {

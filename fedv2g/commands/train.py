@@ -20,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields to override")
     train.add_argument("--seed", type=int, default=None)
     train.add_argument("--world", default=None,
-                       help="world preset: table-i (default), paper or alternative (docs/modeling-choices.md)")
+                       help="world preset: paper (default), table-i or alternative (docs/modeling-choices.md)")
     train.add_argument("--rounds", type=int, default=None)
     train.add_argument("--episodes-per-round", type=int, default=None)
     train.add_argument("--out", type=Path, default=Path("runs/fedsac-quick"), help="run folder")
@@ -34,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev = subparsers.add_parser(
         "evaluate", help="evaluate a checkpoint on the held-out weekdays (Table I)",
         description="Run a checkpoint's policy on held-out weekdays: rewards per component, sigma_g, voltages; "
-        "with the random and always-charge-at-maximum policies beside it.",
+        "with the random, always-charge-at-maximum and rule-based policies beside it.",
     )
     ev.add_argument("--checkpoint", type=Path, required=True,
                     help="a local run's checkpoints/round-NNN.pt, or a distributed run's server/global-round-NNN.npz")
@@ -103,7 +103,14 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
-    from client.evaluation import ConstantPolicy, RandomPolicy, evaluate, markdown_table, sigma_g_decline
+    from client.evaluation import (
+        ConstantPolicy,
+        RandomPolicy,
+        RuleBasedPolicy,
+        evaluate,
+        markdown_table,
+        sigma_g_decline,
+    )
     from fedv2g.engine import agent_from_checkpoint
     from fedv2g.global_model import agent_from_global_round, is_global_round
     from fedv2g.plots import plot_power_change
@@ -139,6 +146,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     if baselines:
         reports["random"] = evaluate(env, RandomPolicy.over(env.action_space, seed), days)
         reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
+        reports["rule-based"] = evaluate(env, RuleBasedPolicy.over(env.action_space), days)
     out.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
     if reference is not None:
