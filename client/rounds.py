@@ -73,8 +73,10 @@ def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Path | None,
     if start_state is not None:
         agent.load_state_dict(torch.load(start_state, map_location="cpu", weights_only=False))
     if global_arrays is not None:
-        # A global model that is the EV's first replaces its own initial weights, target critics included.
-        agent.set_federated_arrays(dict(global_arrays), sync_targets=first_round)
+        # A global model that is the EV's first replaces its own initial weights, target critics included;
+        # after that a personalised federation keeps the EV's own output layers.
+        keep = agent.head_keys() if algo_spec(cfg.algo).personal_heads and not first_round else frozenset()
+        agent.set_federated_arrays(dict(global_arrays), sync_targets=first_round, keep=keep)
     elif algo_spec(cfg.algo).federated and first_round:
         # Round 0: the server holds no model yet; every EV starts from the fleet's first global model.
         agent.set_federated_arrays(first_global_model(agent_config_for(cfg), cfg.seed), sync_targets=True)

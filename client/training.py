@@ -34,11 +34,12 @@ class AlgoSpec:
     agent: type[SACConfig] | type[DDPGConfig] | type[TD3Config]
     grid_reward: bool  # learns from eq. (16)
     federated: bool  # FedAvg of actor and critics after every round
+    personal_heads: bool  # the output layers stay each EV's own (FedPer)
 
 
 _AGENT_CONFIGS = {"sac": SACConfig, "ddpg": DDPGConfig, "td3": TD3Config}
-ALGO_SPECS: dict[str, AlgoSpec] = {name: AlgoSpec(_AGENT_CONFIGS[a.agent], a.grid_reward, a.federated)
-                                   for name, a in ALGORITHMS.items()}
+ALGO_SPECS: dict[str, AlgoSpec] = {name: AlgoSpec(_AGENT_CONFIGS[a.agent], a.grid_reward, a.federated,
+                                           a.personal_heads) for name, a in ALGORITHMS.items()}
 
 
 def algo_spec(algo: str) -> AlgoSpec:

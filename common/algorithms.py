@@ -1,4 +1,5 @@
-"""The five algorithms of §IV.D-E by name: what each learns from and whether it federates.
+"""The algorithms by name: the five of §IV.D-E and FedSAC with personalised heads; what each learns from
+and whether it federates.
 
 The one list of algorithm names. The run config validates against it, the ServerApp reads
 `federated` from it without loading any learning code, and `client.training` pairs each name with
@@ -16,6 +17,7 @@ class Algorithm:
     agent: Literal["sac", "ddpg", "td3"]  # the learning agent (client.agents)
     grid_reward: bool  # learns from eq. (16)
     federated: bool  # FedAvg of actor and critics after every round (Algorithm 2)
+    personal_heads: bool = False  # FedPer: each EV keeps its networks' output layers, the rest is averaged
 
 
 ALGORITHMS: dict[str, Algorithm] = {
@@ -24,8 +26,12 @@ ALGORITHMS: dict[str, Algorithm] = {
     "ddpg-marl": Algorithm("ddpg", grid_reward=True, federated=False),
     "td3-marl": Algorithm("td3", grid_reward=True, federated=False),
     "fedsac": Algorithm("sac", grid_reward=True, federated=True),
+    # Beyond the paper: FedAvg of every layer but the output layers, which stay each EV's own (FedPer), so
+    # EVs in the same state may act differently, as the grid reward asks of EVs charging together.
+    "fedsac-per": Algorithm("sac", grid_reward=True, federated=True, personal_heads=True),
 }
 ALGOS: tuple[str, ...] = tuple(ALGORITHMS)
+PAPER_ALGOS: tuple[str, ...] = ("sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac")  # Table I's, a study's default
 
 
 def algorithm(name: str) -> Algorithm:

@@ -222,8 +222,9 @@ class LocalEngine:
                     bar.set_postfix(round=rnd, sum=f"{m.sum:.1f}", grid=f"{m.grid:.1f}")
                 if spec.federated:
                     # Algorithm 2, lines 7-11: average over the EVs, broadcast back to every EV.
+                    keep = self.agent.head_keys() if spec.personal_heads else frozenset()
                     self.agent.set_federated_arrays(fedavg_agent_axis(self.agent.federated_arrays()),
-                                                    sync_targets=cfg.sync_targets)
+                                                    sync_targets=cfg.sync_targets, keep=keep)
                 self.save(rnd)
         finally:
             bar.close()

@@ -292,7 +292,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"algorithms": table, "fedsac_vs_sac_marl": test}
 
 
-ORDER = ("fedsac", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES, "clairvoyant")
+ORDER = ("fedsac", "fedsac-per", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES, "clairvoyant")
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -340,7 +340,7 @@ def write_tables(out: Path) -> tuple[Path, Path]:
 # ---------------------------------------------------------------- figures (paper Figs. 6, 10, 11)
 
 ALGO_COLOURS = {"fedsac": "tab:red", "sac-marl": "tab:blue", "td3-marl": "tab:green", "ddpg-marl": "tab:purple",
-                "sac": "tab:gray"}
+                "sac": "tab:gray", "fedsac-per": "tab:orange"}
 
 
 def _curves(out: Path, algo: str, key: str) -> tuple[Any, Any, list[int]]:

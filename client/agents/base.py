@@ -67,6 +67,9 @@ class Agent(Protocol):
     def set_federated_arrays(self, arrays: Mapping[str, np.ndarray], sync_targets: bool = False) -> None: ...
 
 
+HEAD_MODULES = ("mu", "log_std", "q")  # the output layers of the actors and critics (client.agents.networks)
+
+
 def agent_seed(seed: int, agent_id: int, stream: int) -> int:
     """A 63-bit seed for one (run seed, agent id, stream), independent across all three."""
     if seed < 0 or agent_id < 0:
@@ -288,14 +291,21 @@ class BatchedAgent:
             self.nets[target].load_state_dict(self.nets[online].state_dict())
             self.nets[target].requires_grad_(False)
 
+    def head_keys(self) -> frozenset[str]:
+        """The federated arrays of the networks' output layers (actor mu / log sigma, critics' q): what a
+        personalised federation (FedPer, Arivazhagan et al. 2019) keeps local."""
+        return frozenset(k for k in self._federated_params() if k.split(".")[1] in HEAD_MODULES)
+
     @torch.no_grad()
-    def set_federated_arrays(self, arrays: Mapping[str, np.ndarray], sync_targets: bool = False) -> None:
-        """Overwrite the federated weights (Algorithm 2's broadcast). Temperature, optimizer state and
-        replay stay local; target networks stay local too unless ``sync_targets`` copies the new online
-        weights into them."""
+    def set_federated_arrays(self, arrays: Mapping[str, np.ndarray], sync_targets: bool = False,
+                             keep: frozenset[str] = frozenset()) -> None:
+        """Overwrite the federated weights (Algorithm 2's broadcast), all but those named in ``keep`` (a
+        personalised federation's heads). Temperature, optimizer state and replay stay local; target networks
+        stay local too unless ``sync_targets`` copies the new online weights into them."""
         params = self._federated_params()
         self._check_tensors("federated arrays", arrays, params)
         for k, p in params.items():
-            p.copy_(torch.as_tensor(np.asarray(arrays[k]), dtype=p.dtype, device=p.device))
+            if k not in keep:
+                p.copy_(torch.as_tensor(np.asarray(arrays[k]), dtype=p.dtype, device=p.device))
         if sync_targets:
             self.copy_online_to_targets()

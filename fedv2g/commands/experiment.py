@@ -16,7 +16,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                          "last round, a changed setting is refused naming it.")
     run.add_argument("--profile", default="study", help="study (about 2.5 h on 2 cores for 5 x 3 runs) or tiny")
     run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    run.add_argument("--algos", nargs="+", default=None, help="a subset of sac sac-marl ddpg-marl td3-marl fedsac")
+    run.add_argument("--algos", nargs="+", default=None,
+                     help="algorithms to run (default: the paper's five, sac sac-marl ddpg-marl td3-marl fedsac; "
+                     "also fedsac-per)")
     run.add_argument("--out", type=Path, default=Path("results/study"))
     run.add_argument("--device", default="cpu")
     run.add_argument("--no-progress", action="store_true")
@@ -46,11 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 
 def run_experiment(args: argparse.Namespace) -> int:
-    from common.algorithms import ALGOS
+    from common.algorithms import PAPER_ALGOS
     from fedv2g import experiment
 
     try:
-        experiment.run_experiment(args.profile, args.seeds, args.algos or list(ALGOS), args.out,
+        experiment.run_experiment(args.profile, args.seeds, args.algos or list(PAPER_ALGOS), args.out,
                                   progress=not args.no_progress, device=args.device)
     except (ValueError, OSError) as exc:
         print(f"fedv2g experiment run: error: {exc}", file=sys.stderr)
