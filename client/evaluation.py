@@ -23,6 +23,14 @@ class Policy(Protocol):
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
 
 
+def requested(policy: Policy, obs: np.ndarray) -> np.ndarray:
+    """The policy's deterministic action as the EV requests it: an agent's idle band applied
+    (BatchedAgent.request); any other policy's action as it is."""
+    a = policy.act(obs, deterministic=True)
+    request = getattr(policy, "request", None)
+    return request(a) if request is not None else a
+
+
 @dataclass
 class ConstantPolicy:
     """Every EV asks for the same rate every slot (1.0: always charge at the maximum)."""
@@ -60,7 +68,8 @@ class RuleBasedPolicy:
     beside learned controllers (CityLearn's RBC, a time-of-use rule; ACN-Sim's EDF / LLF deadline
     schedulers, whose least-laxity test is the `need` below).
 
-    Per slot, with H = obs.shape[1] - 5 past prices, xi_t = obs[:, H - 1] the slot's own price, the
+    Per slot, with H past prices (`history_hours`; None: the observation's width less the 5 EV values),
+    xi_t = obs[:, H - 1] the slot's own price, the
     window the last `window_hours` (24) prices xi_{t-23..t}, and the need: the least SoC the EV may hold
     at the end of this slot and still reach its SoC^d by its anxiety onset t_x charging at a_max,
 
@@ -82,6 +91,7 @@ class RuleBasedPolicy:
     a_max: float
     window_hours: int = 24
     slot_hours: float = 1.0
+    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
 
     def __post_init__(self) -> None:
         if not self.a_min < 0.0 < self.a_max:
@@ -90,15 +100,23 @@ class RuleBasedPolicy:
             raise ValueError(f"window_hours must be at least 1, got {self.window_hours}")
 
     @classmethod
-    def over(cls, action_space: gym.spaces.Box, window_hours: int = 24, slot_hours: float = 1.0) -> RuleBasedPolicy:
-        """The rule with an environment's action bounds."""
-        return cls(float(action_space.low.min()), float(action_space.high.max()), window_hours, slot_hours)
+    def over(cls, action_space: gym.spaces.Box, window_hours: int = 24, slot_hours: float = 1.0,
+             history_hours: int | None = None) -> RuleBasedPolicy:
+        """The rule with an environment's action bounds (and its state's price history)."""
+        return cls(float(action_space.low.min()), float(action_space.high.max()), window_hours, slot_hours,
+                   history_hours)
+
+    @classmethod
+    def for_env(cls, env: FleetEnv) -> RuleBasedPolicy:
+        """The rule for an environment: its action bounds, slot length and state layout."""
+        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
+                        history_hours=env.config.prices.history_hours)
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.ndim != 2 or obs.shape[1] <= OBS_DIM_EXTRA:
             raise ValueError(f"observations must be (N, history + {OBS_DIM_EXTRA}), got {obs.shape}")
-        h = obs.shape[1] - OBS_DIM_EXTRA
+        h = obs.shape[1] - OBS_DIM_EXTRA if self.history_hours is None else self.history_hours
         window = obs[:, max(0, h - self.window_hours):h]
         price = obs[:, h - 1]
         hours_to_onset = np.round(24.0 * obs[:, h + 1], 6)  # float32's round-off off whole hours
@@ -170,7 +188,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
     for k, day in enumerate(chosen):
         obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day), "carry": continuous and k > 0})
         for _ in range(env.n_slots):
-            a = policy.act(obs, deterministic=True)
+            a = requested(policy, obs)
             obs, r, _, _, info = env.step(np.asarray(a).reshape(-1))
             totals["sum"] += r
             totals["power"] += w.lambda_p * info["r_power"]

@@ -166,7 +166,7 @@ def run_episode(
     comps = {k: np.zeros(n) for k in ("r_power", "r_anxiety")}
     for t in range(slots):
         a = random_a[t][:, None] if exploring else agent.act(obs, deterministic=deterministic)
-        next_obs, _, terminated, _, info = env.step(a[:, 0])
+        next_obs, _, terminated, _, info = env.step(agent.request(a)[:, 0])
         r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
         comps["r_power"] += r_power
         comps["r_anxiety"] += r_anxiety

@@ -212,7 +212,7 @@ def unilateral_gains(env: FleetEnv, policy: Any, days: int, seed: int = 10_000) 
     again. The others' actions stay as recorded: their states do not depend on another EV's rate (g_t
     is not in the state). Returns per EV and day means of the deviating EV's own gain, of what the
     deviation costs the others together, and the policy's own sum, all in eq. (17)'s units."""
-    from client.evaluation import test_days
+    from client.evaluation import requested, test_days
     from common.scenarios import OneDay
 
     own, others, base = [], [], []
@@ -222,7 +222,7 @@ def unilateral_gains(env: FleetEnv, policy: Any, days: int, seed: int = 10_000) 
         problem = env.day_problem()
         rates, rewards = [], []
         for _ in range(env.n_slots):
-            a = np.asarray(policy.act(obs, deterministic=True), dtype=np.float64).reshape(-1)
+            a = np.asarray(requested(policy, obs), dtype=np.float64).reshape(-1)
             obs, r, _, _, info = env.step(a)
             rates.append(info["a_applied"])
             rewards.append(r)

@@ -46,8 +46,10 @@ EXPERIMENT_PROFILES: dict[str, dict[str, Any]] = {
     # For the tests: a 4-EV fleet, two episodes, three test days.
     "tiny": {"rounds": 2, "episodes_per_round": 1, "eval_days": 3, "world": {"fleet": {"n_evs": 4}},
              "agent": {"batch_size": 16}, "loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}},
-    # The study on 2 cores: quick's learning settings over the paper's six federated rounds.
+    # The study on 2 cores: quick's learning settings over the paper's six federated rounds, in the default
+    # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
     "study": {"rounds": 6, "episodes_per_round": 50},
+    "study-table-i": {"rounds": 6, "episodes_per_round": 50, "world": "table-i"},
 }
 
 
@@ -132,16 +134,17 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
 REFERENCES = ("random", "always-max", "rule-based")
 
 
-def reference_policy(name: str, action_space: Any, seed: int) -> Any:
-    """A reference policy by name: uniform random (seeded), always charge at the maximum, or the rule."""
+def reference_policy(name: str, env: Any, seed: int) -> Any:
+    """A reference policy by name for an environment: uniform random (seeded), always charge at the maximum,
+    or the rule."""
     from client.evaluation import ConstantPolicy, RandomPolicy, RuleBasedPolicy
 
     if name == "random":
-        return RandomPolicy.over(action_space, seed)
+        return RandomPolicy.over(env.action_space, seed)
     if name == "always-max":
         return ConstantPolicy(1.0)
     if name == "rule-based":
-        return RuleBasedPolicy.over(action_space)
+        return RuleBasedPolicy.for_env(env)
     raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(REFERENCES)}")
 
 
@@ -159,7 +162,7 @@ def write_references(profile: str, seed: int, out: Path, device: str = "cpu") ->
         cfg = run_config(profile, "fedsac", seed, device)
         env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
         for name in missing:
-            refs[name] = evaluate(env, reference_policy(name, env.action_space, seed), cfg.eval_days).as_dict()
+            refs[name] = evaluate(env, reference_policy(name, env, seed), cfg.eval_days).as_dict()
         ordered = {**{name: refs[name] for name in REFERENCES}, **refs}
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".json.tmp")
@@ -198,7 +201,7 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
     cfg = run_config(profile, "fedsac" if algo in REFERENCES else algo, seed)
     if algo in REFERENCES:
         env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
-        policy = reference_policy(algo, env.action_space, seed)
+        policy = reference_policy(algo, env, seed)
     else:
         folder = run_dir(out, algo, seed)
         if not (folder / "eval.json").exists():
@@ -215,6 +218,7 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
 def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
     """The five-weekday trip of §IV.C with the deterministic policy: for the first EV of each driver kind,
     its requested and applied rate, the normalised price it sees, its SoC and whether it is plugged in."""
+    from client.evaluation import requested
     from common.scenarios import WeekdayTrip
 
     obs = env.reset(seed=seed, options={"scenario": WeekdayTrip()})
@@ -222,7 +226,7 @@ def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
     keys = ("a_applied", "price_norm", "soc", "plugged")
     rows: dict[int, dict[str, list[float]]] = {k: {key: [] for key in keys} for k in first}
     for _ in range(env.n_slots):
-        obs, _, _, _, info = env.step(policy.act(obs, deterministic=True).reshape(-1))
+        obs, _, _, _, info = env.step(requested(policy, obs).reshape(-1))
         for kind, i in first.items():
             for key in keys:
                 rows[kind][key].append(float(info[key][i]))

@@ -1,13 +1,14 @@
-"""The README's main job: FedSAC on the quick profile beats both reference policies on held-out days.
+"""The README's main job: FedSAC on the quick profile, placed between the random fleet and the clairvoyant.
 
 This runs the README's command itself (`fedv2g train --algo fedsac --profile quick`) on seeds 0, 1
 and 2, all three at once (one run keeps about 1.2 of 2 cores busy; three keep both), on the prices
-shipped with the project (no price folder is named, as on a fresh clone), and reads each run's
-eval.json and metrics.csv: the 100 held-out weekdays, the trained policy's deterministic action
-beside a uniform random policy and an always-charge-at-maximum policy on the same days, and the
-stochastic training curve. It fails when a change to the world, the agent or the quick profile
-leaves the trained fleet no better than either reference on any seed, or leaves its training curve
-lower at the end than after the warm-up.
+shipped with the project (no price folder is named, as on a fresh clone), in the default world, and
+reads each run's eval.json and metrics.csv: the 100 held-out weekdays, the trained policy's
+deterministic action beside a uniform random policy on the same days, and the stochastic training
+curve. The clairvoyant schedule of those days is the committed study's (results/study/runs/
+clairvoyant.json; the test days and drivers do not depend on the seed), not recomputed. It fails
+when the trained fleet's place, (sum - random) / (clairvoyant - random), is below 0.35 on any seed,
+or when its training curve ends lower than after the warm-up.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from conftest import REPO
 from fedv2g.engine import build_config
 
 SEEDS = (0, 1, 2)
+PLACE = 0.35  # the main job's least place between random (0) and the clairvoyant schedule (1)
+CLAIRVOYANT = REPO / "results" / "study" / "runs" / "clairvoyant.json"
 
 
 @pytest.fixture(scope="module")
@@ -49,14 +52,18 @@ def main_jobs(tmp_path_factory) -> Iterator[dict[int, tuple[Path, subprocess.Pop
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", SEEDS)
-def test_quick_fedsac_beats_random_and_always_max(main_jobs, seed: int) -> None:
+def test_quick_fedsac_stands_past_a_third_of_the_way_to_the_clairvoyant(main_jobs, seed: int) -> None:
     out, job = main_jobs[seed]
     assert job.wait(timeout=2400) == 0, (out.parent / "train.log").read_text()[-3000:]
     report = json.loads((out / "eval.json").read_text())
-    fed, rnd, top = (report[k]["sum"] for k in ("fedsac", "random", "always-max"))
+    fed, rnd = report["fedsac"]["sum"], report["random"]["sum"]
+    clairvoyant = json.loads(CLAIRVOYANT.read_text())
     assert report["fedsac"]["price_source"] == "isone" and report["fedsac"]["days"] == 100
-    assert fed > rnd, f"seed {seed}: quick fedsac {fed:.1f} does not beat the random policy {rnd:.1f}"
-    assert fed > top, f"seed {seed}: quick fedsac {fed:.1f} does not beat always-charge-at-maximum {top:.1f}"
+    assert (clairvoyant["first_day"], clairvoyant["last_day"]) == (report["fedsac"]["first_day"],
+                                                                   report["fedsac"]["last_day"])
+    place = (fed - rnd) / (clairvoyant["sum"] - rnd)
+    assert place >= PLACE, (f"seed {seed}: quick fedsac {fed:.1f} stands at {place:.2f} between random {rnd:.1f} "
+                            f"and the clairvoyant {clairvoyant['sum']:.1f}, below {PLACE}")
     # The stochastic training curve: the last 10 episodes above the first 10 the learned policy played.
     loop = build_config("quick").loop
     first_learned = -(-loop.learning_starts // 24)

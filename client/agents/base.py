@@ -291,6 +291,11 @@ class BatchedAgent:
             self.nets[target].load_state_dict(self.nets[online].state_dict())
             self.nets[target].requires_grad_(False)
 
+    def request(self, actions: np.ndarray) -> np.ndarray:
+        """What the EV asks the pile for, given the policy's actions: 0 within the idle band (config.idle_band)."""
+        band = self.config.idle_band
+        return np.where(np.abs(actions) < band, np.zeros_like(actions), actions) if band > 0 else actions
+
     def head_keys(self) -> frozenset[str]:
         """The federated arrays of the networks' output layers (actor mu / log sigma, critics' q): what a
         personalised federation (FedPer, Arivazhagan et al. 2019) keeps local."""

@@ -31,6 +31,11 @@ class _AgentConfigBase(BaseModel):
     critic_hidden: tuple[PositiveInt, ...] = Field(
         PAPER_CRITIC_HIDDEN, min_length=1, description="Critic hidden layer widths (paper: 3 x 128, ReLU)."
     )
+    idle_band: float = Field(
+        0.0, ge=0.0, lt=0.2,
+        description="The EV's controller requests no power (a = 0, eq. (16)'s idle case) when the policy's action "
+        "lies within this distance of 0; beyond the paper. A squashed Gaussian never outputs 0 exactly, and any "
+        "other request pays eq. (16)'s full charger's or discharger's penalty; replay keeps the policy's action.")
     critic_layer_norm: bool = Field(
         False, description="LayerNorm (no affine parameters) before each hidden ReLU of the critics: a regularised "
         "critic (RLPD, CrossQ), beyond the paper; the federated weights are the same arrays either way.")

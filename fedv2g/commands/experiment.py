@@ -14,7 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                          "and figures",
                          description="Resumable: a finished run is never redone, a stopped one resumes from its "
                          "last round, a changed setting is refused naming it.")
-    run.add_argument("--profile", default="study", help="study (about 2.5 h on 2 cores for 5 x 3 runs) or tiny")
+    run.add_argument("--profile", default="study",
+                     help="study (the default world; about 2.5 h on 2 cores for 5 x 3 runs), study-table-i (the same "
+                     "in the table-i world) or tiny")
     run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     run.add_argument("--algos", nargs="+", default=None,
                      help="algorithms to run (default: the paper's five, sac sac-marl ddpg-marl td3-marl fedsac; "
@@ -26,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     ref = sub.add_parser("reference", help="the clairvoyant reference on the test days (runs/clairvoyant.json)",
                          description="A planner that knows each test day in advance: a feasible schedule scored "
                          "exactly (MILP coordinate ascent, HiGHS) and the grid-free upper bound (fedv2g.clairvoyant).")
-    ref.add_argument("--profile", default="study", help="study or tiny")
+    ref.add_argument("--profile", default="study", help="study, study-table-i or tiny")
     ref.add_argument("--out", type=Path, default=Path("results/study"))
     ref.set_defaults(func=run_reference)
     dev = sub.add_parser("deviation", help="each EV's best response to a finished run's fleet (runs/deviation-*.json)",

@@ -146,7 +146,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     if baselines:
         reports["random"] = evaluate(env, RandomPolicy.over(env.action_space, seed), days)
         reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
-        reports["rule-based"] = evaluate(env, RuleBasedPolicy.over(env.action_space), days)
+        reports["rule-based"] = evaluate(env, RuleBasedPolicy.for_env(env), days)
     out.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
     if reference is not None:
