@@ -62,11 +62,12 @@ class LoopConfig(BaseModel):
     gradient_steps_per_episode: int = Field(
         24, ge=0, le=10_000, description="gradient steps after each episode (Algorithm 1, lines 19-28)"
     )
-    day_end: Literal["truncate", "terminate"] = Field(
-        "truncate",
+    day_end: Literal["auto", "truncate", "terminate"] = Field(
+        "auto",
         description="how the learner treats an episode's end at midnight: 'truncate' bootstraps from the next "
         "state (the EV's life goes on), 'terminate' ends the return there (a one-day task, values bounded "
-        "by one day of rewards)",
+        "by one day of rewards); 'auto' follows the world's train_protocol: truncate where the next episode "
+        "continues the simulation ('continuous'), terminate where it starts afresh ('independent-days')",
     )
     reward_scale: float = Field(
         1.0, gt=0.0, le=1.0,
@@ -86,6 +87,10 @@ class LoopConfig(BaseModel):
         description="transitions per EV before learning starts; until then actions are uniform random "
         "(exploration, as SB3 and CleanRL do); at least the batch size",
     )
+
+    def ends_day(self, train_protocol: str) -> bool:
+        """Whether the return ends at an episode's end (day_end, 'auto' resolved by the world's train_protocol)."""
+        return self.day_end == "terminate" or (self.day_end == "auto" and train_protocol == "independent-days")
 
 
 @dataclass
@@ -183,7 +188,7 @@ def run_episode(
     comps["r_sum"] = np.sum([s[2] + s[3] for s in steps], axis=0)
     comps["learn"] = comps["r_sum"] if grid_reward else comps["r_sum"] - comps["r_grid"]
     if learn:
-        if loop.day_end == "terminate":
+        if loop.ends_day(env.config.train_protocol):
             last = steps[-1]
             steps[-1] = (*last[:5], np.ones_like(last[5]))
         rewards = [(r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale

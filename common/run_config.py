@@ -20,8 +20,9 @@ from common.algorithms import algorithm
 RUN_CONFIG_FILE = "run-config.json"
 # Run-config keys that a resumed run must keep (FlowerRunConfig.resume_conflicts).
 RUN_IDENTITY = ("episodes-per-round", "algo", "seed", "gradient-steps", "learning-starts", "batch-size",
-                "init-alpha", "reward-scale", "observe-grid", "num-evs", "fleet-seed", "price-source", "world",
-                "strategy", "trim-beta", "byzantine-nodes", "dp-clipping-norm", "dp-noise-multiplier")
+                "init-alpha", "reward-scale", "gamma", "idle-band", "critic-layer-norm", "n-step", "observe-grid",
+                "num-evs", "fleet-seed", "price-source", "world", "strategy", "trim-beta", "byzantine-nodes",
+                "dp-clipping-norm", "dp-noise-multiplier")
 
 
 class FlowerRunConfig(BaseModel):
@@ -44,6 +45,11 @@ class FlowerRunConfig(BaseModel):
                                 "(client.training.LoopConfig.reward_scale); reported rewards keep eq. (17)'s scale")
     world: Literal["table-i", "paper", "alternative"] = Field(
         "paper", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
+    gamma: float = Field(0.99, ge=0.0, le=1.0, description="agents' discount factor (paper: 0.99)")
+    idle_band: float = Field(0.0, ge=0.0, lt=0.2, description="EVs request 0 where the policy's action lies within "
+                             "this distance of 0 (client.agents config idle_band; beyond the paper)")
+    critic_layer_norm: bool = Field(False, description="LayerNorm in the critics' hidden layers (beyond the paper)")
+    n_step: int = Field(1, ge=1, le=24, description="n-step transitions (client.training.LoopConfig.n_step)")
     observe_grid: bool = Field(False, description="EVs: g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the "
                                "paper (common.ev_config.EVWorldConfig.observe_grid); not with episode-batching")
     num_evs: int = Field(30, ge=1, le=10_000, description="EVs of the fleet (one SuperNode each)")

@@ -40,7 +40,8 @@ def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:
     """The agent config of every EV of the run, as a mapping for client.agents.parse_agent_config: the
     algorithm's agent with the run's batch and (SAC only) temperature, its shapes from the world's spaces."""
     agent = algorithm(run.algo).agent
-    fields: dict[str, Any] = {"algo": agent, "batch_size": run.batch_size,
+    fields: dict[str, Any] = {"algo": agent, "batch_size": run.batch_size, "gamma": run.gamma,
+                              "idle_band": run.idle_band, "critic_layer_norm": run.critic_layer_norm,
                               **space_fields(*world_spaces(world_config(run)))}
     if agent == "sac":  # DDPG and TD3 have no temperature
         fields["init_alpha"] = run.init_alpha
@@ -50,7 +51,7 @@ def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:
 def loop_settings(run: FlowerRunConfig) -> dict[str, Any]:
     """The training loop's settings (client.training.LoopConfig fields)."""
     return {"gradient_steps_per_episode": run.gradient_steps, "learning_starts": run.learning_starts,
-            "reward_scale": run.reward_scale}
+            "reward_scale": run.reward_scale, "n_step": run.n_step}
 
 
 def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:

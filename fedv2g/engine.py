@@ -103,8 +103,12 @@ PROFILES: dict[str, dict[str, Any]] = {
     # enough to carry the fleet through the collapse that follows its warm-up; the warm-up is 128
     # transitions (6 episodes) of random actions. The ~1,400 updates leave the temperature where it
     # starts (alpha's Adam moves log alpha ~2e-4 per step), so it starts at 0.02 instead of SAC's 1:
-    # with alpha 1 the policy stays near-uniform and its mean charges on arrival.
-    "quick": {"rounds": 3, "episodes_per_round": 40, "agent": {"init_alpha": 0.02, "batch_size": 128},
+    # with alpha 1 the policy stays near-uniform and its mean charges on arrival. Beyond the paper: an
+    # idle band of 0.05 on the policy (a squashed Gaussian is never exactly idle, and eq. (16) charges any
+    # other request the full penalty of its sign) and gamma 0.9 (the critic's values reach their fixed
+    # point within the budget; with 0.99 its midnight values are a third of the returns it is fitting).
+    "quick": {"rounds": 3, "episodes_per_round": 40,
+              "agent": {"init_alpha": 0.02, "batch_size": 128, "idle_band": 0.05, "gamma": 0.9},
               "loop": {"gradient_steps_per_episode": 12, "learning_starts": 128}},
     # The paper's budget: 6 rounds x 5000 episodes (§IV.B), one gradient step per slot.
     "paper": {"rounds": 6, "episodes_per_round": 5000, "loop": {"gradient_steps_per_episode": 24,
