@@ -3,8 +3,8 @@
     python -m bench.readings [--worlds NAME ...] [--seeds 0] [--no-train] [--out docs/sensitivity]
 
 Each world is the `alternative` preset with one reading switched to the paper's side, then the `paper`
-preset with every reading on the paper's side and `table-i`, the default, which tests on independent
-days (common.ev_config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
+preset, the default, with every reading on the paper's side, and `table-i`, which trains and tests on
+independent days (common.ev_config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
 `centre-rolling` with the z-score price scale (prices.normalisation), and `train-continuous` changes
 only training, so its random and always-max rows equal `alternative`'s. For each world: the
 random policy, always-charge-at-maximum and the README's main job (fedsac, quick profile) per seed,
@@ -49,8 +49,9 @@ WORLDS: list[tuple[str, str, dict[str, Any]]] = [
      {"prices": {"centre": "window-mean", "normalisation": "z-score"}}),
     ("zscore-rolling", "xi = (price - mean of the last 24 h) / std of the last 24 h",
      {"prices": {"centre": "rolling-24h", "normalisation": "z-score"}}),
-    ("paper", "every reading on the paper's side, the test one continuous simulation", {"preset": "paper"}),
-    ("table-i", "the paper's readings, the test on independent days (the default world)", {"preset": "table-i"}),
+    ("paper", "every reading on the paper's side, training and test one carried simulation (the default world)",
+     {"preset": "paper"}),
+    ("table-i", "the paper's readings, every training episode and test day afresh at 00:00", {"preset": "table-i"}),
 ]
 # The paper's Table I (a) rows (values: fedv2g.experiment.PAPER_TABLE_I), under the paper's names.
 PAPER_NAMES = {"ddpg-marl": "DDPG-MARL", "td3-marl": "TD3-MARL", "sac-marl": "SAC-MARL", "fedsac": "FedSAC"}
