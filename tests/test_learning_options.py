@@ -1,0 +1,65 @@
+"""Options beyond the paper: the last g_t in the state, an idle band on the policy, day_end 'auto'."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from client.agents import make_agent
+from client.envs.fleet_env import FleetEnv
+from client.envs.grid_link import InProcessGridLink
+from client.training import LoopConfig, run_episode
+from common.ev_config import world_config
+from common.run_config import FlowerRunConfig
+from fedv2g.engine import TrainConfig
+
+
+def test_observe_grid_puts_the_last_broadcast_in_the_state():
+    world = world_config("table-i", fleet={"n_evs": 3}, observe_grid=True)
+    env = FleetEnv(world, InProcessGridLink())
+    H = world.prices.history_hours
+    obs = env.reset(seed=1)
+    assert obs.shape == (3, H + 7) == (3, env.observation_space.shape[0])
+    assert np.all(obs[:, H + 5:] == 0.0)  # nothing broadcast yet in this episode
+    full_fleet_mw, one_ev_mw = 3 * env.p_limits_mw[1], env.p_limits_mw[1]
+    obs, _, _, _, info = env.step(np.ones(3))
+    np.testing.assert_allclose(obs[:, H + 5], info["g_mw"] / full_fleet_mw, rtol=1e-6)
+    np.testing.assert_allclose(obs[:, H + 6], info["g_i_mw"] / one_ev_mw, rtol=1e-6)
+    np.testing.assert_allclose(obs[:, H + 2], info["soc"], rtol=1e-6)  # SoC stays where the paper's state has it
+    assert info["g_mw"] > 0
+
+
+def test_observe_grid_refuses_episode_batching():
+    world = world_config(fleet={"n_evs": 2}, observe_grid=True)
+    with pytest.raises(ValueError, match="episode batching"):
+        FleetEnv(world, InProcessGridLink(), episode_batching=True)
+    with pytest.raises(ValidationError, match="observe-grid"):
+        FlowerRunConfig(observe_grid=True, episode_batching=True)
+
+
+def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
+    world = world_config("table-i", fleet={"n_evs": 2})
+    cfg = TrainConfig(algo="sac-marl", world=world, agent={"idle_band": 0.05, "batch_size": 16})
+    agent = make_agent(cfg.agent_config(), [0, 1], seed=0)
+    np.testing.assert_array_equal(agent.request(np.array([[0.04], [-0.049], [0.05], [-0.2]], dtype=np.float32)),
+                                  np.array([[0.0], [0.0], [0.05], [-0.2]], dtype=np.float32))
+    env = FleetEnv(world, InProcessGridLink())
+    sent: list[np.ndarray] = []
+    step = env.step
+    env.step = lambda a: (sent.append(np.asarray(a).copy()), step(a))[1]  # record what the EVs request
+    loop = LoopConfig(learning_starts=1, gradient_steps_per_episode=0)
+    run_episode(env, agent, 0, 0, grid_reward=True, learn=True, loop=loop)  # warm-up: uniform random actions
+    stored = agent.replay.state_dict()
+    actions = stored["actions"].numpy()[:, :24, 0].T  # (24 slots, 2 EVs): what the policy chose
+    requested = np.array(sent)
+    band = np.abs(actions) < 0.05
+    assert band.any() and (~band).any()
+    np.testing.assert_array_equal(requested[band], 0.0)
+    np.testing.assert_allclose(requested[~band], actions[~band])
+
+
+@pytest.mark.parametrize(("protocol", "ends"), [("independent-days", True), ("continuous", False)])
+def test_day_end_auto_follows_the_training_protocol(protocol, ends):
+    assert LoopConfig().ends_day(protocol) is ends
+    assert LoopConfig(day_end="terminate").ends_day(protocol) and not LoopConfig(day_end="truncate").ends_day(protocol)
