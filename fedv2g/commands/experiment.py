@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                          description="Resumable: a finished run is never redone, a stopped one resumes from its "
                          "last round, a changed setting is refused naming it.")
     run.add_argument("--profile", default="study",
-                     help="study (the default world; about 2.5 h on 2 cores for 5 x 3 runs), study-table-i (the same "
+                     help="study (the default world; about 100 min on 2 cores for 5 x 3 runs), study-table-i (the same "
                      "in the table-i world) or tiny")
     run.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     run.add_argument("--algos", nargs="+", default=None,
