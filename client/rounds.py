@@ -16,11 +16,13 @@ same answer.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -64,14 +66,15 @@ def agent_for(cfg: FlowerRunConfig, k: int):
     return make_agent(agent_config_for(cfg), [k], cfg.seed)
 
 
-def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Path | None,
+def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Mapping[str, Any] | None,
                       global_arrays: Mapping[str, np.ndarray] | None):
-    """EV k's agent as the round starts: its state at the end of its previous round (None: a fresh
-    agent), then the round's global model (fedsac), or in round 0 the fleet's first one."""
+    """EV k's agent as the round starts: its state at the end of its previous round (the loaded round
+    state file; None: a fresh agent), then the round's global model (fedsac), or in round 0 the fleet's first one."""
     agent = agent_for(cfg, k)
     first_round = start_state is None
     if start_state is not None:
-        agent.load_state_dict(torch.load(start_state, map_location="cpu", weights_only=False))
+        # A copy: the agent's optimizers may keep the given tensors, and a replayed try must find them unchanged.
+        agent.load_state_dict(copy.deepcopy(start_state))
     if global_arrays is not None:
         # A global model that is the EV's first replaces its own initial weights, target critics included;
         # after that a personalised federation keeps the EV's own output layers.
@@ -93,15 +96,17 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
     prices are checked against the grid's (check_same_stations, check_same_prices): a ValueError.
     """
     world, spec, loop = task.world_config(cfg), algo_spec(cfg.algo), LoopConfig(**task.loop_settings(cfg))
+    # The round state file is read once: every try starts from the same state (agent and carried simulation).
+    saved = torch.load(start_state, map_location="cpu", weights_only=False) if start_state is not None else None
+    carried = saved_carry(saved)
     waited, tries = 0.0, 0
     while True:
         tries += 1
-        result = RoundResult(agent=round_start_agent(cfg, k, start_state, global_arrays), tries=tries)
+        result = RoundResult(agent=round_start_agent(cfg, k, saved, global_arrays), tries=tries)
         try:
             with open_link() as link:
                 env = FleetEnv(world, grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
                 check_same_stations(env, link.bus_ids)
-                carried = saved_carry(start_state)
                 if carried is not None:
                     env.restore_carry(carried)
                 for e in range(first, first + episodes):
@@ -125,11 +130,9 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
             waited += pause
 
 
-def saved_carry(state: Path | None) -> Carry | None:
-    """The continuous training simulation's state an EV's round state file holds (None: none)."""
-    if state is None:
-        return None
-    arrays = torch.load(state, map_location="cpu", weights_only=False).get("fleet_carry")
+def saved_carry(state: Mapping[str, Any] | None) -> Carry | None:
+    """The continuous training simulation's state a loaded round state file holds (None: none)."""
+    arrays = state.get("fleet_carry") if state is not None else None
     return Carry.from_arrays(arrays) if arrays is not None else None
 
 

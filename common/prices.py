@@ -582,6 +582,6 @@ def station_price_table(prices: DailyPrices, start: dt.date, n_slots: int, n_sta
         raise ValueError(f"price data too short for an episode of {n_slots} slots from {start} "
                          f"(needs hours {cols.min()}..{cols.max()} of {flat.size})")
     noise = rng.uniform(-cfg.station_noise_usd_per_mwh, cfg.station_noise_usd_per_mwh, size=cols.shape)
-    if cfg.normalisation == "fixed-scale":  # one constant: the same arithmetic as before the z-score reading
+    if cfg.normalisation == "fixed-scale":  # one constant: a single division, bit for bit the fixed scale
         return (flat[cols] + noise) / cfg.price_scale_usd_per_mwh, offsets
     return (flat[cols] + noise) / price_scale(prices, cfg)[cols], offsets

@@ -173,11 +173,11 @@ class FleetEnv:
     def carry_state(self) -> Carry:
         """What the next episode inherits in a continuous simulation (reset(options={"carry": True})): the
         overnight home session and SoC of the episode that just ended, or the state `restore_carry` set."""
-        if self._restored_carry is not None:
-            return self._restored_carry
-        if self._t != self.n_slots or self.n_slots == 0:
+        if not self.can_carry:
             raise RuntimeError("a carried episode continues one that has ended: step the previous episode to its "
                                "end first, or restore_carry() the state it ended in")
+        if self._restored_carry is not None:
+            return self._restored_carry
         return Carry.from_episode(self.sessions, self.n_slots, self._soc)
 
     @property
