@@ -114,3 +114,24 @@ def health(target: str):
 
     with grpc.insecure_channel(target) as channel:
         return pb_grpc.GridStub(channel).Health(pb.HealthRequest(), timeout=5)
+
+
+def test_an_ev_that_waits_a_minute_for_the_first_slot_keeps_its_connection(tmp_path):
+    """One EV of two waits 90 s alone at the first slot (the other never comes: a fleet still
+    starting). Its keepalive pings (every 15 s, no data in between) must not count as abuse: the grid
+    permits one every 10 s, so the EV gets its slot at the deadline (an episode of the EVs that came),
+    not a GOAWAY "too_many_pings" after the third ping."""
+    from client.envs.remote_grid import KEEPALIVE_TIME_MS
+
+    first_deadline_s = 90.0  # gRPC's default policy cut such an EV off after 60 to 80 s (4 to 5 pings)
+    assert first_deadline_s > 5 * KEEPALIVE_TIME_MS / 1000
+    with grid_service(tmp_path, "--evs", "2", "--first-deadline", str(first_deadline_s),
+                      "--price-source", "synthetic", secret=SECRET) as (target, _):
+        group = ProcessGroup(tmp_path / "evs")
+        try:
+            alone = start_ev(group, target, "ev-0")
+            wait_until(lambda: ev_finished(alone), "the lone EV's first slot closes", timeout_s=first_deadline_s + 60)
+        finally:
+            group.stop()
+    events = ev_events(alone)
+    assert [e.get("slot") for e in events[:-1]] == list(range(SLOTS)) and events[-1].get("done") == SLOTS, events
