@@ -79,7 +79,7 @@ def train(msg: Message, context: Context) -> Message:
         "arrays": packed, "arrays-layout": layout,
         "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,
                                  "anxiety": done.anxiety, "grid": done.grid, "mean-sum": float(np.mean(done.sum)),
-                                 "tries": done.tries}),
+                                 "tries": done.tries, "updates": agent.n_updates}),
     })
     return Message(content=content, reply_to=msg)
 

@@ -31,22 +31,22 @@ class FlowerRunConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True,
                               alias_generator=lambda name: name.replace("_", "-"))
 
-    num_server_rounds: int = Field(2, ge=1, le=10_000, description="federated rounds")
-    episodes_per_round: int = Field(2, ge=1, le=1_000_000, description="episodes each EV runs per round")
+    num_server_rounds: int = Field(3, ge=1, le=10_000, description="federated rounds")
+    episodes_per_round: int = Field(4, ge=1, le=1_000_000, description="episodes each EV runs per round")
     # Checked against common.algorithms so that a bad name fails before any process of a run starts.
     algo: str = Field("fedsac", description="sac | sac-marl | ddpg-marl | td3-marl | fedsac (§IV.D-E)")
     seed: int = Field(0, ge=0, description="run seed (agents, price days, drivers): as the local engine's")
-    gradient_steps: int = Field(6, ge=0, description="gradient steps after each episode")
-    learning_starts: int = Field(512, ge=1, description="transitions per EV before learning starts")
-    batch_size: int = Field(512, ge=1, description="mini-batch per EV and update")
-    init_alpha: float = Field(1.0, gt=0.0, description="SAC's initial temperature (algorithms on SAC only); the "
-                              "local engine's quick profile uses 0.02, docs/modeling-choices.md says why")
+    gradient_steps: int = Field(12, ge=0, description="gradient steps after each episode")
+    learning_starts: int = Field(128, ge=1, description="transitions per EV before learning starts")
+    batch_size: int = Field(128, ge=1, description="mini-batch per EV and update")
+    init_alpha: float = Field(0.02, gt=0.0, description="SAC's initial temperature (algorithms on SAC only; "
+                              "paper: 1.0); 0.02 as the quick profile, docs/modeling-choices.md says why")
     reward_scale: float = Field(1.0, gt=0.0, le=1.0, description="factor on the reward the EVs learn from "
                                 "(client.training.LoopConfig.reward_scale); reported rewards keep eq. (17)'s scale")
     world: Literal["table-i", "paper", "alternative"] = Field(
         "paper", description="EVs and grid: the world preset, the readings of the paper (common.ev_config)")
-    gamma: float = Field(0.99, ge=0.0, le=1.0, description="agents' discount factor (paper: 0.99)")
-    idle_band: float = Field(0.0, ge=0.0, lt=0.2, description="EVs request 0 where the policy's action lies within "
+    gamma: float = Field(0.9, ge=0.0, le=1.0, description="agents' discount factor (paper: 0.99)")
+    idle_band: float = Field(0.05, ge=0.0, lt=0.2, description="EVs request 0 where the policy's action lies within "
                              "this distance of 0 (client.agents config idle_band; beyond the paper)")
     critic_layer_norm: bool = Field(False, description="LayerNorm in the critics' hidden layers (beyond the paper)")
     n_step: int = Field(1, ge=1, le=24, description="n-step transitions (client.training.LoopConfig.n_step)")
@@ -69,6 +69,8 @@ class FlowerRunConfig(BaseModel):
     first_slot_deadline_s: float = Field(180.0, gt=0, description="grid: first slot's wait (clients starting)")
     round_timeout_s: float = Field(3600.0, gt=0, description="server: how long a round waits for replies")
     nodes_timeout_s: float = Field(600.0, gt=0, description="server: how long to wait for all SuperNodes")
+    max_empty_rounds: int = Field(2, ge=1, description="server: the run fails after this many rounds in a row with "
+                                  "no usable reply (round 0: at once), naming the first ClientApp error")
     out_dir: str = Field("runs/flower", description="server: checkpoints and metrics")
     state_dir: str = Field("runs/flower/ev-state", description="client: where each EV keeps its local state")
     resume: bool = Field(False, description="server: continue from out-dir's last checkpoint")

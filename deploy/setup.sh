@@ -5,7 +5,8 @@
 #   2. the `ipopt` executable Pyomo runs (/usr/local/bin/ipopt, built by
 #      deploy/build_ipopt.sh because Debian 12 ships Ipopt as a library only);
 #   3. the project virtualenv .venv at the repo root, with `pip install -e ".[dev]"` (FEDV2G_EXTRAS
-#      picks the extras; empty: none) in one resolve;
+#      picks the extras; empty: none) in one resolve, and a start-up file with which
+#      `.venv/bin/flwr` finds Flower's own executables without an activated venv;
 #   4. a check that Pyomo's SolverFactory('ipopt') is available from .venv.
 # Each step is skipped when already done, so a re-run takes seconds.
 #
@@ -145,6 +146,17 @@ else
     touch "$STAMP"
     note "installed"
 fi
+
+# Flower's CLI starts its local SuperLink, and that SuperLink its SuperExec, by name from PATH, and
+# by default installs each run's dependencies afresh with `uv sync` (a CUDA torch of several GB).
+# This start-up line lets `.venv/bin/flwr run .` find its own executables without an activated venv,
+# and makes the Simulation Engine use the packages of this venv; a value the user set stays.
+step "Flower's executables for .venv/bin/flwr"
+SITE="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+cat > "$SITE/fedv2g-flower-env.pth" <<'EOF'
+import os, sys; _b = os.path.dirname(sys.executable); _p = os.environ.get("PATH", ""); _b in _p.split(os.pathsep) or os.environ.__setitem__("PATH", _b + os.pathsep + _p); os.environ.setdefault("FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION", "1")
+EOF
+note "wrote $SITE/fedv2g-flower-env.pth"
 
 # --- 4. verify ---------------------------------------------------------------
 step "verify Pyomo sees ipopt"

@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
 import signal
 import statistics
 import struct
@@ -41,13 +42,16 @@ _DOUBLE = struct.Struct("<d")
 CHANNEL_OPTIONS: list[tuple[str, int]] = [("grpc.http2.bdp_probe", 0)]
 # Keepalive. The EVs ping every 15 s, with or without a call open (client.envs.remote_grid.KEEPALIVE_TIME_MS):
 # gRPC's default policy takes pings more often than every 5 minutes without data for abuse and ends
-# the connection after 2, so the grid permits one every 10 s. The grid pings each connection every
+# the connection after 2 (GOAWAY "too_many_pings": an EV that waits a minute for a slot is cut off),
+# so the grid permits one every 10 s. gRPC core's key for that received-ping limit is
+# "grpc.http2.min_ping_interval_without_data_ms" (its GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_...);
+# a key it does not know is ignored without a word. The grid pings each connection every
 # 20 s too (unanswered for 20 s: closed), so that an EV cut off without a FIN has its streams closed,
 # its place among MAX_STREAMS_PER_EV freed and Health's counts right within 40 s, not when TCP gives up
 # (the answer's wait is set twice over, as client.envs.remote_grid explains).
 SERVER_KEEPALIVE_TIME_MS, SERVER_KEEPALIVE_TIMEOUT_MS = 20_000, 20_000
 KEEPALIVE_OPTIONS: list[tuple[str, int]] = [
-    ("grpc.http2.min_recv_ping_interval_without_data_ms", 10_000), ("grpc.keepalive_permit_without_calls", 1),
+    ("grpc.http2.min_ping_interval_without_data_ms", 10_000), ("grpc.keepalive_permit_without_calls", 1),
     ("grpc.keepalive_time_ms", SERVER_KEEPALIVE_TIME_MS), ("grpc.keepalive_timeout_ms", SERVER_KEEPALIVE_TIMEOUT_MS),
     ("grpc.http2.ping_timeout_ms", SERVER_KEEPALIVE_TIMEOUT_MS), ("grpc.http2.max_pings_without_data", 0),
 ]
@@ -392,6 +396,9 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a file the grid creates when it starts; a grid that finds it was started again "
                         "(a container's restart policy) and serves as a resumed run's grid, which opens at a "
                         "round's first episode, where the EVs replay their round")
+    parser.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                        help="stop when process PID, the one that started this grid, is gone (a ServerApp "
+                        "killed by `flwr stop` leaves no grid behind)")
 
 
 def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorldConfig]:
@@ -448,10 +455,12 @@ def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: 
 def kept_grid(run: FlowerRunConfig, log: IO[str], *, secret_file: str | Path | None = None,
               env: dict[str, str] | None = None) -> Restarting:
     """The run's grid service, started again whenever it dies during the run, as a resumed run's grid
-    (it opens at a round's first episode, where the EVs replay their round: client.rounds)."""
-    return Restarting(run_serve_command(run, secret_file=secret_file),
-                      run_serve_command(run.model_copy(update={"resume": True}), secret_file=secret_file),
-                      log, name="the grid service", env=env)
+    (it opens at a round's first episode, where the EVs replay their round: client.rounds). It stops
+    by itself when this process ends without stopping it (a ServerApp that `flwr stop` kills)."""
+    with_parent = ["--parent-pid", str(os.getpid())]
+    return Restarting([*run_serve_command(run, secret_file=secret_file), *with_parent],
+                      [*run_serve_command(run.model_copy(update={"resume": True}), secret_file=secret_file),
+                       *with_parent], log, name="the grid service", env=env)
 
 
 def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.1",

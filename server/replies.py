@@ -37,6 +37,7 @@ class RoundMetrics(BaseModel):
     anxiety: list[float] = Field(description="per episode: anxiety reward, eq. (14)")
     grid: list[float] = Field(description="per episode: grid reward, eq. (16)")
     mean_sum: float = Field(description="mean of `sum`")
+    updates: int = Field(0, ge=0, description="gradient updates the EV's agent has made so far (0: still warming up)")
 
     @model_validator(mode="after")
     def _one_value_per_episode(self) -> RoundMetrics:

@@ -33,8 +33,10 @@ from flwr.app import ConfigRecord, Context, Message, RecordDict
 from flwr.serverapp import Grid, ServerApp
 
 from common.algorithms import algorithm
+from common.logs import log_fedv2g
 from common.model_wire import from_records, to_records
 from common.processes import Restarting
+from common.reaper import start_reaper
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
 from server.aggregation import aggregate, make_strategy, needs_reference, train_nodes
 from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
@@ -113,21 +115,56 @@ def spawned_grid(cfg: FlowerRunConfig) -> Iterator[Restarting | None]:
         yield grid
 
 
-def wait_for_nodes(grid: Grid, n: int, timeout_s: float) -> list[int]:
+# What a user runs once so that Flower's Simulation Engine gives every EV a SuperNode of its own and
+# runs all of them at once (one CPU each: the grid's slot barrier needs every EV stepping together).
+SIMULATION_FEDERATION = ("--federation-config \"num-supernodes={n} client-resources-num-cpus=1 "
+                         "init-args-num-cpus={n}\"")
+
+
+class FederationTooSmallError(RuntimeError):
+    """The Simulation Engine's federation has fewer SuperNodes than the run has EVs."""
+
+
+def in_simulation(grid: Grid) -> bool:
+    """Whether this ServerApp runs in Flower's Simulation Engine (its in-process grid), where every
+    SuperNode of the federation is registered at once, so the federation's size is known."""
+    from flwr.superlink.grid.inmemory_grid import InMemoryGrid
+
+    return isinstance(grid, InMemoryGrid)
+
+
+def wait_for_nodes(grid: Grid, n: int, timeout_s: float, *, simulation: bool = False) -> list[int]:
+    """The connected SuperNodes once `n` are there, or after `timeout_s` those that are (a deployment's
+    EVs may still be starting). In the Simulation Engine a federation of fewer than `n` SuperNodes
+    can never grow: FederationTooSmallError at once, naming the option that fixes it."""
     deadline = time.monotonic() + timeout_s
+    last_said, seen = 0.0, -1
     while True:
         nodes = sorted(grid.get_node_ids())
+        if simulation and nodes and len(nodes) == seen and len(nodes) < n:
+            raise FederationTooSmallError(
+                f"the simulated federation has {len(nodes)} SuperNodes and the run has num-evs = {n}: one "
+                f"SuperNode per EV is needed. Run it as `flwr run . {SIMULATION_FEDERATION.format(n=n)}`, or "
+                f"set it once for the local SuperLink with `flwr federation simulation-config "
+                f"--num-supernodes {n} --client-resources-num-cpus 1 --init-args-num-cpus {n}`")
+        seen = len(nodes)
         if len(nodes) >= n or time.monotonic() > deadline:
             if len(nodes) < n:
                 log.warning("only %d of %d SuperNodes connected after %.0f s; going on", len(nodes), n, timeout_s)
             return nodes
+        if time.monotonic() - last_said > 30:
+            log.info("waiting for SuperNodes: %d of %d connected (at most %.0f s more)", len(nodes), n,
+                     deadline - time.monotonic())
+            last_said = time.monotonic()
         time.sleep(0.5)
 
 
 @app.main()
 def main(grid: Grid, context: Context) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    log_fedv2g()
+    start_reaper(os.getpid())  # `flwr stop` kills this process: what it started goes with it
     cfg = FlowerRunConfig.from_flower(context.run_config)
+    simulation = in_simulation(grid)
     federated = algorithm(cfg.algo).federated
     out = Path(cfg.out_dir)
     check_or_save_run_config(out, cfg)
@@ -139,9 +176,10 @@ def main(grid: Grid, context: Context) -> None:
         rebuild_metrics(out / "metrics.csv", start)
     strategy = make_strategy(cfg)
     bound: dict[int, int] = {}  # node id -> the EV index its first usable reply named
+    empty_rounds = 0  # rounds in a row with no usable reply
     with spawned_grid(cfg):
         for rnd in range(start + 1, cfg.num_server_rounds):
-            nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s)
+            nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s, simulation=simulation)
             for gone in set(bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
                 del bound[gone]
             if federated and global_arrays is None and needs_reference(cfg):
@@ -156,6 +194,7 @@ def main(grid: Grid, context: Context) -> None:
             t0 = time.perf_counter()
             replies = list(grid.send_and_receive(messages, timeout=cfg.round_timeout_s))
             good = usable_replies(rnd, replies, cfg.num_evs, global_arrays if federated else None, federated, bound)
+            empty_rounds = count_empty(rnd, empty_rounds, bool(good), replies, len(chosen), cfg)
             rows = [metrics.row() for metrics, _ in good]
             if federated and good:
                 merged = aggregate(strategy, rnd, [arrays for _, arrays in good if arrays is not None])
@@ -165,9 +204,40 @@ def main(grid: Grid, context: Context) -> None:
                 global_arrays = merged if merged is not None else global_arrays
             save_round(out, rnd, global_arrays, rows, started_from)
             mean = float(np.mean([r["mean-sum"] for r in rows])) if rows else float("nan")
-            log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f", rnd, len(good),
-                     len(chosen), time.perf_counter() - t0, mean)
+            updates = [r["updates"] for r in rows] or [0]
+            log.info("round %d: %d/%d EVs replied in %.1f s, mean episode sum reward %.2f, gradient updates per "
+                     "EV %d to %d", rnd, len(good), len(chosen), time.perf_counter() - t0, mean, min(updates),
+                     max(updates))
             _append_metrics(out / "metrics.csv", rnd, rows)
+
+
+class NoUsableReplyError(RuntimeError):
+    """A round (round 0, or `max-empty-rounds` rounds in a row) in which no EV's reply could be used."""
+
+
+def count_empty(rnd: int, empty_rounds: int, usable: bool, replies: list[Message], asked: int,
+                cfg: FlowerRunConfig) -> int:
+    """Rounds in a row without a usable reply, this one counted; NoUsableReplyError once that is round 0
+    or `max-empty-rounds` rounds (a run that learns nothing fails instead of going on)."""
+    empty = 0 if usable else empty_rounds + 1
+    if empty and (rnd == 0 or empty >= cfg.max_empty_rounds):
+        raise NoUsableReplyError(no_reply_reason(rnd, empty, replies, asked, cfg.round_timeout_s))
+    return empty
+
+
+def no_reply_reason(rnd: int, empty_rounds: int, replies: list[Message], asked: int, timeout_s: float) -> str:
+    """Why a run stops for want of replies: the first ClientApp error, or that none came in time."""
+    which = f"round {rnd}" if empty_rounds == 1 else f"rounds {rnd - empty_rounds + 1} to {rnd}"
+    errors = [m for m in replies if m.has_error()]
+    if errors:
+        first = errors[0]
+        why = (f"{len(errors)} of {asked} EVs replied with an error; the first (node {first.metadata.src_node_id}): "
+               f"{first.error.reason}")
+    elif replies:
+        why = f"the {len(replies)} replies of {asked} EVs were left out (see the warnings above)"
+    else:
+        why = f"none of the {asked} EVs replied within round-timeout-s = {timeout_s:g} s"
+    return f"{which}: no usable reply, nothing was learned: {why}"
 
 
 def first_model(grid: Grid, nodes: list[int], timeout_s: float) -> dict[str, np.ndarray]:

@@ -174,3 +174,18 @@ def test_the_run_config_names_the_same_algorithms_as_the_engine():
         assert FlowerRunConfig.from_flower({"algo": name}).algo == name
     with pytest.raises(ValueError, match="algo"):
         FlowerRunConfig.from_flower({"algo": "ppo"})
+
+
+def test_a_round_without_a_usable_reply_ends_the_run_naming_the_first_clientapp_error(run_identity):
+    from common.run_config import FlowerRunConfig
+    from server.server_app import NoUsableReplyError, count_empty
+
+    cfg = FlowerRunConfig(max_empty_rounds=2)
+    sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
+    failed = [Message(Error(code=0, reason=f"ValueError: EV {k} failed"), reply_to=sent) for k in range(2)]
+    with pytest.raises(NoUsableReplyError, match=r"round 0: .*2 of 3 EVs replied with an error; .*EV 0 failed"):
+        count_empty(0, 0, False, failed, 3, cfg)  # round 0: at once
+    assert count_empty(3, 0, False, failed, 3, cfg) == 1  # a later round: one empty round is let go
+    assert count_empty(4, 1, True, [], 3, cfg) == 0  # a usable reply starts the count again
+    with pytest.raises(NoUsableReplyError, match=r"rounds 4 to 5: .*none of the 3 EVs replied within"):
+        count_empty(5, 1, False, [], 3, cfg)

@@ -2,7 +2,7 @@
 
 Same physics and rewards as FleetEnv (it is a FleetEnv of one EV). With the in-process grid link the
 EV is alone on the network, so g_t = g_i,t and the grid reward (16) is 0; with the grid service link
-g_t covers every EV of the world.
+g_t covers every EV of the world. By name: `gymnasium.make("fedv2g/EV-v0", **world)` (fedv2g.envs).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from client.envs.fleet_env import FleetEnv
+from client.envs.fleet_env import RENDER_MODES, FleetEnv
 from client.envs.grid_link import GridLink, InProcessGridLink
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices
@@ -23,15 +23,19 @@ from common.scenarios import Scenario
 class EVEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     """Observation Box(53,) float32, action Box([-0.2], [1.0]) float32; info has every reward part."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4}
 
     def __init__(self, config: EVWorldConfig | None = None, ev_index: int = 0, grid: GridLink | None = None,
-                 scenario: Scenario | None = None, prices: DailyPrices | None = None) -> None:
+                 scenario: Scenario | None = None, prices: DailyPrices | None = None,
+                 render_mode: str | None = None) -> None:
         super().__init__()
         config = config or EVWorldConfig()
-        # On its own (gymnasium.make, check_env) the EV's grid runs in this process.
+        # On its own (gymnasium.make, check_env) the EV's grid runs in this process: alone on it, its
+        # grid reward (16) is 0, since g_t is then its own g_i,t.
         grid = grid if grid is not None else InProcessGridLink(config.fleet.case)
-        self.fleet = FleetEnv(config, grid=grid, scenario=scenario, ev_indices=[ev_index], prices=prices)
+        self.fleet = FleetEnv(config, grid=grid, scenario=scenario, ev_indices=[ev_index], prices=prices,
+                              render_mode=render_mode)
+        self.render_mode = render_mode
         self.ev_index = ev_index
         self.observation_space = self.fleet.observation_space
         self.action_space = self.fleet.action_space
@@ -52,3 +56,10 @@ class EVEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obs, r, term, trunc, info = self.fleet.step(a)
         one = {k: (v[0] if isinstance(v, np.ndarray) and v.shape == (1,) else v) for k, v in info.items()}
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), one
+
+    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+        """The last slot's picture (client.envs.render): an array in 'rgb_array' mode, a window in 'human'."""
+        return self.fleet.render()
+
+    def close(self) -> None:
+        self.fleet.close()

@@ -45,6 +45,7 @@ from common.prices import DailyPrices, load_prices, split_weekdays, station_pric
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
 from common.spaces import OBS_DIM_EXTRA, OBS_DIM_GRID, world_spaces
 
+RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
 REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
 
 
@@ -69,9 +70,16 @@ class FleetEnv:
 
     def __init__(self, config: EVWorldConfig, grid: GridLink, scenario: Scenario | None = None,
                  ev_indices: list[int] | None = None, prices: DailyPrices | None = None,
-                 episode_batching: bool = False) -> None:
+                 episode_batching: bool = False, render_mode: str | None = None) -> None:
         """`grid`: where the slots' powers go (the local engine gives it client.envs.grid_link's
-        InProcessGridLink, an EV's ClientApp its RemoteGridLink to the grid service)."""
+        InProcessGridLink, an EV's ClientApp its RemoteGridLink to the grid service). `render_mode`:
+        None, 'rgb_array' (render() returns the last slot's picture) or 'human' (a window, redrawn
+        after each slot); client.envs.render draws it."""
+        if render_mode not in RENDER_MODES + (None,):
+            raise ValueError(f"render_mode {render_mode!r}: choose one of {', '.join(RENDER_MODES)} or None")
+        self.render_mode = render_mode
+        self._last_info: dict[str, Any] | None = None
+        self._window: Any = None
         self.config = cfg = config
         self.grid = grid
         self.scenario: Scenario = scenario or OneDay()
@@ -168,6 +176,10 @@ class FleetEnv:
         self.sessions = sess
         self.n_slots = L
         self._t = 0
+        nothing = np.zeros(self.n)  # what render() draws before the first slot: the fleet as it starts
+        self._last_info = {"soc": self._soc.copy(), "plugged": self._plugged[0], "a_requested": nothing,
+                           "a_applied": nothing, "g_mw": np.nan, "v_min_pu": np.nan, "v_max_pu": np.nan,
+                           "slot": 0, "date": self.start_date}
         return self._observe(0)
 
     def carry_state(self) -> Carry:
@@ -258,7 +270,30 @@ class FleetEnv:
         }
         terminated = np.zeros(self.n, dtype=bool)
         truncated = np.full(self.n, done)
+        self._last_info = infos
+        if self.render_mode == "human":
+            self.render()
         return self._observe(tau), r, terminated, truncated, infos
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """The last slot's picture (client.envs.render): an (H, W, 3) array in 'rgb_array' mode; in
+        'human' mode it is drawn in a window. Before the first step it shows the fleet as reset left it;
+        None without a render mode."""
+        if self.render_mode is None or self._last_info is None:
+            return None
+        from client.envs import render
+
+        if self.render_mode == "rgb_array":
+            return render.slot_rgb(self._last_info, self._xi)
+        if self._window is None:
+            self._window = render.HumanWindow()
+        self._window.show(self._last_info, self._xi)
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
     def settle_grid(self) -> dict[str, NDArray[np.float64]]:
         """Episode batching: every slot's g_t, g_i,t and grid reward (16), from one grid call.
@@ -302,13 +337,19 @@ class FleetEnv:
 class FleetParallelEnv(ParallelEnv):  # type: ignore[misc]
     """PettingZoo ParallelEnv face of FleetEnv: agents 'ev_0'..'ev_{n-1}', per-agent dicts."""
 
-    metadata = {"name": "fedv2g_fleet_v0", "render_modes": []}
+    metadata = {"name": "fedv2g_fleet_v0", "render_modes": list(RENDER_MODES)}
 
     def __init__(self, fleet: FleetEnv) -> None:
         self.fleet = fleet
         self.possible_agents = [f"ev_{int(k)}" for k in self.fleet.ev_indices]
         self.agents: list[str] = []
-        self.render_mode = None
+        self.render_mode = fleet.render_mode
+
+    def render(self) -> NDArray[np.uint8] | None:
+        return self.fleet.render()
+
+    def close(self) -> None:
+        self.fleet.close()
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self.fleet.observation_space

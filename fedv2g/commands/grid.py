@@ -6,7 +6,10 @@ import argparse
 import asyncio
 import json
 import logging
+import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -178,12 +181,27 @@ def run_serve(args: argparse.Namespace) -> int:
         except OSError as exc:
             print(f"fedv2g grid serve: error: --restart-marker: {exc}", file=sys.stderr)
             return 2
+    if args.parent_pid is not None:
+        stop_with_parent(args.parent_pid)
     try:  # the case is read and the port bound inside serve: a bad case or a taken port ends here
         asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
     except (ValueError, OSError) as exc:
         print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def stop_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
+    """SIGTERM this process (serve's clean stop) once `parent_pid` is no longer its parent: the process
+    that started it has ended, however it ended (a SIGKILL too), and this one was handed to another."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        logging.getLogger("fedv2g.grid").warning("the process that started this grid (pid %d) is gone: "
+                                                 "stopping", parent_pid)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_token(args: argparse.Namespace) -> int:
