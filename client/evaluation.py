@@ -150,6 +150,7 @@ class EvalReport:
     curtailment_mwh: float  # energy the grid refused: 0 in the paper's model, which delivers every
     # request (eq. (15)) and reports a broken limit instead (docs/modeling-choices.md, "Evaluation")
     price_source: str
+    day_sums: list[float] = field(default_factory=list)  # per test day: the sum reward per EV (fleet mean)
 
     def as_dict(self) -> dict[str, float | int | str]:
         return asdict(self)
@@ -185,11 +186,14 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
         v_min_limit, v_max_limit = float(grid_net.v_min_pu.min()), float(grid_net.v_max_pu.max())
     chosen = test_days(env, days)
     continuous = env.config.test_protocol == "continuous"
+    day_sums: list[float] = []
     for k, day in enumerate(chosen):
         obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day), "carry": continuous and k > 0})
+        day_sum = np.zeros(env.n)
         for _ in range(env.n_slots):
             a = requested(policy, obs)
             obs, r, _, _, info = env.step(np.asarray(a).reshape(-1))
+            day_sum += r
             totals["sum"] += r
             totals["power"] += w.lambda_p * info["r_power"]
             totals["anxiety"] += w.lambda_a * info["r_anxiety"]
@@ -199,6 +203,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
             v_hi = max(v_hi, float(info["v_max_pu"]))
             bad += int(info["v_min_pu"] < v_min_limit - 1e-9 or info["v_max_pu"] > v_max_limit + 1e-9)
             broken += int(not info["grid_feasible"])
+        day_sums.append(float(day_sum.mean()))
     g_arr = np.asarray(g)
     if trace is not None:
         trace.extend(g)
@@ -208,7 +213,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
         anxiety=float(totals["anxiety"].mean()), grid=float(totals["grid"].mean()),
         sigma_g_mw=float(g_arr.std()), mean_g_mw=float(g_arr.mean()), v_min_pu=v_lo, v_max_pu=v_hi,
         voltage_violation_slots=bad, limit_violation_slots=broken, curtailment_mwh=0.0,
-        price_source=env.price_source,
+        price_source=env.price_source, day_sums=day_sums,
     )
 
 

@@ -26,8 +26,9 @@ WORKDIR /app
 COPY pyproject.toml ./
 COPY deploy/setup.sh deploy/build_ipopt.sh deploy/
 # deploy/setup.sh does here what it does on a Debian 12 machine: Debian's Ipopt and ASL packages, the
-# `ipopt` executable (deploy/build_ipopt.sh), .venv with the project in one resolve (no extras: the
-# tests and benchmark peers stay out), and the check that Pyomo finds ipopt. CPU torch goes into
+# `ipopt` executable (deploy/build_ipopt.sh), .venv with the project and its `opf` extra (Pyomo) in
+# one resolve (the tests, benchmark peers and Ray stay out: the stack runs real SuperNodes), and the
+# check that Pyomo finds ipopt. CPU torch goes into
 # .venv first (the version pyproject pins), so that resolve keeps it. setup.sh's optional
 # docker-compose (a dev-machine test tool) is pinned out. Empty pip settings are dropped.
 RUN for v in PIP_CERT PIP_FIND_LINKS PIP_INDEX_URL PIP_EXTRA_INDEX_URL; do [ -n "$(printenv $v)" ] || unset $v; done \
@@ -37,7 +38,7 @@ RUN for v in PIP_CERT PIP_FIND_LINKS PIP_INDEX_URL PIP_EXTRA_INDEX_URL; do [ -n 
  && torch="$(grep -o '"torch==[^"]*"' pyproject.toml | tr -d '"')" && test -n "$torch" \
  && python3 -m venv /app/.venv \
  && /app/.venv/bin/pip install $TORCH_SOURCE "$torch" \
- && FEDV2G_EXTRAS= bash deploy/setup.sh \
+ && FEDV2G_EXTRAS=opf bash deploy/setup.sh \
  && rm -rf /tmp/*
 
 FROM ${BASE}

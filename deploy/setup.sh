@@ -5,9 +5,9 @@
 #   2. the `ipopt` executable Pyomo runs (/usr/local/bin/ipopt, built by
 #      deploy/build_ipopt.sh because Debian 12 ships Ipopt as a library only);
 #   3. the project virtualenv .venv at the repo root, with `pip install -e ".[dev]"` (FEDV2G_EXTRAS
-#      picks the extras; empty: none) in one resolve, and a start-up file with which
+#      picks the extras, e.g. opf for the compose image; empty: none) in one resolve, and a start-up file with which
 #      `.venv/bin/flwr` finds Flower's own executables without an activated venv;
-#   4. a check that Pyomo's SolverFactory('ipopt') is available from .venv.
+#   4. a check that Pyomo's SolverFactory('ipopt') is available from .venv (where the extras hold Pyomo).
 # Each step is skipped when already done, so a re-run takes seconds.
 #
 # Logs of apt/pip/compiler go to $FEDV2G_SETUP_LOG (default /tmp/fedv2g-setup.log);
@@ -161,12 +161,21 @@ note "wrote $SITE/fedv2g-flower-env.pth"
 # --- 4. verify ---------------------------------------------------------------
 step "verify Pyomo sees ipopt"
 case ":$PATH:" in *":$(dirname "$IPOPT_BIN"):"*) ;; *) export PATH="$(dirname "$IPOPT_BIN"):$PATH" ;; esac
-"$VENV/bin/python" -c "import pyomo.environ as pe; assert pe.SolverFactory('ipopt').available()" \
-    || die "Pyomo's SolverFactory('ipopt').available() is False (is $(dirname "$IPOPT_BIN") on PATH?)"
+if "$VENV/bin/python" -c "import pyomo" 2>/dev/null; then
+    "$VENV/bin/python" -c "import pyomo.environ as pe; assert pe.SolverFactory('ipopt').available()" \
+        || die "Pyomo's SolverFactory('ipopt').available() is False (is $(dirname "$IPOPT_BIN") on PATH?)"
+else
+    note "no Pyomo (FEDV2G_EXTRAS without opf): --solver ipopt is not available in this venv"
+fi
 
 versions="$("$VENV/bin/python" - <<'EOF'
 import importlib.metadata as m
-print(" ".join(f"{p} {m.version(p)}" for p in ("fedv2g", "pyomo", "flwr", "torch")))
+def version(p):
+    try:
+        return m.version(p)
+    except m.PackageNotFoundError:
+        return "absent"
+print(" ".join(f"{p} {version(p)}" for p in ("fedv2g", "pyomo", "flwr", "torch")))
 EOF
 )"
 echo "setup OK in $((SECONDS - T0))s: $("$IPOPT_BIN" -v 2>&1 | head -n1) at $IPOPT_BIN; .venv $("$VENV/bin/python" -V 2>&1 | cut -d' ' -f2): $versions"

@@ -29,6 +29,7 @@ from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
 from common.run_config import numbered_files
 from common.spaces import space_fields, world_spaces
+from common.tracking import add_scalars, tensorboard
 
 CHECKPOINT_VERSION = 1
 METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
@@ -198,7 +199,7 @@ class LocalEngine:
         writer = csv.DictWriter(writer_file, METRIC_FIELDS)
         if new_file:
             writer.writeheader()
-        board = _tensorboard(self.out)
+        board = tensorboard(self.out / "tensorboard")
         total = (cfg.rounds - self.next_round) * cfg.episodes_per_round
         bar = _progress(total, f"{cfg.algo}", self.progress)
         history: list[EpisodeMetrics] = []
@@ -216,9 +217,8 @@ class LocalEngine:
                                     learn=True, loop=cfg.loop)
                     writer.writerow({"round": rnd, **m.row(), "seconds": round(time.perf_counter() - t0, 4)})
                     writer_file.flush()  # so that a user can follow a long run
-                    if board is not None:
-                        for key in ("sum", "power", "anxiety", "grid"):
-                            board.add_scalar(f"reward/{key}", getattr(m, key), episode)
+                    add_scalars(board, "reward", {key: getattr(m, key) for key in ("sum", "power", "anxiety", "grid")},
+                                episode)
                     history.append(m)
                     if on_episode is not None:
                         on_episode(m)
@@ -263,12 +263,3 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
     from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True)
-
-
-def _tensorboard(out: Path) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional
-        return None
-    return SummaryWriter(str(out / "tensorboard"))
-

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from common.algorithms import ALGOS
-from common.stats import mean_ci
+from common.stats import iqm, mean_ci, stratified_bootstrap
 from fedv2g.engine import PROFILES, LocalEngine, TrainConfig, build_config
 
 EXPERIMENT_FILE = "experiment.json"
@@ -286,6 +286,14 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         table["clairvoyant"]["upper_bound_sum"] = ref["upper_bound_sum"]
         m, h = mean_ci([place(ref["upper_bound_sum"], random[s]["sum"], ref["sum"]) for s in sorted(random)])
         table["clairvoyant"]["upper_bound_place"] = {"mean": m, "ci95": h}
+    for algo, runs in by.items():
+        days = [runs[s].get("day_sums") or [] for s in sorted(runs)]
+        if algo != "clairvoyant" and days and all(days):
+            # rliable's few-run report: the seed-days pooled, with the seeds and the days both resampled
+            mean, lo, hi = stratified_bootstrap(days, lambda v: sum(v) / len(v))
+            middle, mlo, mhi = stratified_bootstrap(days, iqm)
+            table[algo]["per_day"] = {"mean": mean, "mean_ci95": [lo, hi], "iqm": middle, "iqm_ci95": [mlo, mhi],
+                                      "seed_days": sum(len(d) for d in days)}
     test = None
     if len(by.get("fedsac", {})) >= 2 and len(by.get("sac-marl", {})) >= 2:
         a = [r["sum"] for r in by["fedsac"].values()]
@@ -327,6 +335,16 @@ def markdown(summary: dict[str, Any]) -> str:
         decline = cell(e["sigma_g_decline_pct"]) if "sigma_g_decline_pct" in e else ""
         paper = f"{p['sigma_g']}, {p['decline']} %" if "sigma_g" in p else ""
         lines.append(f"| {a} | {cell(e['sigma_g_mw'], '.4f')} | {decline} | {paper} |")
+    daily = [a for a in algos if "per_day" in summary["algorithms"][a]]
+    if daily:
+        lines += ["", "(c) Sum reward per EV and test day, the seed-days pooled: mean and interquartile mean (IQM), "
+                  "each with a stratified bootstrap 95 % interval (seeds and test days resampled, 2,000 draws)", "",
+                  "| | seed-days | mean | mean 95 % | IQM | IQM 95 % |", "|---|---|---|---|---|---|"]
+        for a in daily:
+            d = summary["algorithms"][a]["per_day"]
+            (lo, hi), (ilo, ihi) = d["mean_ci95"], d["iqm_ci95"]
+            lines.append(f"| {a} | {d['seed_days']} | {d['mean']:.2f} | [{lo:.2f}, {hi:.2f}] | {d['iqm']:.2f} | "
+                         f"[{ilo:.2f}, {ihi:.2f}] |")
     test = summary["fedsac_vs_sac_marl"]
     if test:
         lines += ["", f"{test['test']}: t = {test['t']:.2f}, p = {test['p']:.3g} (n = {test['n'][0]}, {test['n'][1]})."]

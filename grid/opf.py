@@ -29,9 +29,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import pyomo.environ as pe
-from pyomo.common.errors import ApplicationError
-from pyomo.opt import SolverStatus, TerminationCondition
+
+try:
+    import pyomo.environ as pe
+    from pyomo.common.errors import ApplicationError
+    from pyomo.opt import SolverStatus, TerminationCondition
+except ImportError as exc:  # the OPF is the `opf` extra; the sweep needs none of it
+    raise ImportError("the AC OPF (--solver ipopt) needs Pyomo: pip install 'fedv2g[opf]' (and the ipopt "
+                      "executable), or use --solver sweep, the exact power flow of the same equations") from exc
 
 from grid import sweep
 from grid.limits import Violation
@@ -213,7 +218,9 @@ class AcOpf:
         self.solver = pe.SolverFactory("ipopt")
         if not self.solver.available(exception_flag=False):
             raise OpfError(
-                "Ipopt is not available to Pyomo (no 'ipopt' executable on PATH); run deploy/setup.sh", []
+                "Ipopt is not available to Pyomo (no 'ipopt' executable on PATH): on Debian 12, bash "
+                "deploy/setup.sh builds /usr/local/bin/ipopt; elsewhere install Ipopt (e.g. conda install -c "
+                "conda-forge ipopt), or use --solver sweep, the exact power flow of the same equations", []
             )
         self.solver.options.update(self.IPOPT_OPTIONS)
         # Start every solve from the no-EV power flow: the same point for every request, so a

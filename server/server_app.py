@@ -38,6 +38,7 @@ from common.model_wire import from_records, to_records
 from common.processes import Restarting
 from common.reaper import start_reaper
 from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
+from common.tracking import add_scalars, tensorboard
 from server.aggregation import aggregate, make_strategy, needs_reference, train_nodes
 from server.replies import RoundMetrics, fleet_layout, layout_of, read_reply
 from server.sim_patch import widen_simulation_thread_pool
@@ -177,7 +178,8 @@ def main(grid: Grid, context: Context) -> None:
     strategy = make_strategy(cfg)
     bound: dict[int, int] = {}  # node id -> the EV index its first usable reply named
     empty_rounds = 0  # rounds in a row with no usable reply
-    with spawned_grid(cfg):
+    board = tensorboard(out / "tensorboard")
+    with spawned_grid(cfg), contextlib.closing(board) if board is not None else contextlib.nullcontext():
         for rnd in range(start + 1, cfg.num_server_rounds):
             nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s, simulation=simulation)
             for gone in set(bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
@@ -209,6 +211,7 @@ def main(grid: Grid, context: Context) -> None:
                      "EV %d to %d", rnd, len(good), len(chosen), time.perf_counter() - t0, mean, min(updates),
                      max(updates))
             _append_metrics(out / "metrics.csv", rnd, rows)
+            add_scalars(board, "round", round_scalars(rows, len(chosen)), rnd)
 
 
 class NoUsableReplyError(RuntimeError):
@@ -317,6 +320,17 @@ def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: di
                             "EVs sent", rnd, ev)
                 del good[ev]
     return [good[ev] for ev in sorted(good)]
+
+
+def round_scalars(rows: list[dict], asked: int) -> dict[str, float]:
+    """A round's dashboard values: how many EVs replied (and of how many), the EVs' mean episode reward
+    and its parts, and the least gradient updates an EV has made."""
+    values: dict[str, float] = {"replies": len(rows), "asked": asked}
+    if rows:
+        for part in ("sum", "power", "anxiety", "grid"):
+            values[f"mean-{part}"] = float(np.mean([np.mean(r[part]) for r in rows]))
+        values["min-updates"] = float(min(r["updates"] for r in rows))
+    return values
 
 
 def rebuild_metrics(path: Path, last: int) -> None:

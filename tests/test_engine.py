@@ -226,3 +226,14 @@ def test_continuous_training_carries_each_ev_from_one_episode_into_the_next(tmp_
     assert resumed.resume() == 1
     resumed.train()
     assert rows(part) == rows(full)
+
+
+def test_tensorboard_has_every_reward_part_per_episode(uninterrupted):
+    pytest.importorskip("tensorboard", reason="the tracking extra (in dev)")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    board = EventAccumulator(str(uninterrupted / "tensorboard"))
+    board.Reload()
+    tags = board.Tags()["scalars"]
+    assert {f"reward/{k}" for k in ("sum", "power", "anxiety", "grid")} <= set(tags), tags
+    assert [e.step for e in board.Scalars("reward/sum")] == list(range(6))  # 3 rounds x 2 episodes

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import REPO
 
@@ -87,3 +88,18 @@ def test_unknown_experiment_profile_or_algorithm_is_a_clear_error(tmp_path: Path
     bad = subprocess.run([sys.executable, "-m", "fedv2g", "experiment", "run", "--algos", "a2c", "--out",
                           str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "unknown algorithms ['a2c']" in bad.stderr
+
+
+def test_iqm_and_the_stratified_bootstrap_interval():
+    from common.stats import iqm, stratified_bootstrap
+
+    assert iqm([1, 2, 3, 4, 5, 6, 7, 8]) == 4.5  # the mean of 3..6
+    assert iqm([0, 1, 1, 1, 100]) < 2  # an outlier seed-day moves it little
+    rng = np.random.default_rng(0)
+    seeds = [rng.normal(m, 1.0, 100) for m in (0.0, 0.5, -0.5)]
+    mean, lo, hi = stratified_bootstrap(seeds, np.mean, n_boot=500)
+    assert lo < mean < hi and hi - lo < 2.0
+    one_seed = stratified_bootstrap(seeds[:1], np.mean, n_boot=500)
+    assert one_seed[2] - one_seed[1] < hi - lo  # resampling the seeds adds their spread
+    with pytest.raises(ValueError, match="at least one value"):
+        stratified_bootstrap([[1.0], []], np.mean)

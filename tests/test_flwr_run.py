@@ -115,6 +115,11 @@ def test_the_readme_flwr_run_trains_every_ev_and_flwr_stop_leaves_nothing(tmp_pa
     updates = re.search(r"round 1: .* gradient updates per EV (\d+) to (\d+)", out)
     assert updates and int(updates.group(1)) > 0, out[-3000:]  # every EV took gradient steps
     assert "httpx" not in out and "HTTP Request" not in out, [ln for ln in out.splitlines() if "HTTP" in ln][:3]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    board = EventAccumulator(str(tmp_path / "a" / "server" / "tensorboard"))
+    board.Reload()
+    assert [e.value for e in board.Scalars("round/replies")] == [EVS, EVS], board.Tags()  # the ServerApp's dashboard
 
     # 3. A second run, stopped while its EVs train: nothing of ours stays.
     started = flwr(env, *[w for w in sized(words, EVS)[1:] if w != "--stream"], "--run-config",

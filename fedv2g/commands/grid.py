@@ -76,7 +76,11 @@ def run_solve(args: argparse.Namespace) -> int:
         return 2
 
     if args.solver == "ipopt":
-        from grid.opf import AcOpf, OpfError
+        try:
+            from grid.opf import AcOpf, OpfError
+        except ImportError as exc:
+            print(f"fedv2g grid solve: error: {exc}", file=sys.stderr)
+            return 2
 
         try:
             sol = AcOpf(net, curtailment_penalty=args.curtailment_penalty).solve(p)
@@ -185,7 +189,7 @@ def run_serve(args: argparse.Namespace) -> int:
         stop_with_parent(args.parent_pid)
     try:  # the case is read and the port bound inside serve: a bad case or a taken port ends here
         asyncio.run(serve(config, host=args.host, port=args.port, secret=secret, prices=prices, tls=tls))
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ImportError) as exc:  # ImportError: --solver ipopt without the opf extra
         print(f"fedv2g grid serve: error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -20,7 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--local", action="store_true", required=True, help="on this machine (the only mode)")
     p.add_argument("--evs", type=int, default=None, help="EVs, one SuperNode each (run config num-evs; default 3)")
     p.add_argument("--rounds", type=int, default=None, help="federated rounds (num-server-rounds; default 2)")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per round (episodes-per-round; default 2)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per round (episodes-per-round; default 4)")
     p.add_argument("--algo", default=None, help="sac | sac-marl | ddpg-marl | td3-marl | fedsac (algo)")
     p.add_argument("--seed", type=int, default=None, help="run seed (seed)")
     p.add_argument("--episode-batching", action="store_true", default=None,
@@ -38,8 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_launch)
 
 
-# A small run for one machine, where the options and --run-config leave these unset.
-SMALL_RUN = {"num-evs": 3, "num-server-rounds": 2, "episodes-per-round": 2}
+# A small run for one machine, where the options and --run-config leave these unset: 2 rounds of pyproject's 4
+# episodes, so that each EV's warm-up (128 transitions) ends in round 1.
+SMALL_RUN = {"num-evs": 3, "num-server-rounds": 2}
 # Options of this command that set a run-config key.
 RUN_FLAGS = {"evs": "num-evs", "rounds": "num-server-rounds", "episodes": "episodes-per-round", "algo": "algo",
              "seed": "seed", "episode_batching": "episode-batching", "episode_wire": "episode-wire",
