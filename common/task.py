@@ -62,6 +62,8 @@ def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:
             # the run's clock: no EV can move the grid to an episode the run does not have
             "run_episodes": run.num_server_rounds * run.episodes_per_round,
             "episodes_per_round": run.episodes_per_round, "resumed": run.resume,
+            # the episode's wire is the run's: a batch per episode only where the EVs plan and send it whole
+            "wire": "batch" if run.episode_batching and run.episode_wire == "batch" else "slots",
             **world_grid_settings(world_config(run))}
 
 

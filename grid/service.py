@@ -31,7 +31,7 @@ from common.run_config import FlowerRunConfig
 from grid.network import load_case
 from grid.price_schedule import PriceSchedule
 from grid.rate_limit import TokenBuckets
-from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError
+from grid.world import GridServiceConfig, GridWorld, SlotResult, WorldError, recorded_episode
 
 log = logging.getLogger("fedv2g.grid")
 SERVICE = "fedv2g.grid.v1.Grid"
@@ -349,7 +349,7 @@ def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
 # Options that the run config decides when one is given (`--run-config`): the one or the other.
 RUN_OPTIONS = {"evs": "--evs", "seed": "--seed", "deadline": "--deadline", "first_deadline": "--first-deadline",
                "config": "--config", "world": "--world", "price_source": "--price-source",
-               "price_dir": "--price-dir"}
+               "price_dir": "--price-dir", "wire": "--wire"}
 
 
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
@@ -374,6 +374,11 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
                         f"{d['first_slot_deadline_s'].default:g})")
     parser.add_argument("--seed", type=int, default=None,
                         help=f"run seed: picks each episode's price day (default {d['world_seed'].default})")
+    parser.add_argument("--wire", choices=("slots", "batch"), default=None,
+                        help="how EVs submit an episode: slots, one slot at a time (on a Session stream or by "
+                        "unary Submit), or batch, the whole episode in one Submit that the grid solves at once; "
+                        "a submission of the other kind is refused (default slots; a run config's "
+                        "episode-batching and episode-wire decide it)")
     parser.add_argument("--split", choices=("train", "test"), default="train", help="price days to draw from")
     parser.add_argument("--config", type=Path, default=None,
                         help="EV world config (JSON), as the EVs use: its prices, and its battery for the "
@@ -393,9 +398,9 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-key", type=Path, default=None, help="server private key (PEM)")
     parser.add_argument("--tls-client-ca", type=Path, default=None, help="CA of client certificates: mTLS")
     parser.add_argument("--restart-marker", type=Path, default=None, metavar="PATH",
-                        help="a file the grid creates when it starts; a grid that finds it was started again "
-                        "(a container's restart policy) and serves as a resumed run's grid, which opens at a "
-                        "round's first episode, where the EVs replay their round")
+                        help="a file the grid creates when it starts and where it records each episode it opens; "
+                        "a grid that finds it was started again (a container's restart policy) and opens the "
+                        "first episode of the recorded round (or of the next), where the EVs replay their round")
     parser.add_argument("--parent-pid", type=int, default=None, metavar="PID",
                         help="stop when process PID, the one that started this grid, is gone (a ServerApp "
                         "killed by `flwr stop` leaves no grid behind)")
@@ -411,15 +416,30 @@ def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorld
         run = FlowerRunConfig.from_text(args.run_config)
         if args.restart_marker is not None and args.restart_marker.exists():
             run = run.model_copy(update={"resume": True})  # as kept_grid starts it again
-        return (GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots,
-                                  **task.grid_settings(run)), task.world_config(run))
+        config = GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots,
+                                   **task.grid_settings(run))
+        return restarted(config, args.restart_marker), task.world_config(run)
     world_data = json.loads(args.config.read_text()) if args.config else {}
     if args.world:
         world_data["preset"] = args.world
     world = EVWorldConfig.model_validate(world_data)
     price_fields = {**({"source": args.price_source} if args.price_source else {}),
                     **({"data_dir": args.price_dir} if args.price_dir else {})}
-    return service_config(args, world), world.with_prices(**price_fields)
+    return restarted(service_config(args, world), args.restart_marker), world.with_prices(**price_fields)
+
+
+def restarted(config: GridServiceConfig, marker: Path | None) -> GridServiceConfig:
+    """`config` with its restart marker: the grid records there each episode it opens, and a grid that
+    finds a recorded episode was started again and opens the first episode of that round, where the
+    fleet replays (client.rounds). A marker that records none (the grid died before an episode)
+    leaves a run-config grid resumable at any round's first episode, as a resumed run is."""
+    if marker is None:
+        return config
+    update: dict[str, Any] = {"episode_record": str(marker)}
+    episode = recorded_episode(marker)
+    if episode is not None:
+        update["first_episode"] = episode - episode % config.episodes_per_round
+    return config.model_copy(update=update)
 
 
 def service_config(args: argparse.Namespace, world: EVWorldConfig) -> GridServiceConfig:
@@ -434,7 +454,7 @@ def service_config(args: argparse.Namespace, world: EVWorldConfig) -> GridServic
         case=args.case, solver=args.solver, n_evs=given(args.evs, "n_evs"), slots_per_episode=args.slots,
         slot_deadline_s=given(args.deadline, "slot_deadline_s"),
         first_slot_deadline_s=given(args.first_deadline, "first_slot_deadline_s"),
-        world_seed=given(args.seed, "world_seed"), **task.world_grid_settings(world),
+        world_seed=given(args.seed, "world_seed"), wire=given(args.wire, "wire"), **task.world_grid_settings(world),
     )
 
 
@@ -472,7 +492,8 @@ def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.
     cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", str(port),
            "--case", config.case, "--solver", config.solver, "--evs", str(config.n_evs),
            "--slots", str(config.slots_per_episode), "--deadline", str(config.slot_deadline_s),
-           "--first-deadline", str(config.first_slot_deadline_s), "--seed", str(config.world_seed)]
+           "--first-deadline", str(config.first_slot_deadline_s), "--seed", str(config.world_seed),
+           "--wire", config.wire]
     cmd += ["--secret-file", str(secret_file)] if secret_file else ["--insecure"]
     if price_source:
         cmd += ["--price-source", price_source]

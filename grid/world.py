@@ -18,10 +18,13 @@ import hashlib
 import hmac
 import logging
 import math
+import os
 import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -61,14 +64,22 @@ class GridServiceConfig(BaseModel):
         default_factory=lambda: _battery_limits_mw(BatteryConfig())[1], ge=0,
         description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c; default: the default battery's",
     )
+    wire: Literal["slots", "batch"] = Field(
+        "slots", description="how an episode is submitted, the grid's setting, never the first submitter's: "
+        "'slots', one slot at a time; 'batch', all its slots in one submission solved at once")
     world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
     fleet_seed: int = Field(0, description="the EVs' FleetConfig.fleet_seed: which stations EV K is given at Join")
     run_episodes: int | None = Field(
         None, ge=1, description="episodes of the run (rounds x episodes per round): no EV may name one beyond; "
         "None: a grid of no particular run, any episode")
     episodes_per_round: int = Field(1, ge=1, description="a resumed run starts at a multiple of this")
-    resumed: bool = Field(True, description="False: the run starts at episode 0, so a fresh grid opens there and "
+    resumed: bool = Field(False, description="False: the run starts at episode 0, so a fresh grid opens there and "
                           "nowhere else; True: at the first episode of any round (a resumed run's)")
+    first_episode: int | None = Field(None, ge=0, description="a restarted grid opens this episode first (the first "
+                                      "of the round its restart marker recorded) or the next round's first; None: as "
+                                      "`resumed` says")
+    episode_record: str | None = Field(None, description="a file where the grid records each episode it opens (its "
+                                       "restart marker), so that a grid started again knows where the fleet was")
     distinct_home_buses: bool = Field(True, description="the EVs' FleetConfig.distinct_home_buses")
 
     @model_validator(mode="after")
@@ -76,6 +87,20 @@ class GridServiceConfig(BaseModel):
         if self.ev_power_min_mw >= self.ev_power_max_mw:
             raise ValueError(f"ev_power_min_mw {self.ev_power_min_mw} must be below ev_power_max_mw")
         return self
+
+
+def record_episode(path: Path, episode: int) -> None:
+    """Write `episode` into `path` whole (another name, then renamed): a kill leaves the old record or the new."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(f"{episode}\n")
+    os.replace(tmp, path)
+
+
+def recorded_episode(path: Path) -> int | None:
+    """The episode a restart marker records; None for a marker that records none (a grid that died
+    before it opened an episode) or holds something else."""
+    text = path.read_text().strip() if path.exists() else ""
+    return int(text) if text.isdigit() else None
 
 
 class WorldError(Exception):
@@ -332,6 +357,8 @@ class GridWorld:
                 "FAILED_PRECONDITION", f"episode {episode} is {state}: the grid is at episode {self.episode}"
             )
         self.episode = episode
+        if self.config.episode_record is not None:
+            record_episode(Path(self.config.episode_record), episode)
         # Absent EVs (disconnected, or late at a deadline) stay absent until they submit again.
         self.members = list(self.evs)
         self.slot = 0
@@ -346,7 +373,14 @@ class GridWorld:
         episode would then be over): a run that is not resumed starts at 0, a resumed one at a round's
         first episode."""
         cfg = self.config
-        if not cfg.resumed and episode != 0:
+        # A restarted grid: the fleet replays the round it was in, or, if that round had just ended,
+        # goes on with the next one; it cannot be anywhere else.
+        if cfg.first_episode is not None and episode not in (cfg.first_episode,
+                                                             cfg.first_episode + cfg.episodes_per_round):
+            raise WorldError("FAILED_PRECONDITION", f"episode {episode}: this grid was started again and opens "
+                             f"episode {cfg.first_episode} (the first of the round its restart marker recorded) or "
+                             f"{cfg.first_episode + cfg.episodes_per_round} (the next round's) first")
+        if cfg.first_episode is None and not cfg.resumed and episode != 0:
             raise WorldError("FAILED_PRECONDITION", f"episode {episode}: this run starts at episode 0")
         if episode % cfg.episodes_per_round:
             raise WorldError("FAILED_PRECONDITION", f"episode {episode}: a run resumes at a round's first episode "
@@ -374,6 +408,7 @@ class GridWorld:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: a submission needs at least one action")
         for slot, bus, power in actions:
             self._check_action(ev, episode, slot, bus, power)
+        self._check_wire(ev_id, len(actions))
         if episode < self.episode or (episode == self.episode and self.slot >= self.config.slots_per_episode):
             raise WorldError(
                 "FAILED_PRECONDITION", f"episode {episode} is already over (the grid is at {self.episode})"
@@ -406,6 +441,17 @@ class GridWorld:
             self._arm_deadline(episode, slot)
         self._maybe_close()
         return 1
+
+    def _check_wire(self, ev_id: str, n_actions: int) -> None:
+        """A submission of the grid's wire only: a per-slot submission in a batched episode would re-arm
+        the batch's deadline as a slot's, and a batch in a per-slot episode would skip its barrier."""
+        batch = self.config.wire == "batch"
+        if batch and n_actions != self.config.slots_per_episode:
+            raise WorldError("FAILED_PRECONDITION", f"EV {ev_id!r}: this grid's wire is 'batch': submit an episode's "
+                             f"{self.config.slots_per_episode} slots in one submission, not {n_actions}")
+        if not batch and n_actions > 1:
+            raise WorldError("FAILED_PRECONDITION", f"EV {ev_id!r}: this grid's wire is 'slots': submit one slot at a "
+                             f"time, not {n_actions} in one submission")
 
     def _submit_batch(self, ev: _EV, actions: list[tuple[int, int, float]]) -> int:
         slots = sorted(a[0] for a in actions)

@@ -23,6 +23,10 @@ pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast 
 EVS, ROUNDS, EPISODES = 3, 2, 2
 LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
 BATCH = 16
+# The distributed run's agent settings (its run config's defaults), given to the local engine too
+DEFAULTS = FlowerRunConfig()
+AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
+         "init_alpha": DEFAULTS.init_alpha}
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +39,7 @@ def local_rewards(tmp_path) -> np.ndarray:
     base = EVWorldConfig()
     world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
     cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
-                      agent={"batch_size": BATCH}, world=world)
+                      agent=AGENT, world=world)
     LocalEngine(cfg, tmp_path / "local", progress=False).train()
     with (tmp_path / "local" / "metrics.csv").open() as f:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])

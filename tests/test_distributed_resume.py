@@ -25,13 +25,17 @@ pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast 
 EVS, EPISODES, ROUNDS = 3, 2, 2
 LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
 BATCH = 16
+# The distributed run's agent settings (its run config's defaults), given to the local engine too
+DEFAULTS = FlowerRunConfig()
+AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
+         "init_alpha": DEFAULTS.init_alpha}
 
 
 def local_rewards(tmp_path) -> np.ndarray:
     base = EVWorldConfig()
     world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
     cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
-                      agent={"batch_size": BATCH}, world=world)
+                      agent=AGENT, world=world)
     LocalEngine(cfg, tmp_path / "local", progress=False).train()
     with (tmp_path / "local" / "metrics.csv").open() as f:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])
@@ -97,9 +101,9 @@ def test_server_records_the_run_config_and_refuses_a_resume_that_changes_it(tmp_
     from common.run_config import FlowerRunConfig
     from server.server_app import check_or_save_run_config
 
-    first = FlowerRunConfig(num_server_rounds=2, seed=3)
+    first = FlowerRunConfig(num_server_rounds=2, seed=3, episodes_per_round=2)
     check_or_save_run_config(tmp_path, first)
-    more_rounds = FlowerRunConfig(num_server_rounds=6, seed=3, resume=True, slot_deadline_s=9.0)
+    more_rounds = FlowerRunConfig(num_server_rounds=6, seed=3, episodes_per_round=2, resume=True, slot_deadline_s=9.0)
     check_or_save_run_config(tmp_path, more_rounds)  # more rounds, another deadline: the same run
     other = FlowerRunConfig(num_server_rounds=6, seed=3, resume=True, episodes_per_round=5, algo="sac")
     with pytest.raises(ValueError) as err:

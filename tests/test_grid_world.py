@@ -99,7 +99,7 @@ def test_disconnected_ev_is_not_waited_for(net74):
 
 def test_episode_batch_equals_slot_by_slot(net74):
     async def scenario(batched: bool):
-        world = make_world(net74)
+        world = make_world(net74, wire="batch" if batched else "slots")
         evs = joined(world, 3, connected=True)
         out = []
         world.listen("ev-0", out.extend)
@@ -171,7 +171,7 @@ def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net
     """A resumed run's first episode is its round's first (here 6), not 0; after it, only 7 is next."""
 
     async def scenario():
-        world = make_world(net74)
+        world = make_world(net74, resumed=True)
         evs = joined(world, 3, connected=True)
         for slot in range(world.config.slots_per_episode):
             for e, tok in evs:
@@ -244,3 +244,87 @@ def test_one_ev_cannot_move_the_clock_where_the_run_never_goes(net74):
         assert resumed.episode == 4
 
     run(scenario())
+
+
+def test_a_grid_of_no_run_opens_episode_0_first_so_no_ev_sets_the_clock(net74):
+    """A grid started without a run config (`fedv2g grid serve --evs 30 --secret-file F`): the first EV
+    to submit cannot fix the world's episode at 2**62 (every other EV's episode 0 would be over)."""
+    async def scenario():
+        world = make_world(net74)  # GridServiceConfig's defaults: no run, not resumed
+        (ev, tok), (other, other_tok), _ = joined(world, 3)
+        for episode in (2**62, 6, 1):
+            with pytest.raises(WorldError, match="this run starts at episode 0") as err:
+                world.submit(ev, tok, episode, [(0, 2, 0.0)])
+            assert err.value.code == "FAILED_PRECONDITION"
+        assert world.episode == -1
+        world.submit(other, other_tok, 0, [(0, world.evs[other].bus_ids[0], 0.0)])  # the fleet's episode 0
+        assert world.episode == 0
+
+    run(scenario())
+
+
+def test_a_restarted_grid_opens_the_round_its_marker_recorded(net74, tmp_path):
+    """The grid records each episode it opens in its restart marker; one started again with that marker
+    opens the first episode of the recorded round (where the EVs replay) or of the next round."""
+    from grid.service import restarted
+
+    marker = tmp_path / "grid-started"
+
+    async def first_life():
+        world = make_world(net74, resumed=True, episodes_per_round=2, episode_record=str(marker))
+        (ev, tok), *_ = joined(world, 3)
+        world.submit(ev, tok, 4, [(0, 2, 0.0)])
+        assert marker.read_text() == "4\n"
+        for slot in range(world.config.slots_per_episode):  # episode 4 ends; 5 opens and is recorded
+            for e, t in joined_tokens(world):
+                if (slot, e) != (0, ev):
+                    world.submit(e, t, 4, [(slot, world.evs[e].bus_ids[0], 0.0)])
+        world.submit(ev, tok, 5, [(0, 2, 0.0)])
+        assert marker.read_text() == "5\n"
+
+    run(first_life())
+    config = restarted(make_world(net74, episodes_per_round=2).config, marker)
+    assert (config.first_episode, config.episode_record) == (4, str(marker))
+
+    async def second_life(first: int, refused: int):
+        world = GridWorld(net74, config, SECRET)
+        (ev, tok), *_ = joined(world, 3)
+        with pytest.raises(WorldError, match="started again and opens episode 4 .* or 6") as err:
+            world.submit(ev, tok, refused, [(0, 2, 0.0)])
+        assert err.value.code == "FAILED_PRECONDITION"
+        world.submit(ev, tok, first, [(0, 2, 0.0)])
+        assert world.episode == first
+
+    run(second_life(4, 2))  # the round of episode 5 replayed from its start
+    run(second_life(6, 8))  # or, had it ended, the next round
+    assert restarted(make_world(net74).config, tmp_path / "none").first_episode is None  # no record yet
+
+
+def joined_tokens(world: GridWorld) -> list[tuple[str, str]]:
+    return [(e, ev_token(SECRET, e)) for e in world.evs]
+
+
+def test_the_wire_is_the_grids_a_per_slot_ev_cannot_hold_a_batched_episode(net74):
+    """A batched grid: ev-a submits episode 0 whole, ev-b then one slot. ev-b's slot is refused naming
+    the wire, so the batch's deadline stands: the episode closes at it, ev-b and the absent ev-c idle in
+    every slot. A per-slot grid refuses a batch the same way."""
+    async def scenario():
+        world = make_world(net74, wire="batch")
+        (a, a_tok), (b, b_tok), _ = joined(world, 3, connected=True)
+        out: list = []
+        world.listen(a, out.extend)
+        n = world.config.slots_per_episode
+        world.submit(a, a_tok, 0, [(s, world.evs[a].bus_ids[0], 0.01) for s in range(n)])
+        with pytest.raises(WorldError, match="this grid's wire is 'batch'") as err:
+            world.submit(b, b_tok, 0, [(0, world.evs[b].bus_ids[0], 0.01)])
+        assert err.value.code == "FAILED_PRECONDITION"
+        await asyncio.sleep(world.config.first_slot_deadline_s + 0.3)
+        assert [r.slot for r in out] == list(range(n)) and all(set(r.idle) == {"ev-1", "ev-2"} for r in out)
+        slots = make_world(net74)
+        (c, c_tok), *_ = joined(slots, 3)
+        with pytest.raises(WorldError, match="this grid's wire is 'slots'") as err:
+            slots.submit(c, c_tok, 0, [(s, slots.evs[c].bus_ids[0], 0.0) for s in range(n)])
+        assert err.value.code == "FAILED_PRECONDITION" and slots.episode == -1
+
+    run(scenario())
+

@@ -178,7 +178,9 @@ def run_serve(args: argparse.Namespace) -> int:
     grid_log.info("prices: %s", prices.prices.report.summary())
     if args.restart_marker is not None:
         if args.restart_marker.exists():
-            grid_log.warning("started again (%s exists): serving as a resumed run's grid", args.restart_marker)
+            where = (f"; it opens episode {config.first_episode} or {config.first_episode + config.episodes_per_round}"
+                     " first" if config.first_episode is not None else "")
+            grid_log.warning("started again (%s exists): serving as a resumed run's grid%s", args.restart_marker, where)
         try:
             args.restart_marker.parent.mkdir(parents=True, exist_ok=True)
             args.restart_marker.touch()
