@@ -1,7 +1,8 @@
 """TensorBoard event files beside metrics.csv: the local engine's per episode, the ServerApp's per round.
 
 `tensorboard --logdir OUT` shows them. TensorBoard is the `tracking` extra (in `dev`, so in the
-README's set-up); without it a run writes its CSV files only and says so once. The events are written
+README's set-up); without it a run writes its CSV files only and says so once. Weights & Biases, the
+`wandb` extra, is the local engine's on request (`fedv2g train --wandb offline`). The events are written
 with TensorBoard's own writer, not torch's SummaryWriter: the ServerApp must not import torch, since
 in the Simulation Engine it runs in a thread of the process whose other threads import the ClientApp
 (and torch) at the same moment, and a second thread importing torch midway fails ("partially
@@ -41,6 +42,25 @@ class Board:
         self._writer.close()
 
 
+class WandbRun:
+    """A Weights & Biases run of the local engine (`fedv2g train --wandb offline|online`): the same
+    scalars as the board. Offline runs stay in `folder`/wandb (`wandb sync` uploads them later)."""
+
+    def __init__(self, folder: Path, mode: str, name: str, config: dict[str, Any]) -> None:
+        try:
+            import wandb
+        except ImportError:
+            raise ValueError("--wandb needs Weights & Biases: pip install 'fedv2g[wandb]'") from None
+        folder.mkdir(parents=True, exist_ok=True)
+        self._run = wandb.init(project="fedv2g", name=name, dir=str(folder), mode=mode, config=config)
+
+    def add_scalars(self, prefix: str, values: dict[str, float], step: int) -> None:
+        self._run.log({f"{prefix}/{name}": float(v) for name, v in values.items()}, step=step)
+
+    def close(self) -> None:
+        self._run.finish()
+
+
 def tensorboard(folder: Path) -> Board | None:
     """A Board on `folder`, or None where TensorBoard is not installed."""
     try:
@@ -51,6 +71,7 @@ def tensorboard(folder: Path) -> Board | None:
 
 
 def add_scalars(board: Any, prefix: str, values: dict[str, float], step: int) -> None:
-    """Board.add_scalars where there is a board."""
-    if board is not None:
-        board.add_scalars(prefix, values, step)
+    """add_scalars on each tracker given: a Board, a WandbRun, a list of them, or None."""
+    for tracker in board if isinstance(board, list) else [board]:
+        if tracker is not None:
+            tracker.add_scalars(prefix, values, step)

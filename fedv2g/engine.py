@@ -10,6 +10,7 @@ exactly where an uninterrupted run ends (every random draw is keyed by run seed,
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import time
 from collections.abc import Callable
@@ -29,7 +30,7 @@ from common.ev_config import EVWorldConfig
 from common.fedavg import fedavg_agent_axis
 from common.run_config import numbered_files
 from common.spaces import space_fields, world_spaces
-from common.tracking import add_scalars, tensorboard
+from common.tracking import WandbRun, add_scalars, tensorboard
 
 CHECKPOINT_VERSION = 1
 METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
@@ -132,9 +133,15 @@ def build_config(profile: str = "quick", overrides: dict[str, Any] | None = None
 class LocalEngine:
     """The fleet, its batched agent and the run's files under `out_dir`."""
 
-    def __init__(self, config: TrainConfig, out_dir: Path, *, progress: bool = True):
+    def __init__(self, config: TrainConfig, out_dir: Path, *, progress: bool = True, wandb: str = "off"):
+        """`wandb`: off, offline or online: the run's scalars to Weights & Biases too (common.tracking)."""
         self.config, self.out = config, Path(out_dir)
         self.progress = progress
+        if wandb not in ("off", "offline", "online"):
+            raise ValueError(f"wandb {wandb!r}: choose off, offline or online")
+        if wandb != "off" and importlib.util.find_spec("wandb") is None:
+            raise ValueError("--wandb needs Weights & Biases: pip install 'fedv2g[wandb]'")
+        self.wandb = wandb
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
         self.spec = algo_spec(config.algo)
@@ -199,7 +206,9 @@ class LocalEngine:
         writer = csv.DictWriter(writer_file, METRIC_FIELDS)
         if new_file:
             writer.writeheader()
-        board = tensorboard(self.out / "tensorboard")
+        board: list[Any] = [tensorboard(self.out / "tensorboard")]
+        if self.wandb != "off":
+            board.append(WandbRun(self.out, self.wandb, self.out.name, cfg.model_dump(mode="json")))
         total = (cfg.rounds - self.next_round) * cfg.episodes_per_round
         bar = _progress(total, f"{cfg.algo}", self.progress)
         history: list[EpisodeMetrics] = []
@@ -233,8 +242,9 @@ class LocalEngine:
         finally:
             bar.close()
             writer_file.close()
-            if board is not None:
-                board.close()
+            for tracker in board:
+                if tracker is not None:
+                    tracker.close()
         return history
 
 

@@ -237,3 +237,14 @@ def test_tensorboard_has_every_reward_part_per_episode(uninterrupted):
     tags = board.Tags()["scalars"]
     assert {f"reward/{k}" for k in ("sum", "power", "anxiety", "grid")} <= set(tags), tags
     assert [e.step for e in board.Scalars("reward/sum")] == list(range(6))  # 3 rounds x 2 episodes
+
+
+def test_wandb_offline_records_the_run(tmp_path, monkeypatch):
+    pytest.importorskip("wandb", reason="the wandb extra (in dev)")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    out = tmp_path / "wb"
+    LocalEngine(small_config(rounds=1), out, progress=False, wandb="offline").train()
+    runs = list((out / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and list(runs[0].glob("*.wandb")), sorted(p.name for p in (out / "wandb").iterdir())
+    with pytest.raises(ValueError, match="choose off, offline or online"):
+        LocalEngine(small_config(rounds=1), out, progress=False, wandb="cloud")

@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--no-evaluate", action="store_true", help="skip the held-out evaluation at the end")
     train.add_argument("--eval-days", type=int, default=None, help="held-out weekdays to evaluate on (100)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--wandb", choices=("off", "offline", "online"), default="off",
+                       help="the run's scalars to Weights & Biases too (offline: kept in OUT/wandb for `wandb "
+                       "sync`; the wandb extra); TensorBoard's event files are written either way")
     train.set_defaults(func=run_train)
 
     ev = subparsers.add_parser(
@@ -75,7 +78,7 @@ def run_train(args: argparse.Namespace) -> int:
         config = build_config(args.profile, overrides)
         if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not args.resume:
             raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
-        engine = LocalEngine(config, args.out, progress=not args.no_progress)
+        engine = LocalEngine(config, args.out, progress=not args.no_progress, wandb=args.wandb)
         if args.resume:
             start = engine.resume()
             print(f"resuming {args.out} at round {start} of {config.rounds}", file=sys.stderr)
