@@ -140,6 +140,30 @@ def n_step_transitions(steps: list[tuple[np.ndarray, ...]], rewards: list[np.nda
     return out
 
 
+def _step_episode(env: FleetEnv, agent: BatchedAgent, obs: np.ndarray, actions: list[np.ndarray] | None,
+                  deterministic: bool) -> tuple[list[tuple[np.ndarray, ...]], dict[str, np.ndarray], np.ndarray,
+                                                np.ndarray, np.ndarray]:
+    """Step every slot from `obs`, with the given (N, 1) actions or the agent's. Returns per slot (obs,
+    action, reward without the grid part, reward's grid part, next obs, terminated); the reward
+    components summed; and per slot g_t, the lowest voltage and (L, N) whether the grid counted each EV."""
+    slots = env.n_slots
+    steps: list[tuple[np.ndarray, ...]] = []
+    g, v_min, counted = np.empty(slots), np.full(slots, np.inf), np.ones((slots, env.n), dtype=bool)
+    comps = {k: np.zeros(env.n) for k in ("r_power", "r_anxiety")}
+    w = env.config.reward
+    for t in range(slots):
+        a = actions[t] if actions is not None else agent.act(obs, deterministic=deterministic)
+        next_obs, _, terminated, _, info = env.step(agent.request(a)[:, 0])
+        r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
+        comps["r_power"] += r_power
+        comps["r_anxiety"] += r_anxiety
+        # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
+        steps.append((obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
+        g[t], v_min[t], counted[t] = info["g_mw"], info["v_min_pu"], info["grid_counted"]
+        obs = next_obs
+    return steps, comps, g, v_min, counted
+
+
 def run_episode(
     env: FleetEnv,
     agent: BatchedAgent,
@@ -153,36 +177,29 @@ def run_episode(
     options: dict | None = None,
 ) -> EpisodeMetrics:
     """Run one episode (and, when `learn`, store its transitions and take its gradient steps)."""
-    w = env.config.reward
     # A continuous training simulation (EVWorldConfig.train_protocol): each episode starts from the SoC and
     # the overnight home session the EV's previous episode ended with; the first one, and an EV that has
     # no earlier episode of this run (one that joins late), start afresh at 00:00.
     carry = learn and env.config.train_protocol == "continuous" and env.can_carry
     obs = env.reset(seed=episode_seed(run_seed, episode),
                     options={"episode": episode, "carry": carry, **(options or {})})
-    n, slots = env.n, env.n_slots
+    slots = env.n_slots
     exploring = learn and len(agent.replay) < loop.learning_starts
     if exploring:
         cfg = agent.config
         random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
-    # Per slot: (obs, action, reward without the grid part, reward's grid part, next obs, terminated).
-    steps: list[tuple[np.ndarray, ...]] = []
-    g, v_min = np.empty(slots), np.full(slots, np.inf)
-    comps = {k: np.zeros(n) for k in ("r_power", "r_anxiety")}
-    for t in range(slots):
-        a = random_a[t][:, None] if exploring else agent.act(obs, deterministic=deterministic)
-        next_obs, _, terminated, _, info = env.step(agent.request(a)[:, 0])
-        r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
-        comps["r_power"] += r_power
-        comps["r_anxiety"] += r_anxiety
-        # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
-        steps.append((obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
-        g[t], v_min[t] = info["g_mw"], info["v_min_pu"]
-        obs = next_obs
+    actions = [random_a[t][:, None] for t in range(slots)] if exploring else None
+    steps, comps, g, v_min, counted = _step_episode(env, agent, obs, actions, deterministic)
     if env.episode_batching:
         # One grid call for the whole episode; the rewards are complete before any gradient step.
         settled = env.settle_grid()
-        g, v_min = settled["g_mw"], settled["v_min_pu"]
+        if not settled["counted"].all():
+            # The grid closed the episode before this EV's batch arrived (a late EV): it took power 0
+            # there, so the episode is stepped again with the same actions at power 0 where not counted.
+            obs = env.rewind(~settled["counted"])
+            steps, comps, *_ = _step_episode(env, agent, obs, [s[1] for s in steps], deterministic)
+            settled = env.settle_grid()
+        g, v_min, counted = settled["g_mw"], settled["v_min_pu"], settled["counted"]
         steps = [(o, a, r, settled["r_sum_grid"][t], o2, d) for t, (o, a, r, _, o2, d) in enumerate(steps)]
     comps["r_grid"] = np.sum([s[3] for s in steps], axis=0)
     comps["r_sum"] = np.sum([s[2] + s[3] for s in steps], axis=0)
@@ -193,7 +210,12 @@ def run_episode(
             steps[-1] = (*last[:5], np.ones_like(last[5]))
         rewards = [(r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale
                    for _, _, r_rest, r_grid, _, _ in steps]
-        for o, a, r_learn, o2, d in n_step_transitions(steps, rewards, loop.n_step, agent.config.gamma):
+        for t, (o, a, r_learn, o2, d) in enumerate(n_step_transitions(steps, rewards, loop.n_step,
+                                                                        agent.config.gamma)):
+            # A slot the grid did not count (a late EV's) was idle whatever the policy chose: no
+            # transition through it is learned from.
+            if not counted[t : t + loop.n_step].all():
+                continue
             # The action the policy chose: what the battery could not take (SoC bounds, driving) is
             # part of the environment's response to it, as a clipped action is in SB3.
             agent.replay.add(o, a.astype(np.float32), r_learn.astype(np.float32), o2, d.astype(np.float32))

@@ -8,7 +8,16 @@ Slots of an episode close in order. A slot closes when every EV of the episode h
 at its deadline (counted from the first submission of the slot, in the time the grid ran:
 `sleep_running`); an EV that did not report is counted idle (power 0) and named in the broadcast.
 An EV that missed a deadline, or whose connection dropped, is "absent": later slots do not wait for
-it until it submits again, so a vanished client costs one deadline, never a stall.
+it until it submits again, so a vanished client costs one deadline, never a stall. An episode's
+first slot also waits for EVs that have not joined yet (a fleet still starting), and each EV that
+joins while it waits gives the rest a full first-slot deadline again.
+
+A late EV catches up instead of being refused: a submission for a slot that closed without it (or
+an EV that joined after the episode's first slot, and so rides along idle) is dropped, the EV is
+sent the broadcasts of the slots it missed, which count it idle, and it goes on at the open slot,
+which waits for it again. Its own record of the missed slots then holds the power 0 the grid used
+(client.envs.fleet_env). The closed slots of the last `episodes_per_round + 1` episodes are kept
+for this, so an EV catches up anywhere in its round.
 """
 
 from __future__ import annotations
@@ -132,6 +141,9 @@ class SlotResult:
     v_max_pu: float
     feasible: bool
 
+    def __post_init__(self) -> None:
+        self.counted_set = frozenset(self.counted)  # an EV's "was I counted" in O(1)
+
 
 @dataclass
 class _Slot:
@@ -163,6 +175,8 @@ JOINS_PER_S_PER_EV = 2.0
 # them as stale. A wait of DEADLINE_TICK_S costs one wake-up, and only while a slot waits for a late EV.
 DEADLINE_TICK_S = 0.5
 STALL_S = 1.0
+# How often the grid says, while an episode's first slot waits for EVs still joining, how many are in.
+STARTING_LOG_S = 15.0
 
 
 async def sleep_running(delay: float) -> None:
@@ -202,6 +216,16 @@ class GridWorld:
         self._episode_started = 0.0
         self._episode_idle = 0
         self._first_deadline_passed = False
+        self._deadline_slot = 0  # the slot the armed deadline closes (-1: an episode batch)
+        self._joined_first_slot: set[str] = set()  # EVs whose join gave the first slot a fresh deadline
+        self._starting_logged = 0.0
+        # Catching up (the module's docstring): each kept episode's closed slots in slot order; for each
+        # listening EV, the (episode, slot) from which its stream got every broadcast; late submissions
+        # per EV in the running episode (at most one per slot: a loop of them is refused).
+        self._closed: dict[int, list[SlotResult]] = {}
+        self._heard_from: dict[str, tuple[int, int]] = {}
+        self._replayed: dict[str, set[tuple[int, int]]] = {}  # of them, sent to its stream since it opened
+        self._late: dict[str, int] = {}
         self.joins = TokenBuckets(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)
 
     # ------------------------------------------------------------------ membership
@@ -237,11 +261,28 @@ class GridWorld:
         known = self.evs.get(ev_id)
         if known is not None:  # a restarted client rejoins
             known.bus_ids, known.absent, known.leaving = tuple(bus_ids), False, False
-            return known.bus_ids
-        self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
-        if self._members_open():
-            self.members.append(ev_id)
+        else:
+            self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
+            if self._members_open():
+                self.members.append(ev_id)
+        self._fleet_starting(ev_id)
         return self.evs[ev_id].bus_ids
+
+    def _fleet_starting(self, ev_id: str) -> None:
+        """An EV joined while its episode's first slot waits: the fleet is still starting (processes
+        importing torch take turns on the cores), so the rest get a full first-slot deadline again, once
+        per EV and episode (a vanished EV then costs one deadline after the last arrival)."""
+        if (self.episode < 0 or self.slot != 0 or self._first_deadline_passed or self._deadline_task is None
+                or ev_id in self._joined_first_slot or ev_id not in self.members):
+            return
+        self._joined_first_slot.add(ev_id)
+        self._arm_deadline(self.episode, self._deadline_slot)
+        now = time.perf_counter()
+        if now - self._starting_logged >= STARTING_LOG_S:
+            self._starting_logged = now
+            log.info("episode %d: %d of %d EVs joined; its first slot waits for the rest (the fleet is still "
+                     "starting), %.0f s after the last to join at most", self.episode, len(self.members),
+                     self.config.n_evs, self.config.first_slot_deadline_s)
 
     def _admit(self, ev_id: str) -> None:
         """Count a join of `ev_id` (authenticated: one who only claims the id cannot use up its joins)."""
@@ -282,8 +323,12 @@ class GridWorld:
         """
         if listener is not None:
             self._listeners[ev_id] = listener
+            self._heard_from[ev_id] = (self.episode, self.slot)  # every broadcast from here on reaches it
+            self._replayed.pop(ev_id, None)
             return
         self._listeners.pop(ev_id, None)
+        self._heard_from.pop(ev_id, None)
+        self._replayed.pop(ev_id, None)
         self._disconnected(ev_id)
 
     def unlisten(self, ev_id: str, listener: Listener) -> None:
@@ -367,6 +412,11 @@ class GridWorld:
         self._episode_started = time.perf_counter()
         self._episode_idle = 0
         self._first_deadline_passed = False
+        self._joined_first_slot = set()
+        self._late = {}
+        self._closed[episode] = []
+        while len(self._closed) > self.config.episodes_per_round + 1:
+            del self._closed[min(self._closed)]
 
     def _check_first_episode(self, episode: int) -> None:
         """One EV must not move the world's clock where the run never goes (2**62: every other EV's
@@ -409,24 +459,14 @@ class GridWorld:
         for slot, bus, power in actions:
             self._check_action(ev, episode, slot, bus, power)
         self._check_wire(ev_id, len(actions))
-        if episode < self.episode or (episode == self.episode and self.slot >= self.config.slots_per_episode):
-            raise WorldError(
-                "FAILED_PRECONDITION", f"episode {episode} is already over (the grid is at {self.episode})"
-            )
+        if self._catch_up(ev, episode, min(a[0] for a in actions)):
+            return 0
         self._open_episode(episode)
         if ev_id not in self.members and self._members_open():
             self.members.append(ev_id)
-        if ev_id not in self.members:
-            raise WorldError(
-                "FAILED_PRECONDITION", f"EV {ev_id!r} joined during episode {episode}; it takes part from the next"
-            )
         if len(actions) > 1:
             return self._submit_batch(ev, actions)
         slot, bus, power = actions[0]
-        if slot < self.slot:
-            raise WorldError(
-                "FAILED_PRECONDITION", f"slot {slot} of episode {episode} is stale: it closed (now at {self.slot})"
-            )
         if slot > self.slot:
             raise WorldError(
                 "FAILED_PRECONDITION", f"slot {slot} of episode {episode} is in the future (now at {self.slot})"
@@ -441,6 +481,45 @@ class GridWorld:
             self._arm_deadline(episode, slot)
         self._maybe_close()
         return 1
+
+    def _catch_up(self, ev: _EV, episode: int, slot: int) -> bool:
+        """Whether a submission from `slot` of `episode` is late: that slot closed without the EV, or the
+        EV joined after the episode's first slot (it rides along idle). A late one is dropped; the EV's
+        stream is sent the broadcasts of the closed slots from `slot` on that it has not had, and in the
+        running episode it is no longer absent, so the open slot waits for it. A repeat of a slot that
+        counted the EV, an episode no longer kept, or more late submissions than the episode has slots
+        are refused."""
+        running = episode == self.episode
+        late = episode < self.episode or (running and (
+            slot < self.slot or (ev.ev_id not in self.members and not self._members_open())))
+        if not late:
+            return False
+        closed = self._closed.get(episode)
+        if closed is None:
+            raise WorldError("FAILED_PRECONDITION", f"episode {episode} is already over (the grid is at "
+                             f"{self.episode}, and keeps the slots of its last {len(self._closed)} episodes)")
+        if slot < len(closed) and ev.ev_id in closed[slot].counted_set:
+            raise WorldError("ALREADY_EXISTS", f"EV {ev.ev_id!r} already submitted slot {slot} of episode {episode}: "
+                             f"it closed with this EV's power counted (the grid is at slot {self.slot})")
+        count = self._late.get(ev.ev_id, 0) + 1
+        if count > self.config.slots_per_episode:
+            raise WorldError("RESOURCE_EXHAUSTED", f"EV {ev.ev_id!r}: {count} late submissions in episode "
+                             f"{self.episode}, more than its {self.config.slots_per_episode} slots")
+        self._late[ev.ev_id] = count
+        heard = self._heard_from.get(ev.ev_id)
+        listener = self._listeners.get(ev.ev_id)
+        replayed = self._replayed.setdefault(ev.ev_id, set())
+        missed = [r for r in closed[slot:] if heard is not None and (r.episode, r.slot) < heard
+                  and (r.episode, r.slot) not in replayed]
+        if running:
+            ev.absent = False
+        if missed and listener is not None:
+            listener(missed)
+            replayed.update((r.episode, r.slot) for r in missed)  # each missed slot is sent once
+        if closed[slot:] and (slot == 0 or ev.ev_id in closed[slot - 1].counted_set):  # a stretch starts
+            log.info("EV %r is late: slots %d-%d of episode %d closed without it, counted idle; it goes on from "
+                     "there", ev.ev_id, slot, closed[-1].slot, episode)
+        return True
 
     def _check_wire(self, ev_id: str, n_actions: int) -> None:
         """A submission of the grid's wire only: a per-slot submission in a batched episode would re-arm
@@ -485,6 +564,7 @@ class GridWorld:
     def _arm_deadline(self, episode: int, slot: int) -> None:
         first = slot <= 0
         delay = self.config.first_slot_deadline_s if first else self.config.slot_deadline_s
+        self._deadline_slot = slot
         if self._deadline_task is not None:
             self._deadline_task.cancel()
         self._deadline_task = asyncio.get_running_loop().create_task(self._deadline(episode, slot, delay))
@@ -493,6 +573,9 @@ class GridWorld:
         await sleep_running(delay)
         if episode != self.episode:
             return
+        if slot <= 0 and len(self.members) < self.config.n_evs:
+            log.warning("episode %d: its first slot closes at its deadline with %d of %d EVs joined; the rest "
+                        "catch up idle when they come", episode, len(self.members), self.config.n_evs)
         self._first_deadline_passed = True
         if slot == -1 and self._batched:
             for e in self._waiting_for(set(self._batched)):
@@ -561,10 +644,15 @@ class GridWorld:
             self._deadline_task.cancel()
             self._deadline_task = None
         self.slot = slots[-1][0] + 1
-        self._episode_idle += sum(len(r.idle) for r in results)
+        self._closed[self.episode].extend(results)
+        # Idle EV-slots of the fleet: the members that did not report and the EVs not in the episode at all
+        # (joined late, or not yet), so that a late EV's slots count whichever way it missed them.
+        fleet = max(self.config.n_evs, len(self.evs))
+        self._episode_idle += sum(fleet - len(r.counted) for r in results)
         for listener in list(self._listeners.values()):
             listener(results)
         if self.slot >= self.config.slots_per_episode:
             took = time.perf_counter() - self._episode_started
-            log.info("episode %d: %d EVs, %d slots in %.2f s, %d idle EV-slots",  # one line per episode
-                     self.episode, len(members), self.slot, took, self._episode_idle)
+            fleet = max(self.config.n_evs, len(self.evs))
+            log.info("episode %d: %d EVs, %d slots in %.2f s, %d idle EV-slots of %d",  # one line per episode
+                     self.episode, len(members), self.slot, took, self._episode_idle, fleet * self.slot)

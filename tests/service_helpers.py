@@ -170,3 +170,67 @@ def proxy_main(argv: list[str]) -> None:
         await server.serve_forever()
 
     asyncio.run(serve())
+
+
+def start_learning_ev(group: ProcessGroup, target: str, k: int, run_config: str, go_file: Path, *,
+                      episodes: int = 2, pause_s: float = 0.0) -> Path:
+    """EV k as a ClientApp runs it (FleetEnv on a RemoteGridLink, a learning agent, run_episode) for
+    episodes 0..episodes-1 of the run `run_config` (`flwr run --run-config` text), once `go_file` exists,
+    `pause_s` before each slot; returns its log (`ev_events`): {"joined"}, then per episode its own
+    record of each slot, then {"done"} or {"error"}."""
+    settings = {"target": target, "k": k, "run_config": run_config, "go_file": str(go_file),
+                "episodes": episodes, "pause_s": pause_s}
+    group.start(f"learning-ev-{k}", _helper_cmd("learning_ev_main", json.dumps(settings)), env=_helper_env())
+    return group.log_dir / f"learning-ev-{k}.log"
+
+
+def learning_ev_main(argv: list[str]) -> None:
+    """See `start_learning_ev`. Each episode's record: per slot whether the grid counted the EV, the
+    power and rate the battery took, and its SoC before and after (the last pass: a batched episode
+    the grid closed without the EV is stepped again at power 0)."""
+    from client.envs.fleet_env import FleetEnv
+    from client.envs.remote_grid import RemoteGridLink
+    from client.rounds import agent_for
+    from client.training import LoopConfig, run_episode
+    from common import task
+    from common.run_config import FlowerRunConfig
+    from grid.world import ev_token
+
+    s = json.loads(argv[0])
+    cfg, k = FlowerRunConfig.from_text(s["run_config"]), s["k"]
+
+    def say(**event: object) -> None:
+        print(json.dumps({**event, "at": time.monotonic()}), flush=True)
+
+    try:
+        agent = agent_for(cfg, k)
+        with RemoteGridLink(s["target"], f"ev-{k}", None, ev_token(SECRET, f"ev-{k}"), timeout_s=60,
+                            episode_wire=cfg.episode_wire) as link:
+            env = FleetEnv(task.world_config(cfg), grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
+            record: dict[int, dict] = {}
+            step = env.step
+
+            def recorded_step(actions):  # the EV's own record of each slot, as the env applied it
+                time.sleep(s["pause_s"])
+                soc = float(env._soc[0])
+                out = step(actions)
+                info = out[4]
+                record[info["slot"]] = {"counted": bool(info["grid_counted"][0]), "power": float(info["power_mw"][0]),
+                                        "rate": float(info["a_applied"][0]), "soc_before": soc,
+                                        "soc": float(info["soc"][0]), "plugged": bool(info["plugged"][0])}
+                if not cfg.episode_batching:
+                    say(slot=info["slot"], counted=record[info["slot"]]["counted"])
+                return out
+
+            env.step = recorded_step  # type: ignore[method-assign]
+            say(joined=k)
+            while not Path(s["go_file"]).exists():
+                time.sleep(0.05)
+            loop = LoopConfig(**task.loop_settings(cfg))
+            for e in range(s["episodes"]):
+                record.clear()
+                m = run_episode(env, agent, cfg.seed, e, grid_reward=True, learn=True, loop=loop)
+                say(episode=e, sum=m.sum, slots=[record[t] for t in range(env.n_slots)])
+        say(done=s["episodes"])
+    except Exception as exc:  # noqa: BLE001 - the test reads what went wrong
+        say(error=type(exc).__name__, message=str(exc))

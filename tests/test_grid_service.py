@@ -197,7 +197,7 @@ def test_stale_slot_and_session_stream_refusals(service):
     s.Submit(sub("ev-a", 0, bus=2), timeout=5)
     s.Submit(sub("ev-b", 0, bus=4), timeout=5)  # the last one: slot 0 closes
     got_code, details = code_of(lambda: s.Submit(sub("ev-a", 0, bus=2), timeout=5))
-    assert got_code == grpc.StatusCode.FAILED_PRECONDITION and "slot 0 of episode 0 is stale" in details, details
+    assert got_code == grpc.StatusCode.ALREADY_EXISTS and "already submitted slot 0 of episode 0" in details, details
 
     for messages, text in [
         ([sub("ev-a", 1, bus=2), sub("ev-a", 2, bus=2, ev_id="ev-b", token="")],

@@ -160,9 +160,11 @@ def test_duplicate_and_stale(net74):
         assert err.value.code == "ALREADY_EXISTS"
         for e, tok in evs[1:]:
             world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
-        with pytest.raises(WorldError, match="slot 0 of episode 0 is stale") as err:
+        # A slot that closed with the EV counted, submitted again: a duplicate, not a late EV.
+        with pytest.raises(WorldError, match="already submitted slot 0 of episode 0: it closed with this EV's "
+                           "power counted") as err:
             world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.0)])
-        assert err.value.code == "FAILED_PRECONDITION"
+        assert err.value.code == "ALREADY_EXISTS"
 
     run(scenario())
 
@@ -177,11 +179,12 @@ def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net
             for e, tok in evs:
                 world.submit(e, tok, 6, [(slot, world.evs[e].bus_ids[0], 0.0)])
         assert (world.episode, world.slot) == (6, world.config.slots_per_episode)
-        for episode, text in [(8, "episode 8 is in the future: the grid is at episode 6"),
-                              (5, "episode 5 is already over"), (6, "episode 6 is already over")]:
+        for episode, text, code in [(8, "episode 8 is in the future: the grid is at episode 6", "FAILED_PRECONDITION"),
+                                    (5, "episode 5 is already over", "FAILED_PRECONDITION"),
+                                    (6, "already submitted slot 0 of episode 6", "ALREADY_EXISTS")]:
             with pytest.raises(WorldError, match=text) as err:
                 world.submit("ev-0", evs[0][1], episode, [(0, 2, 0.0)])
-            assert err.value.code == "FAILED_PRECONDITION"
+            assert err.value.code == code
         world.submit("ev-0", evs[0][1], 7, [(0, 2, 0.0)])
         assert world.episode == 7
 
@@ -328,3 +331,140 @@ def test_the_wire_is_the_grids_a_per_slot_ev_cannot_hold_a_batched_episode(net74
 
     run(scenario())
 
+
+
+async def until(predicate, limit_s: float = 10.0) -> None:
+    t0 = asyncio.get_running_loop().time()
+    while not predicate():
+        assert asyncio.get_running_loop().time() - t0 < limit_s, "the condition never came"
+        await asyncio.sleep(0.01)
+
+
+def test_a_late_ev_catches_up_per_slot_idle_where_it_missed_and_waited_for_again(net74):
+    """ev-2 misses slot 0's deadline and slot 1; its late submission of slot 0 is no refusal: it is told
+    of slots 0-1 (counted idle), and the open slot 2 waits for it again. An EV whose stream opened after
+    those slots closed (a reconnect) is sent them when it submits; each once."""
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3)
+        got: dict[str, list] = {e: [] for e, _ in evs}
+        for e, _ in evs[:2]:
+            world.listen(e, got[e].extend)
+        bus = {e: world.evs[e].bus_ids[0] for e, _ in evs}
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(0, bus[e], 0.01)])
+        await until(lambda: world.slot == 1)  # the first slot's deadline
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(1, bus[e], 0.01)])
+        assert world.slot == 2  # ev-2 absent: not waited for
+        world.listen("ev-2", got["ev-2"].extend)  # its stream opens now: slots 0 and 1 never reached it
+        assert world.submit("ev-2", evs[2][1], 0, [(0, bus["ev-2"], 0.02)]) == 0
+        assert [(r.slot, "ev-2" in r.counted_set) for r in got["ev-2"]] == [(0, False), (1, False)]
+        assert got["ev-2"][0].g_i_mw["ev-2"] == pytest.approx(0.0, abs=1e-12) and got["ev-2"][0] is got["ev-0"][0]
+        assert world.submit("ev-2", evs[2][1], 0, [(1, bus["ev-2"], 0.02)]) == 0  # its next slot: late too
+        assert len(got["ev-2"]) == 2  # sent once
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(2, bus[e], 0.01)])
+        assert world.slot == 2  # waits for ev-2 again
+        world.submit("ev-2", evs[2][1], 0, [(2, bus["ev-2"], 0.02)])
+        assert world.slot == 3 and got["ev-2"][-1].counted == ["ev-0", "ev-1", "ev-2"]
+        assert world._episode_idle == 2  # ev-2's slots 0 and 1
+
+    run(scenario())
+
+
+def test_late_submissions_are_bounded_and_a_repeat_is_refused(net74):
+    """A loop of late submissions (a faulty or hostile EV) gets RESOURCE_EXHAUSTED past one per slot;
+    an episode the grid no longer keeps is over."""
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3, connected=True)
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
+        await until(lambda: world.slot == 1)
+        for _ in range(world.config.slots_per_episode):
+            assert world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)]) == 0
+        with pytest.raises(WorldError, match="late submissions in episode 0") as err:
+            world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)])
+        assert err.value.code == "RESOURCE_EXHAUSTED"
+
+    run(scenario())
+
+
+def test_an_ev_that_joins_after_the_first_slot_rides_along_idle(net74):
+    """It is no member of the running episode: its submissions are dropped (no refusal), it hears every
+    slot, counted idle, and takes part from the next episode."""
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 2, connected=True)
+        out: list = []
+        world.listen("ev-0", out.extend)
+        for e, tok in evs:
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
+        await until(lambda: world.slot == 1)  # the third EV never joined: the first slot's deadline
+        late = ev_token(SECRET, "ev-2")
+        world.join("ev-2", [6, 40], late)
+        heard: list = []
+        world.listen("ev-2", heard.extend)
+        assert world.submit("ev-2", late, 0, [(0, 6, 0.01)]) == 0
+        assert [r.slot for r in heard] == [0]
+        for slot in range(1, world.config.slots_per_episode):
+            assert world.submit("ev-2", late, 0, [(slot, 6, 0.01)]) == 0
+            for e, tok in evs:
+                world.submit(e, tok, 0, [(slot, world.evs[e].bus_ids[0], 0.0)])
+        assert [r.slot for r in heard] == list(range(world.config.slots_per_episode))
+        assert not any("ev-2" in r.counted_set for r in heard)
+        assert world._episode_idle == world.config.slots_per_episode  # its every slot
+        world.submit("ev-2", late, 1, [(0, 6, 0.01)])
+        assert "ev-2" in world.members
+
+    run(scenario())
+
+
+def test_a_late_batch_catches_up_and_the_next_episode_waits_for_it(net74):
+    """Batched: ev-2's batch arrives after episode 0 closed at its deadline; it is told of the episode
+    (idle throughout) and episode 1 waits for it."""
+    async def scenario():
+        world = make_world(net74, wire="batch")
+        evs = joined(world, 3, connected=True)
+        n = world.config.slots_per_episode
+        heard: list = []
+        world.listen("ev-2", heard.extend)
+
+        def batch(e, tok, episode):
+            return world.submit(e, tok, episode, [(s, world.evs[e].bus_ids[0], 0.01) for s in range(n)])
+
+        for e, tok in evs[:2]:
+            batch(e, tok, 0)
+        await until(lambda: world.slot == n)
+        assert len(heard) == n and all("ev-2" in r.idle for r in heard)
+        assert batch("ev-2", evs[2][1], 0) == 0  # late: heard already, nothing sent again
+        assert len(heard) == n
+        for e, tok in evs[:2]:
+            batch(e, tok, 1)
+        assert (world.episode, world.slot) == (1, 0)  # waits for ev-2
+        batch("ev-2", evs[2][1], 1)
+        assert world.slot == n and all("ev-2" in r.counted_set for r in heard[n:])
+
+    run(scenario())
+
+
+def test_each_ev_that_joins_gives_a_starting_fleet_a_fresh_first_slot_deadline(net74):
+    """The first slot waits while EVs keep joining (a fleet still starting), one full deadline after the
+    last; an EV that joins again gives none."""
+    async def scenario():
+        world = make_world(net74, n_evs=4, first_slot_deadline_s=0.6)
+        (a, a_tok), = joined(world, 1)
+        world.submit(a, a_tok, 0, [(0, world.evs[a].bus_ids[0], 0.0)])
+        t0 = asyncio.get_running_loop().time()
+        for i in (1, 2):
+            await asyncio.sleep(0.4)
+            world.join(f"ev-{i}", [2 + 2 * i, 40], ev_token(SECRET, f"ev-{i}"))
+            world.join(a, [2, 40], a_tok)  # a known EV joining again: no extension
+        for i in (1, 2):
+            world.submit(f"ev-{i}", ev_token(SECRET, f"ev-{i}"), 0, [(0, 2 + 2 * i, 0.0)])
+        await until(lambda: world.slot == 1)
+        took = asyncio.get_running_loop().time() - t0
+        assert 1.3 <= took < 2.5, took  # 0.8 s of joins, then one full deadline
+
+    run(scenario())

@@ -172,6 +172,10 @@ class FleetEnv:
         self._obs = obs
         self._pending_power = np.zeros((L, self.n))
         self._pending_rate = np.zeros((L, self.n))
+        self._soc_start = self._soc.copy()
+        self._idle: NDArray[np.bool_] | None = None  # rewind(): slots stepped again at power 0
+        self._settled: list[GridReply] | None = None  # rewind(): the grid's answers, given already
+        self._replies: list[GridReply] | None = None  # settle_grid()'s, for a rewind
         self._last_grid = np.zeros((self.n, OBS_DIM_GRID))  # no broadcast yet in this episode
         self.sessions = sess
         self.n_slots = L
@@ -230,10 +234,17 @@ class FleetEnv:
         p = em.ev_power_mw(a, b.capacity_mwh, b.eta_c, b.eta_d)
         em.check_power_limits(p, *self.p_limits_mw)
         if self.episode_batching:
+            if self._idle is not None:  # a replayed episode (rewind): what the grid did not count was idle
+                a, p = np.where(self._idle[t], 0.0, a), np.where(self._idle[t], 0.0, p)
             self._pending_power[t], self._pending_rate[t] = p, a
             reply = GridReply(float("nan"), np.full(self.n, np.nan))  # settled after the episode
+            counted = np.ones(self.n, dtype=bool) if self._idle is None else ~self._idle[t]
         else:
             reply = self.grid.exchange(self._episode, t, self._bus[t], p)
+            counted = np.ones(self.n, dtype=bool) if reply.counted is None else np.asarray(reply.counted, dtype=bool)
+            # A late EV (its slot closed before its power reached the grid): the grid took power 0 for it,
+            # and so does its battery, so that both sides' physics agree.
+            a, p = np.where(counted, a, 0.0), np.where(counted, p, 0.0)
         use = b.driving_consumption_per_h * b.slot_hours
         driving_soc = np.maximum(soc - use, 0.0)
         shortfall = np.where(plugged, 0.0, np.maximum(use - soc, 0.0))  # trip energy the battery lacked
@@ -265,7 +276,7 @@ class FleetEnv:
             "driving_shortfall": shortfall,
             "price_norm": self._xi[t], "g_mw": reply.g_mw, "g_i_mw": reply.g_i_mw,
             "v_min_pu": reply.v_min_pu, "v_max_pu": reply.v_max_pu, "grid_feasible": reply.feasible,
-            "slot": t, "date": self.start_date,
+            "slot": t, "date": self.start_date, "grid_counted": counted,
             "price_source": self.price_source,
         }
         terminated = np.zeros(self.n, dtype=bool)
@@ -305,13 +316,32 @@ class FleetEnv:
             raise RuntimeError("settle_grid() is for episode_batching environments")
         if self._t != self.n_slots:
             raise RuntimeError(f"settle_grid() after the episode's last slot; now at slot {self._t} of {self.n_slots}")
-        replies = self.grid.exchange_episode(self._episode, self._bus, self._pending_power)
+        if self._settled is not None:  # a replayed episode: the grid's answers are known already
+            replies, self._settled = self._settled, None
+        else:
+            replies = self.grid.exchange_episode(self._episode, self._bus, self._pending_power)
+        self._replies = replies
         g = np.array([r.g_mw for r in replies], dtype=np.float64)
         g_i = np.stack([np.asarray(r.g_i_mw, dtype=np.float64) for r in replies])
         r_g = em.grid_reward(g[:, None], g_i, self._pending_rate)
+        counted = np.stack([np.ones(self.n, dtype=bool) if r.counted is None else np.asarray(r.counted, dtype=bool)
+                            for r in replies])
         return {"g_mw": g, "g_i_mw": g_i, "r_grid": r_g, "r_sum_grid": self.config.reward.lambda_g * r_g,
+                "counted": counted,
                 "v_min_pu": np.array([r.v_min_pu for r in replies]),
                 "v_max_pu": np.array([r.v_max_pu for r in replies])}
+
+    def rewind(self, idle: NDArray[np.bool_]) -> NDArray[np.float32]:
+        """Episode batching, after settle_grid: back to the episode's first slot, to be stepped again with
+        the same actions, where `idle` (L, n) is True at power 0 (the slots the grid did not count: a late
+        EV's), and settled again from the grid's answers already given. Returns the first observation."""
+        if self._replies is None or self._t != self.n_slots:
+            raise RuntimeError("rewind() after settle_grid(), at the episode's end")
+        if idle.shape != (self.n_slots, self.n):
+            raise ValueError(f"idle has shape {idle.shape}, the episode {(self.n_slots, self.n)}")
+        self._idle, self._settled, self._replies = idle.astype(bool), self._replies, None
+        self._soc, self._t = self._soc_start.copy(), 0
+        return self._observe(0)
 
     def day_problem(self) -> DayProblem:
         """The episode just reset, as a planner with perfect foresight sees it (before any step)."""

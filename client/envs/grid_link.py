@@ -24,6 +24,9 @@ class GridReply:
     v_min_pu: float = float("nan")  # lowest bus voltage with every EV (nan if not reported)
     v_max_pu: float = float("nan")
     feasible: bool = True  # every limit the network rates holds with every EV (voltages; branches where rated)
+    # (n,) whether the grid counted each submitted EV's power; False: the slot closed before it arrived (a late
+    # EV), and the grid took power 0 for it, as the environment then does. None: every EV counted.
+    counted: NDArray[np.bool_] | None = None
 
 
 @runtime_checkable

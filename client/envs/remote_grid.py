@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import logging
 import threading
 import time
 from collections.abc import Awaitable
@@ -60,6 +61,10 @@ CHANNEL_OPTIONS: list[tuple[str, int]] = [
 
 
 T = TypeVar("T")
+log = logging.getLogger("fedv2g.client")
+# Broadcasts a late EV may hold for slots it has not reached: the grid's kept episodes are a round's
+# plus one (grid.world), and a round of 31-day episodes is far beyond any run; more is a faulty grid.
+MAX_EARLY_BROADCASTS = 4096
 LEAVE_TIMEOUT_S = 2.0  # how long closing waits for the grid to take this EV's leaving
 
 
@@ -134,6 +139,8 @@ class RemoteGridLink:
         # When a list: per slot (submission sent, broadcast received) in time.perf_counter_ns, and
         # how many EVs the grid counted idle (for benchmarks; None: not kept).
         self.slot_log: list[tuple[int, int, int]] | None = None
+        self._early: dict[tuple[int, int], Any] = {}  # broadcasts of slots this EV has not reached yet
+        self._late_since: tuple[int, int] | None = None
         self.episode_prices: np.ndarray | None = None
         try:
             self.join = self._run(self._open(target, list(bus_ids or []), root_certificates, client_cert))
@@ -218,8 +225,12 @@ class RemoteGridLink:
         return [reply for action in actions for reply in await self._send(episode, [action])]
 
     async def _send(self, episode: int, actions: list[Any]) -> list[GridReply]:
-        """Submit actions on the session stream and read one broadcast per action's slot, in order."""
+        """Submit actions on the session stream and read one broadcast per action's slot, in order. A
+        slot whose broadcast came already (it closed while this EV was late) is not submitted: the grid
+        counted the EV idle there, and the reply says so (`GridReply.counted`)."""
         sent = time.perf_counter_ns()
+        if self._call is not None and all((episode, a.slot) in self._early for a in actions):
+            return await self._replies(episode, actions, sent)
         try:
             if self._call is None:
                 # A new session stream is authenticated by its first submission; later ones on the
@@ -234,33 +245,64 @@ class RemoteGridLink:
             raise _failure(exc, f"episode {episode}") from None
         except asyncio.InvalidStateError:  # written after the grid closed the stream (status follows)
             pass
+        return await self._replies(episode, actions, sent)
+
+    async def _replies(self, episode: int, actions: list[Any], sent: int) -> list[GridReply]:
         replies = []
         for action in actions:
-            deadline = self.read_deadline_s(action.slot)
+            reply = await self._broadcast(episode, action.slot)
+            self.last = reply
+            if self.slot_log is not None:
+                self.slot_log.append((sent, time.perf_counter_ns(), len(reply.idle)))
+            counted = self.ev_id in reply.counted
+            self._note_late(episode, action.slot, counted)
+            replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu,
+                                     reply.feasible, counted=np.array([counted])))
+        return replies
+
+    async def _broadcast(self, episode: int, slot: int) -> Any:
+        """The broadcast of `slot` of `episode`: one that came early (a late EV's stream holds the slots
+        that closed without it, and those the grid sent it on catching up), else the next ones read,
+        those of later slots kept for their turn and copies of used ones dropped."""
+        key = (episode, slot)
+        if key in self._early:
+            return self._early.pop(key)
+        deadline = self.read_deadline_s(slot)
+        while True:
             try:
                 # A stream ended with an error status raises it; a grid that froze, or whose host went
                 # away without closing the connection, answers nothing: the deadline bounds the wait.
                 reply = await asyncio.wait_for(self._call.read(), deadline)
             except grpc.RpcError as exc:
                 self._call = None
-                raise _failure(exc, f"slot {action.slot} of episode {episode}") from None
+                raise _failure(exc, f"slot {slot} of episode {episode}") from None
             except TimeoutError:
                 self._call.cancel()
                 self._call = None
-                raise GridUnavailableError(f"grid service unavailable: no broadcast of slot {action.slot} of "
+                raise GridUnavailableError(f"grid service unavailable: no broadcast of slot {slot} of "
                                            f"episode {episode} within {deadline:g} s") from None
             if reply is grpc.aio.EOF:
                 self._call = None
                 raise GridUnavailableError("grid service unavailable: it closed this EV's session")
-            if (reply.episode, reply.slot) != (episode, action.slot):
-                raise GridServiceError(
-                    f"expected the broadcast of {episode}/{action.slot}, got {reply.episode}/{reply.slot}")
-            self.last = reply
-            if self.slot_log is not None:
-                self.slot_log.append((sent, time.perf_counter_ns(), len(reply.idle)))
-            replies.append(GridReply(reply.g_mw, np.array([reply.g_i_mw]), reply.v_min_pu, reply.v_max_pu,
-                                     reply.feasible))
-        return replies
+            got = (reply.episode, reply.slot)
+            if got == key:
+                return reply
+            if got > key:
+                if len(self._early) >= MAX_EARLY_BROADCASTS:
+                    raise GridServiceError(f"the grid sent {len(self._early)} broadcasts beyond slot {slot} of "
+                                           f"episode {episode} that this EV has not reached")
+                self._early[got] = reply
+
+    def _note_late(self, episode: int, slot: int, counted: bool) -> None:
+        """Log where this EV's power stopped reaching the grid in time, and where it counts again."""
+        if not counted and self._late_since is None:
+            self._late_since = (episode, slot)
+            log.warning("EV %s: slot %d of episode %d closed before its power reached the grid: counted idle "
+                        "(power 0) on both sides until it catches up", self.ev_id, slot, episode)
+        elif counted and self._late_since is not None:
+            log.warning("EV %s: caught up at slot %d of episode %d (idle since slot %d of episode %d)",
+                        self.ev_id, slot, episode, *self._late_since[::-1])
+            self._late_since = None
 
     def close(self) -> None:
         if self._loop.is_closed():
