@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -32,9 +33,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 # The fleet (FEDV2G_COMPOSE_TEST_EVS=30 brings up the default 30-EV stack; its figures are in the README).
 EVS = int(os.environ.get("FEDV2G_COMPOSE_TEST_EVS", "3"))
-# Three episodes in the round: the grid is killed once episode 0 has closed (kill_the_grid_in_round_0),
-# and episodes 1 and 2 leave the kill seconds to land in the round.
-TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "3", "FEDV2G_LEARNING_STARTS": "24",
+# Four episodes in the round: the grid is killed once episode 0 has closed (kill_the_grid_in_round_0),
+# and episodes 1-3 leave the kill time to land in the round.
+TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "4", "FEDV2G_LEARNING_STARTS": "24",
         "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_SEED": "3",
         "FEDV2G_FIRST_SLOT_DEADLINE_S": str(max(120, 10 * EVS))}  # 30 ClientApps take minutes to start
 
@@ -119,26 +120,46 @@ def stack(docker_api, tmp_path_factory):
     print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; 3-EV stack up to the run's end in {run_s:.0f} s")
     rounds = [line for line in logs.splitlines() if "EVs replied in" in line]
     print(f"{EVS} EVs: `up -d` {up_s:.0f} s, to the run's end {run_s:.0f} s; {rounds[-1] if rounds else 'no round'}")
+    idle = idle_ev_slots(logs)
+    print(f"idle EV-slots of the episodes the grid closed (the killed one never closes): "
+          f"{sum(i for i, _ in idle)} of {sum(n for _, n in idle)} ({idle_share(idle):.1%}), per episode {idle}")
     print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
           f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
     (tmp / "compose.log").write_text(logs)  # the whole stack's logs, for a failure's reader
     return {"run_rc": (wait.stdout.read() if wait.stdout else "").strip(), "logs": logs, "out": out, "down": down,
-            "left": left, "grid_killed": killed, "grid_restarts": restarts}
+            "left": left, "grid_killed": killed, "grid_restarts": restarts, "idle": idle}
+
+
+def idle_ev_slots(logs: str) -> list[tuple[int, int]]:
+    """(idle EV-slots, EV-slots) of each episode the grid closed, from its log lines, in order."""
+    return [(int(i), int(n)) for i, n in re.findall(r"fedv2g\.grid episode \d+: .* (\d+) idle EV-slots of (\d+)", logs)]
+
+
+def idle_share(idle: list[tuple[int, int]]) -> float:
+    return sum(i for i, _ in idle) / max(1, sum(n for _, n in idle))
 
 
 def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
     """Once the grid container has closed episode 0, SIGKILL its process from the host: a crash (a
-    `podman kill` or `stop` is the user's own stop, which a restart policy leaves alone)."""
-    deadline = time.monotonic() + 600
-    while time.monotonic() < deadline:
-        logs = subprocess.run(["podman", "logs", container], capture_output=True, text=True, check=False)
-        if "episode 0: " in logs.stdout + logs.stderr:
-            pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container],
-                                     capture_output=True, text=True, check=True).stdout)
-            os.kill(pid, signal.SIGKILL)
-            killed.update(pid=pid, at=time.monotonic())
-            return
-        time.sleep(0.3)
+    `podman kill` or `stop` is the user's own stop, which a restart policy leaves alone). The grid's
+    log is followed as it is written (`podman logs -f`): polling it took up to seconds a look on a busy
+    machine, and a small fleet's round could end before the kill."""
+    follow = subprocess.Popen(["podman", "logs", "-f", container], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+    timer = threading.Timer(600, follow.kill)
+    timer.start()
+    try:
+        for line in follow.stdout or ():
+            if "fedv2g.grid episode 0: " in line:
+                pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container],
+                                         capture_output=True, text=True, check=True).stdout)
+                os.kill(pid, signal.SIGKILL)
+                killed.update(pid=pid, at=time.monotonic())
+                return
+    finally:
+        timer.cancel()
+        follow.kill()
+        follow.wait(10)
 
 
 def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
@@ -187,6 +208,14 @@ def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(
     replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS)), failures(stack["logs"])
     assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
+
+
+def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
+    """EVs slow to start (ClientApps importing torch on 2 cores) and the kill's replay: the first slot
+    waits while EVs keep joining, and a late EV catches up; of the episodes the grid closed (the killed
+    one never closes), under 5 % of EV-slots idle."""
+    assert len(stack["idle"]) >= 5, stack["idle"]  # episode 0 before the kill, the round's 4 after it
+    assert idle_share(stack["idle"]) < 0.05, stack["idle"]
 
 
 def test_the_global_model_differs_from_the_initial_one(stack):
