@@ -117,7 +117,7 @@ def stack(docker_api, tmp_path_factory):
             for kind, query in queries.items()}
     made = subprocess.run(["podman", "volume", "ls", "-q"], capture_output=True, text=True, check=False).stdout
     assert project not in made  # the stack's volumes are named after the project: none is left either way
-    print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; 3-EV stack up to the run's end in {run_s:.0f} s")
+    print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; {EVS}-EV stack up to the run's end in {run_s:.0f} s")
     rounds = [line for line in logs.splitlines() if "EVs replied in" in line]
     print(f"{EVS} EVs: `up -d` {up_s:.0f} s, to the run's end {run_s:.0f} s; {rounds[-1] if rounds else 'no round'}")
     idle = idle_ev_slots(logs)
@@ -150,7 +150,7 @@ def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
     timer.start()
     try:
         for line in follow.stdout or ():
-            if "fedv2g.grid episode 0: " in line:
+            if re.search(r"fedv2g\.grid episode 0: \d+ EVs, \d+ slots in ", line):  # episode 0 closed
                 pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container],
                                          capture_output=True, text=True, check=True).stdout)
                 os.kill(pid, signal.SIGKILL)
