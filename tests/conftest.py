@@ -1,12 +1,42 @@
-"""Shared fixtures: networks are loaded once per session (they are immutable)."""
+"""Shared fixtures: networks are loaded once per session (they are immutable); long checks' work
+starts in the background as soon as the suite holds them (tests/background.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import background
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _module(item: pytest.Item) -> str:
+    return getattr(getattr(item, "module", None), "__name__", "")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Checks with background work last: they wait for it, and it uses the time the others leave idle."""
+    items[:] = ([i for i in items if _module(i) not in background.JOBS]
+                + [i for i in items if _module(i) in background.JOBS])
+
+
+def pytest_collection_finish(session):
+    if session.config.option.collectonly:
+        return
+    wanted = {_module(i) for i in session.items} & set(background.JOBS)
+    session.config.stash[background.KEY] = {name: background.JOBS[name]() for name in sorted(wanted)}
+
+
+def pytest_sessionfinish(session):
+    for job in session.config.stash.get(background.KEY, {}).values():
+        job.stop()
+
+
+@pytest.fixture
+def background_job(request) -> background.Job:
+    """The background work of the requesting test's module (started when the suite was collected)."""
+    return request.config.stash[background.KEY][request.module.__name__]
 
 
 @pytest.fixture(scope="session")
@@ -42,3 +72,12 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def local_engine_rewards(tmp_path_factory):
+    """The local engine's per-episode rewards of the distributed tests' small run (distributed_helpers),
+    run once for every test that compares a distributed run with it."""
+    from distributed_helpers import local_rewards
+
+    return local_rewards(tmp_path_factory.mktemp("local-engine"))

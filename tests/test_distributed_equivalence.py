@@ -7,52 +7,32 @@ crosses the round's end through each EV's round state file as it does through th
 
 from __future__ import annotations
 
-import csv
 import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from distributed_helpers import BATCH, EPISODES, EVS, LOOP, ROUNDS
 
-from common.ev_config import EVWorldConfig
-from common.run_config import FlowerRunConfig
-from fedv2g.engine import LocalEngine, TrainConfig
-from fedv2g.launch import launch_local
+from fedv2g.launch import REPO
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
-EVS, ROUNDS, EPISODES = 3, 2, 2
-LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
-BATCH = 16
-# The distributed run's agent settings (its run config's defaults), given to the local engine too
-DEFAULTS = FlowerRunConfig()
-AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
-         "init_alpha": DEFAULTS.init_alpha}
-
-
-@pytest.fixture(scope="module")
-def local(tmp_path_factory) -> np.ndarray:
-    """The local engine's per-episode rewards, run once for every distributed schedule."""
-    return local_rewards(tmp_path_factory.mktemp("local-engine"))
-
-
-def local_rewards(tmp_path) -> np.ndarray:
-    base = EVWorldConfig()
-    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
-    cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
-                      agent=AGENT, world=world)
-    LocalEngine(cfg, tmp_path / "local", progress=False).train()
-    with (tmp_path / "local" / "metrics.csv").open() as f:
-        return np.array([float(r["sum"]) for r in csv.DictReader(f)])
-
 
 def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: str = "batch") -> np.ndarray:
+    """The run through `fedv2g launch --local`, a process of its own (as a user starts it, and so that
+    several can run at once: a launch owns its process's signal handlers)."""
     out = tmp_path / f"dist-{episode_batching}-{episode_wire}"
-    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=ROUNDS, episodes_per_round=EPISODES,
-                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
-                          batch_size=BATCH, first_slot_deadline_s=150, episode_batching=episode_batching,
-                          episode_wire=episode_wire)
-    rc = launch_local(run, out, timeout_s=600)
-    assert rc == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
+    settings = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
+                f"batch-size={BATCH} first-slot-deadline-s=150")
+    cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(EVS), "--rounds", str(ROUNDS),
+           "--episodes", str(EPISODES), "--run-config", settings, "--out", str(out)]
+    if episode_batching:
+        cmd += ["--episode-batching", "--episode-wire", episode_wire]
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
     per_round = []
     for rnd in range(ROUNDS):
         replies = json.loads((out / "server" / f"round-{rnd:03d}.json").read_text())["replies"]
@@ -61,10 +41,23 @@ def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: 
     return np.concatenate(per_round)
 
 
-@pytest.mark.parametrize(("episode_batching", "episode_wire"), [(False, "batch"), (True, "batch"), (True, "slots")],
-                         ids=["per-slot", "episode-batching", "planned-slot-by-slot"])
-def test_distributed_equals_local(tmp_path, local, episode_batching, episode_wire):
-    dist = distributed_rewards(tmp_path, episode_batching, episode_wire)
+SCHEDULES = {"per-slot": (False, "batch"), "episode-batching": (True, "batch"), "planned-slot-by-slot": (True, "slots")}
+
+
+@pytest.fixture(scope="module")
+def distributed(tmp_path_factory) -> dict[str, np.ndarray]:
+    """Each schedule's distributed run, the three side by side: their numbers do not depend on timing
+    (the first slot waits 150 s for the fleet, no EV is late), so they need not wait for each other."""
+    base = tmp_path_factory.mktemp("distributed")
+    with ThreadPoolExecutor(len(SCHEDULES)) as pool:
+        runs = {name: pool.submit(distributed_rewards, base, *schedule) for name, schedule in SCHEDULES.items()}
+        return {name: run.result() for name, run in runs.items()}
+
+
+@pytest.mark.parametrize("schedule", list(SCHEDULES))
+def test_distributed_equals_local(local_engine_rewards, distributed, schedule):
+    local = local_engine_rewards
+    dist = distributed[schedule]
     assert local.shape == dist.shape == (ROUNDS * EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     # and the episodes differ from one another (the check is not between constants)

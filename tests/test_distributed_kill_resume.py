@@ -28,8 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_distributed_launch import _processes_of_run
-from test_distributed_resume import BATCH, EPISODES, EVS, LOOP
+from distributed_helpers import BATCH, EPISODES, EVS, LOOP, processes_of_run
 
 from common.processes import process_tree, start_time
 from fedv2g.launch import REPO, command_line
@@ -111,7 +110,7 @@ def kill_after_round_0_and_resume(out: Path, victim: str) -> Killed:
     rc, stderr = finish(proc, 300)
     exit_s = time.monotonic() - killed_at
     survivors = [(pid, command_line(pid)) for pid, started in tree.items() if start_time(pid) == started]
-    survivors += _processes_of_run(out.resolve())  # also those started after the snapshot (round 1's ClientApps)
+    survivors += processes_of_run(out.resolve())  # also those started after the snapshot (round 1's ClientApps)
 
     def checkpoint() -> tuple[dict[str, int], dict[str, str]]:
         files = {p.name: p.stat().st_mtime_ns for p in (out / "server").glob("*round-000.*")}

@@ -16,6 +16,7 @@ from pathlib import Path
 import grpc
 import numpy as np
 import pytest
+from distributed_helpers import processes_of_run
 
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
@@ -89,7 +90,7 @@ def test_run_completes_and_changes_the_global_model(run):
     assert set(r0.files) == set(init) and r0.files
     assert any(not np.array_equal(init[k], r0[k]) for k in init), "round 0 did not change the global model"
     assert any(not np.array_equal(r0[k], r1[k]) for k in r0.files), "round 1 did not change the global model"
-    assert _processes_of_run(out.resolve()) == [], "processes of the run left running after it ended"
+    assert processes_of_run(out.resolve()) == [], "processes of the run left running after it ended"
 
 
 def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
@@ -142,24 +143,6 @@ def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None
     assert not out.exists()
 
 
-def _processes_of_run(out: Path) -> list[tuple[int, str]]:
-    """Live processes that belong to a launch in `out`: its folder is on their command line (grid's
-    secret, SuperLink's database) or is their working directory (SuperNodes and their children)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            cwd = os.readlink(entry / "cwd")
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, ProcessLookupError):
-            continue
-        if state != "Z" and (str(out) in cmd or cwd == str(out) or cwd.startswith(f"{out}/")):
-            found.append((int(entry.name), cmd))
-    return found
-
-
 def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     import subprocess
     import sys
@@ -176,10 +159,10 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
         deadline = time.monotonic() + 120
         # the run is submitted (the launcher opens flwr-run.log as it starts `flwr run`, after every
         # SuperNode) and the grid, SuperLink and SuperNodes are running
-        while not ((out / "logs" / "flwr-run.log").exists() and len(_processes_of_run(out)) >= 4):
+        while not ((out / "logs" / "flwr-run.log").exists() and len(processes_of_run(out)) >= 4):
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
             time.sleep(0.2)
-        started = _processes_of_run(out)
+        started = processes_of_run(out)
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(120)
     finally:
@@ -189,9 +172,9 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     assert rc == 130, stderr
     assert "interrupted; every process it started is stopped" in stderr
     deadline = time.monotonic() + 10  # processes killed by the launcher may take a moment to be reaped
-    while _processes_of_run(out) and time.monotonic() < deadline:
+    while processes_of_run(out) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert _processes_of_run(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
+    assert processes_of_run(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
 
 
 def test_evaluate_reads_the_distributed_runs_global_model(run, tmp_path) -> None:

@@ -14,32 +14,12 @@ import json
 
 import numpy as np
 import pytest
+from distributed_helpers import BATCH, EPISODES, EVS, LOOP, ROUNDS
 
-from common.ev_config import EVWorldConfig
 from common.run_config import FlowerRunConfig
-from fedv2g.engine import LocalEngine, TrainConfig
 from fedv2g.launch import launch_local
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
-
-EVS, EPISODES, ROUNDS = 3, 2, 2
-LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
-BATCH = 16
-# The distributed run's agent settings (its run config's defaults), given to the local engine too
-DEFAULTS = FlowerRunConfig()
-AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
-         "init_alpha": DEFAULTS.init_alpha}
-
-
-def local_rewards(tmp_path) -> np.ndarray:
-    base = EVWorldConfig()
-    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
-    cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
-                      agent=AGENT, world=world)
-    LocalEngine(cfg, tmp_path / "local", progress=False).train()
-    with (tmp_path / "local" / "metrics.csv").open() as f:
-        return np.array([float(r["sum"]) for r in csv.DictReader(f)])
-
 
 def launch(out, rounds: int, resume: bool, seed: int = 0) -> int:
     run = FlowerRunConfig(num_evs=EVS, num_server_rounds=rounds, episodes_per_round=EPISODES, seed=seed,
@@ -54,7 +34,7 @@ def round_rewards(out, rnd: int) -> np.ndarray:
     return np.mean([r["sum"] for r in replies], axis=0)  # mean over EVs, per episode
 
 
-def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path):
+def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path, local_engine_rewards):
     out = tmp_path / "dist"
     assert launch(out, 1, resume=False) == 0, (out / "logs" / "flwr-run.log").read_text()[-3000:]
     first = round_rewards(out, 0)
@@ -70,7 +50,7 @@ def test_resumed_distributed_run_ends_where_an_uninterrupted_one_does(tmp_path):
         rounds = [int(r["round"]) for r in csv.DictReader(f)]
     assert rounds == [0] * (EVS * EPISODES) + [1] * (EVS * EPISODES)  # round 0 was not run again
     dist = np.concatenate([first, round_rewards(out, 1)])
-    local = local_rewards(tmp_path)
+    local = local_engine_rewards
     assert local.shape == dist.shape == (ROUNDS * EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     for k in range(EVS):  # each EV keeps its last two rounds' states

@@ -116,22 +116,32 @@ def health(target: str):
         return pb_grpc.GridStub(channel).Health(pb.HealthRequest(), timeout=5)
 
 
-def test_an_ev_that_waits_a_minute_for_the_first_slot_keeps_its_connection(tmp_path):
+FIRST_DEADLINE_S = 90.0  # gRPC's default policy cut such an EV off after 60 to 80 s (4 to 5 pings)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def lone_ev(tmp_path_factory) -> Iterator[Path]:
+    """A grid of 2 EVs and the one EV that comes, started with the module: it waits FIRST_DEADLINE_S
+    at the first slot, mostly asleep, so the module's other tests run meanwhile (its own grid and EV
+    processes: nothing they freeze or cut is its)."""
+    tmp_path = tmp_path_factory.mktemp("lone-ev")
+    with grid_service(tmp_path, "--evs", "2", "--first-deadline", str(FIRST_DEADLINE_S),
+                      "--price-source", "synthetic", secret=SECRET) as (target, _):
+        group = ProcessGroup(tmp_path / "evs")
+        try:
+            yield start_ev(group, target, "ev-0")
+        finally:
+            group.stop()
+
+
+def test_an_ev_that_waits_a_minute_for_the_first_slot_keeps_its_connection(lone_ev):
     """One EV of two waits 90 s alone at the first slot (the other never comes: a fleet still
     starting). Its keepalive pings (every 15 s, no data in between) must not count as abuse: the grid
     permits one every 10 s, so the EV gets its slot at the deadline (an episode of the EVs that came),
     not a GOAWAY "too_many_pings" after the third ping."""
     from client.envs.remote_grid import KEEPALIVE_TIME_MS
 
-    first_deadline_s = 90.0  # gRPC's default policy cut such an EV off after 60 to 80 s (4 to 5 pings)
-    assert first_deadline_s > 5 * KEEPALIVE_TIME_MS / 1000
-    with grid_service(tmp_path, "--evs", "2", "--first-deadline", str(first_deadline_s),
-                      "--price-source", "synthetic", secret=SECRET) as (target, _):
-        group = ProcessGroup(tmp_path / "evs")
-        try:
-            alone = start_ev(group, target, "ev-0")
-            wait_until(lambda: ev_finished(alone), "the lone EV's first slot closes", timeout_s=first_deadline_s + 60)
-        finally:
-            group.stop()
-    events = ev_events(alone)
+    assert FIRST_DEADLINE_S > 5 * KEEPALIVE_TIME_MS / 1000
+    wait_until(lambda: ev_finished(lone_ev), "the lone EV's first slot closes", timeout_s=FIRST_DEADLINE_S + 60)
+    events = ev_events(lone_ev)
     assert [e.get("slot") for e in events[:-1]] == list(range(SLOTS)) and events[-1].get("done") == SLOTS, events

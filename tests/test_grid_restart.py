@@ -189,14 +189,15 @@ def kill_the_grid_in(address: str, episode: int, killed: list[int]) -> None:
         os.kill(pid, signal.SIGKILL)
 
 
-def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupted_one_does(tmp_path):
+def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupted_one_does(tmp_path,
+                                                                                            local_engine_rewards):
     """The Simulation Engine's run (`flwr run .`, grid-spawn): the ServerApp's grid is SIGKILLed in
     round 1's first episode (the second still needs the grid, so the EVs notice whenever the kill
     lands); the ServerApp starts it again, every EV replays round 1 from its state
     of round 0, and the run's rewards equal the local engine's uninterrupted run (as the distributed
     path does, tests/test_distributed_equivalence.py)."""
+    from distributed_helpers import BATCH, EPISODES, EVS, LOOP, ROUNDS
     from sim_helpers import flwr_sim_run
-    from test_distributed_resume import BATCH, EPISODES, EVS, LOOP, ROUNDS, local_rewards
 
     grid_port = free_port()
     killed: list[int] = []
@@ -212,14 +213,14 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
     rounds = [json.loads((tmp_path / "server" / f"round-{r:03d}.json").read_text())["replies"] for r in range(ROUNDS)]
     assert [r["tries"] for r in rounds[0]] == [1] * EVS and all(r["tries"] >= 2 for r in rounds[1])
     dist = np.concatenate([np.mean([r["sum"] for r in replies], axis=0) for replies in rounds])
-    np.testing.assert_allclose(dist, local_rewards(tmp_path), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dist, local_engine_rewards, rtol=1e-5, atol=1e-5)
 
 
-def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_one(tmp_path):
+def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_one(tmp_path, local_engine_rewards):
     """`fedv2g launch --local`'s grid SIGKILLed in the round's first episode (the second still needs
     the grid, so the EVs notice whenever the kill lands): the launcher starts it
     again, the EVs replay the round, and its rewards equal the local engine's uninterrupted round."""
-    from test_distributed_resume import BATCH, EVS, LOOP, local_rewards
+    from distributed_helpers import BATCH, EPISODES, EVS, LOOP
 
     from fedv2g.launch import launch_local
 
@@ -236,4 +237,4 @@ def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_o
     replies = json.loads((tmp_path / "dist" / "server" / "round-000.json").read_text())["replies"]
     assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
     dist = np.mean([r["sum"] for r in replies], axis=0)
-    np.testing.assert_allclose(dist, local_rewards(tmp_path)[:EPISODES], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dist, local_engine_rewards[:EPISODES], rtol=1e-5, atol=1e-5)

@@ -1,32 +1,25 @@
-"""`pip install` of the project into a fresh venv, as a user without root or Debian's set-up would:
+"""`pip install` of the project into a fresh venv (started with the suite: tests/background.py), as a
+user without root or Debian's set-up would:
 no Ipopt, no Pyomo, no Ray. The environments by name, a short fedsac run of the local engine on the
 sweep solver with its evaluation, and a clear error for the OPF it does not have."""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-import venv
 
 import pytest
-
-from fedv2g.launch import REPO
+from background import plain_env
 
 pytestmark = pytest.mark.slow
 
 
-def test_a_plain_pip_install_trains_and_evaluates_without_ipopt(tmp_path):
-    home = tmp_path / "venv"
-    venv.EnvBuilder(with_pip=True).create(home)
+def test_a_plain_pip_install_trains_and_evaluates_without_ipopt(tmp_path, background_job):
+    home, install = background_job.procs["pip"]  # started with the suite (tests/background.py)
     py = home / "bin" / "python"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["PATH"] = f"{home / 'bin'}:/usr/bin:/bin"  # not the project's .venv, not /usr/local/bin's ipopt
-    # the same torch as the project's .venv (pyproject pins it): from pip's wheel folders where set
-    install = subprocess.run([str(py), "-m", "pip", "install", "-q", str(REPO)], env=env, capture_output=True,
-                             text=True, timeout=1500)
-    assert install.returncode == 0, install.stdout[-3000:] + install.stderr[-3000:]
+    env = plain_env(home)
+    assert install.wait(timeout=1500) == 0, (background_job.base / "pip.log").read_text()[-3000:]
     for missing in ("pyomo", "ray"):  # the opf and simulation extras stay out of a plain install
         probe = subprocess.run([str(py), "-c", f"import {missing}"], env=env, capture_output=True, cwd=tmp_path)
         assert probe.returncode != 0, f"{missing} was installed by a plain pip install"

@@ -1,9 +1,10 @@
 """`flwr run .` on Flower's Simulation Engine: every EV's ClientApp runs at once (server.sim_patch).
 
-30 EVs, the paper's fleet and `flwr run .`'s default: far more than the 6 ClientApps that Flower
-1.42's default thread pool runs at once on 2 cores, so without the patch the grid's first slot
-would wait for EVs that have not started, and count them idle. The ServerApp spawns the grid
-service for the run (grid-spawn = true in pyproject). About 8 GB of memory, ~3 minutes on 2 cores.
+10 EVs: more than the 6 ClientApps that Flower 1.42's default thread pool runs at once on 2 cores,
+so without the patch 4 EVs could not start before the first 6 had ended their round, and the grid
+would count them idle where they were missing (the 30-EV fleet runs the same way: the README's
+`flwr run` line, tests/test_flwr_run.py at a small size). The ServerApp spawns the grid service for
+the run (grid-spawn = true in pyproject). About 3 GB of memory, ~1 minute on 2 cores.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from fedv2g.launch import resolve_prices
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
-EVS = 30
+EVS = 10
 
 
 def test_simulation_runs_all_clientapps_at_once(tmp_path):
@@ -32,7 +33,7 @@ def test_simulation_runs_all_clientapps_at_once(tmp_path):
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     grid_log = (tmp_path / "server" / "grid.log").read_text()
     assert f"episode 0: {EVS} EVs, 24 slots" in grid_log, grid_log[-2000:]
-    assert "0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
+    assert " 0 idle EV-slots" in grid_log, grid_log[-2000:]  # all of them stepped together, none waited out
     expected = f"real prices from {folder}" if source == "isone" else "SYNTHETIC prices"
     assert expected in grid_log, grid_log[:600]  # and the EVs agreed (check_same_prices), or the run failed
     assert (tmp_path / "server" / "global-round-000.npz").exists()
