@@ -81,3 +81,16 @@ def local_engine_rewards(tmp_path_factory):
     from distributed_helpers import local_rewards
 
     return local_rewards(tmp_path_factory.mktemp("local-engine"))
+
+
+@pytest.fixture(scope="session")
+def reference_launch(tmp_path_factory):
+    """The distributed tests' small run, launched once (distributed_helpers.ReferenceLaunch): the
+    equivalence test's per-slot schedule and the kill-and-resume tests' uninterrupted run."""
+    from distributed_helpers import ReferenceLaunch
+
+    launch = ReferenceLaunch(tmp_path_factory.mktemp("reference-launch") / "run")
+    yield launch
+    if launch.proc.poll() is None:
+        launch.proc.kill()
+        launch.proc.wait()

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,38 @@ BATCH = 16
 DEFAULTS = FlowerRunConfig()
 AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
          "init_alpha": DEFAULTS.init_alpha}
+
+
+# The small run's settings on the launcher's command line. The deadlines are far above any wait an EV
+# of these runs needs on a loaded machine, so that no EV is counted idle and every run of it computes
+# the same rounds, bit for bit (FedAvg averages in EV order; each EV trains on one thread).
+SETTINGS = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
+            f"batch-size={BATCH} first-slot-deadline-s=600 slot-deadline-s=60")
+REPO = Path(__file__).resolve().parents[1]
+
+
+def launch_cmd(out: Path, *flags: str) -> list[str]:
+    """`fedv2g launch --local` of the small run into `out`, a process of its own (as a user starts it;
+    several can run at once, as a launch owns its process's signal handlers)."""
+    return [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(EVS), "--rounds", str(ROUNDS),
+            "--episodes", str(EPISODES), "--run-config", SETTINGS, "--out", str(out), *flags]
+
+
+class ReferenceLaunch:
+    """The small run launched once, uninterrupted and slot by slot, for every test that compares with
+    it (conftest's `reference_launch`): started when first asked for, read when it has ended."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.proc = subprocess.Popen(launch_cmd(out), cwd=REPO, stderr=subprocess.PIPE, text=True)
+        self._stderr: str | None = None
+
+    def done(self, timeout_s: float = 900) -> Path:
+        """Its folder, once it has ended; AssertionError with its error output if it failed."""
+        if self._stderr is None:
+            _, self._stderr = self.proc.communicate(timeout=timeout_s)
+        assert self.proc.returncode == 0, self._stderr[-3000:]
+        return self.out
 
 
 def local_rewards(folder: Path) -> np.ndarray:

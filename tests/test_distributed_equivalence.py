@@ -9,30 +9,18 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed_helpers import BATCH, EPISODES, EVS, LOOP, ROUNDS
-
-from fedv2g.launch import REPO
+from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
 
-def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: str = "batch") -> np.ndarray:
-    """The run through `fedv2g launch --local`, a process of its own (as a user starts it, and so that
-    several can run at once: a launch owns its process's signal handlers)."""
-    out = tmp_path / f"dist-{episode_batching}-{episode_wire}"
-    settings = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
-                f"batch-size={BATCH} first-slot-deadline-s=150")
-    cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(EVS), "--rounds", str(ROUNDS),
-           "--episodes", str(EPISODES), "--run-config", settings, "--out", str(out)]
-    if episode_batching:
-        cmd += ["--episode-batching", "--episode-wire", episode_wire]
-    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
-    assert done.returncode == 0, done.stderr[-3000:]
+def distributed_rewards(out: Path) -> np.ndarray:
+    """A finished launch's per-episode rewards (mean over EVs), both rounds."""
     per_round = []
     for rnd in range(ROUNDS):
         replies = json.loads((out / "server" / f"round-{rnd:03d}.json").read_text())["replies"]
@@ -41,17 +29,29 @@ def distributed_rewards(tmp_path, episode_batching: bool = False, episode_wire: 
     return np.concatenate(per_round)
 
 
-SCHEDULES = {"per-slot": (False, "batch"), "episode-batching": (True, "batch"), "planned-slot-by-slot": (True, "slots")}
+SCHEDULES = {"per-slot": (), "episode-batching": ("--episode-batching", "--episode-wire", "batch"),
+             "planned-slot-by-slot": ("--episode-batching", "--episode-wire", "slots")}
 
 
 @pytest.fixture(scope="module")
-def distributed(tmp_path_factory) -> dict[str, np.ndarray]:
+def distributed(tmp_path_factory, reference_launch) -> dict[str, np.ndarray]:
     """Each schedule's distributed run, the three side by side: their numbers do not depend on timing
-    (the first slot waits 150 s for the fleet, no EV is late), so they need not wait for each other."""
+    (the deadlines are far above any wait, no EV is late), so they need not wait for each other. The
+    per-slot run is the session's reference launch (the kill-and-resume tests' uninterrupted run)."""
     base = tmp_path_factory.mktemp("distributed")
+
+    def launched(name: str) -> Path:
+        if not SCHEDULES[name]:
+            return reference_launch.done()
+        out = base / name
+        done = subprocess.run(launch_cmd(out, *SCHEDULES[name]), cwd=REPO, capture_output=True, text=True,
+                              timeout=900)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return out
+
     with ThreadPoolExecutor(len(SCHEDULES)) as pool:
-        runs = {name: pool.submit(distributed_rewards, base, *schedule) for name, schedule in SCHEDULES.items()}
-        return {name: run.result() for name, run in runs.items()}
+        runs = {name: pool.submit(launched, name) for name in SCHEDULES}
+        return {name: distributed_rewards(run.result()) for name, run in runs.items()}
 
 
 @pytest.mark.parametrize("schedule", list(SCHEDULES))

@@ -9,7 +9,8 @@ and end with a global model whose every array has the sha256 of the uninterrupte
 same rewards. Two uninterrupted runs are bit-identical: FedAvg averages in EV order, and each EV
 trains on one thread from its own saved state. The deadlines are raised far above any wait an EV of
 these runs needs on a loaded machine, so that no EV is counted idle in a slot and every run computes
-the same rounds; the three runs then go at once.
+the same rounds (distributed_helpers.SETTINGS); the two killed runs then go at once, and the
+uninterrupted one is the session's reference launch, which the equivalence test also reads.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -28,17 +28,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed_helpers import BATCH, EPISODES, EVS, LOOP, processes_of_run
+from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd, processes_of_run
 
 from common.processes import process_tree, start_time
-from fedv2g.launch import REPO, command_line
+from fedv2g.launch import command_line
 from server.server_app import arrays_sha256
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
-ROUNDS = 2
-SETTINGS = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
-            f"batch-size={BATCH} first-slot-deadline-s=600 slot-deadline-s=60")
 # The launcher's exit after a kill: measured 1-5 s alone, up to 30 s beside the other runs on a loaded
 # machine (`flwr ls`, the stop); an exit left to Flower's heartbeat check comes after about a minute.
 EXIT_BOUND_S = 90.0
@@ -50,9 +47,7 @@ VICTIMS = {  # the process killed -> the launcher's error
 
 
 def launcher(out: Path, *flags: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(EVS), "--rounds", str(ROUNDS),
-           "--episodes", str(EPISODES), "--run-config", SETTINGS, "--out", str(out), *flags]
-    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(launch_cmd(out, *flags), cwd=REPO, stderr=subprocess.PIPE, text=True)
 
 
 def finish(proc: subprocess.Popen, timeout_s: float) -> tuple[int, str]:
@@ -124,20 +119,13 @@ def kill_after_round_0_and_resume(out: Path, victim: str) -> Killed:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> tuple[Path, dict[str, Killed]]:
-    """The uninterrupted run's folder, and each victim's killed-and-resumed run, all run at once."""
-    reference = tmp_path_factory.mktemp("uninterrupted")
-
-    def uninterrupted() -> Path:
-        rc, stderr = finish(launcher(reference), 900)
-        assert rc == 0, stderr[-2000:]
-        return reference
-
-    with ThreadPoolExecutor(1 + len(VICTIMS)) as pool:
-        done = pool.submit(uninterrupted)
+def runs(tmp_path_factory, reference_launch) -> tuple[Path, dict[str, Killed]]:
+    """The uninterrupted run's folder (the session's reference launch, shared with the equivalence
+    test), and each victim's killed-and-resumed run, the two at once."""
+    with ThreadPoolExecutor(len(VICTIMS)) as pool:
         killed = {name: pool.submit(kill_after_round_0_and_resume, tmp_path_factory.mktemp(name), process)
                   for name, (process, _) in VICTIMS.items()}
-        return done.result(), {name: future.result() for name, future in killed.items()}
+        return reference_launch.done(), {name: future.result() for name, future in killed.items()}
 
 
 @pytest.mark.parametrize("victim", list(VICTIMS))
