@@ -653,6 +653,5 @@ class GridWorld:
             listener(results)
         if self.slot >= self.config.slots_per_episode:
             took = time.perf_counter() - self._episode_started
-            fleet = max(self.config.n_evs, len(self.evs))
             log.info("episode %d: %d EVs, %d slots in %.2f s, %d idle EV-slots of %d",  # one line per episode
                      self.episode, len(members), self.slot, took, self._episode_idle, fleet * self.slot)
