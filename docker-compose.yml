@@ -12,7 +12,7 @@ services:
       - python
       - /app/deploy/credentials.py
       - --evs
-      - "30"
+      - '30'
       - --ca-dir
       - /var/lib/fedv2g/ca
       - --ca-key-dir
@@ -69,11 +69,11 @@ services:
       - grid
       - serve
       - --host
-      - "0.0.0.0"
+      - 0.0.0.0
       - --port
-      - "50151"
+      - '50151'
       - --solver
-      - "${FEDV2G_SOLVER:-sweep}"
+      - ${FEDV2G_SOLVER:-sweep}
       - --secret-file
       - /var/lib/fedv2g/grid/grid.secret
       - --tls-cert
@@ -81,14 +81,15 @@ services:
       - --tls-key
       - /var/lib/fedv2g/grid/grid.key
       - --run-config
-      - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-3} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-4} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-12} learning-starts=${FEDV2G_LEARNING_STARTS:-128} batch-size=${FEDV2G_BATCH_SIZE:-128} init-alpha=${FEDV2G_INIT_ALPHA:-0.02} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} gamma=${FEDV2G_GAMMA:-0.9} idle-band=${FEDV2G_IDLE_BAND:-0.05} critic-layer-norm=${FEDV2G_CRITIC_LAYER_NORM:-false} n-step=${FEDV2G_N_STEP:-1} observe-grid=${FEDV2G_OBSERVE_GRID:-false} world=\"${FEDV2G_WORLD:-paper}\" fleet-seed=${FEDV2G_FLEET_SEED:-0} strategy=\"${FEDV2G_STRATEGY:-fedavg}\" trim-beta=${FEDV2G_TRIM_BETA:-0.2} byzantine-nodes=${FEDV2G_BYZANTINE_NODES:-0} dp-clipping-norm=${FEDV2G_DP_CLIPPING_NORM:-0.0} dp-noise-multiplier=${FEDV2G_DP_NOISE_MULTIPLIER:-0.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} max-empty-rounds=${FEDV2G_MAX_EMPTY_ROUNDS:-2} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-3} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-4} algo="${FEDV2G_ALGO:-fedsac}" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-12} learning-starts=${FEDV2G_LEARNING_STARTS:-128} batch-size=${FEDV2G_BATCH_SIZE:-128} init-alpha=${FEDV2G_INIT_ALPHA:-0.02} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} gamma=${FEDV2G_GAMMA:-0.9} idle-band=${FEDV2G_IDLE_BAND:-0.05} critic-layer-norm=${FEDV2G_CRITIC_LAYER_NORM:-false} n-step=${FEDV2G_N_STEP:-1} observe-grid=${FEDV2G_OBSERVE_GRID:-false} world="${FEDV2G_WORLD:-paper}" fleet-seed=${FEDV2G_FLEET_SEED:-0} strategy="${FEDV2G_STRATEGY:-fedavg}" trim-beta=${FEDV2G_TRIM_BETA:-0.2} byzantine-nodes=${FEDV2G_BYZANTINE_NODES:-0} dp-clipping-norm=${FEDV2G_DP_CLIPPING_NORM:-0.0} dp-noise-multiplier=${FEDV2G_DP_NOISE_MULTIPLIER:-0.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} max-empty-rounds=${FEDV2G_MAX_EMPTY_ROUNDS:-2} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire="${FEDV2G_EPISODE_WIRE:-batch}" price-source="${FEDV2G_PRICE_SOURCE:-auto}" num-evs=30 grid-address="grid:50151" grid-spawn=false grid-secret-file="" out-dir="/var/lib/fedv2g/out" state-dir="/var/lib/fedv2g/ev/state" price-dir="/var/lib/fedv2g/prices"
       - --restart-marker
       - /var/lib/fedv2g/grid-started
     restart: on-failure
     volumes:
       - grid-secret:/var/lib/fedv2g/grid:ro
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
-    expose: ["50151"]
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+    expose:
+      - '50151'
     depends_on:
       credentials:
         condition: service_completed_successfully
@@ -108,35 +109,51 @@ services:
       - --isolation
       - process
       - --host
-      - "0.0.0.0"
+      - 0.0.0.0
       - --port
-      - "9091"
+      - '9091'
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["superlink-tls:/var/lib/fedv2g/superlink:ro", "ca:/var/lib/fedv2g/ca:ro"]
-    expose: ["9091"]
+    volumes:
+      - superlink-tls:/var/lib/fedv2g/superlink:ro
+      - ca:/var/lib/fedv2g/ca:ro
+    expose:
+      - '9091'
     depends_on:
       credentials:
         condition: service_completed_successfully
   register:
     image: fedv2g:local
     pull_policy: never
-    command: [bash, /app/deploy/entrypoint-register.sh, /var/lib/fedv2g/keys, "30"]
+    command:
+      - bash
+      - /app/deploy/entrypoint-register.sh
+      - /var/lib/fedv2g/keys
+      - '30'
     environment:
       FEDV2G_SUPERLINK: superlink:9091
       FEDV2G_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["node-keys:/var/lib/fedv2g/keys:ro", "ca:/var/lib/fedv2g/ca:ro"]
+    volumes:
+      - node-keys:/var/lib/fedv2g/keys:ro
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       superlink:
         condition: service_started
   serverapp:
     image: fedv2g:local
     pull_policy: never
-    command: [flower-superexec, --root-certificates, /var/lib/fedv2g/ca/ca.pem, --runtime-api-address, "superlink:9091"]
+    command:
+      - flower-superexec
+      - --root-certificates
+      - /var/lib/fedv2g/ca/ca.pem
+      - --runtime-api-address
+      - superlink:9091
     environment:
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["${FEDV2G_OUT:-./runs/compose}:/var/lib/fedv2g/out", "ca:/var/lib/fedv2g/ca:ro"]
+    volumes:
+      - ${FEDV2G_OUT:-./runs/compose}:/var/lib/fedv2g/out
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       superlink:
         condition: service_started
@@ -154,10 +171,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "0"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '0'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -165,7 +182,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-0:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -188,10 +205,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "1"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '1'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -199,7 +216,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-1:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -222,10 +239,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "2"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '2'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -233,7 +250,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-2:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -256,10 +273,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "3"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '3'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -267,7 +284,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-3:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -290,10 +307,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "4"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '4'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -301,7 +318,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-4:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -324,10 +341,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "5"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '5'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -335,7 +352,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-5:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -358,10 +375,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "6"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '6'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -369,7 +386,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-6:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -392,10 +409,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "7"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '7'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -403,7 +420,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-7:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -426,10 +443,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "8"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '8'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -437,7 +454,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-8:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -460,10 +477,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "9"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '9'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -471,7 +488,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-9:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -494,10 +511,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "10"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '10'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -505,7 +522,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-10:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -528,10 +545,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "11"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '11'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -539,7 +556,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-11:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -562,10 +579,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "12"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '12'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -573,7 +590,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-12:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -596,10 +613,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "13"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '13'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -607,7 +624,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-13:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -630,10 +647,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "14"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '14'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -641,7 +658,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-14:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -664,10 +681,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "15"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '15'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -675,7 +692,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-15:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -698,10 +715,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "16"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '16'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -709,7 +726,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-16:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -732,10 +749,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "17"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '17'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -743,7 +760,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-17:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -766,10 +783,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "18"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '18'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -777,7 +794,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-18:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -800,10 +817,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "19"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '19'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -811,7 +828,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-19:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -834,10 +851,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "20"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '20'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -845,7 +862,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-20:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -868,10 +885,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "21"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '21'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -879,7 +896,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-21:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -902,10 +919,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "22"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '22'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -913,7 +930,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-22:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -936,10 +953,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "23"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '23'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -947,7 +964,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-23:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -970,10 +987,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "24"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '24'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -981,7 +998,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-24:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1004,10 +1021,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "25"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '25'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -1015,7 +1032,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-25:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1038,10 +1055,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "26"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '26'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -1049,7 +1066,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-26:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1072,10 +1089,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "27"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '27'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -1083,7 +1100,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-27:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1106,10 +1123,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "28"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '28'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -1117,7 +1134,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-28:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1140,10 +1157,10 @@ services:
       - --superlink
       - superlink:9091
       - --port
-      - "9094"
+      - '9094'
     environment:
-      FEDV2G_PARTITION_ID: "29"
-      FEDV2G_NUM_PARTITIONS: "30"
+      FEDV2G_PARTITION_ID: '29'
+      FEDV2G_NUM_PARTITIONS: '30'
       FEDV2G_GRID_ADDRESS: grid:50151
       FEDV2G_GRID_TOKEN_FILE: /var/lib/fedv2g/ev/grid-token
       FEDV2G_GRID_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
@@ -1151,7 +1168,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-29:/var/lib/fedv2g/ev
-      - "${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro"
+      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1171,13 +1188,14 @@ services:
       - /app
       - fedv2g
       - --run-config
-      - "num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-3} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-4} algo=\"${FEDV2G_ALGO:-fedsac}\" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-12} learning-starts=${FEDV2G_LEARNING_STARTS:-128} batch-size=${FEDV2G_BATCH_SIZE:-128} init-alpha=${FEDV2G_INIT_ALPHA:-0.02} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} gamma=${FEDV2G_GAMMA:-0.9} idle-band=${FEDV2G_IDLE_BAND:-0.05} critic-layer-norm=${FEDV2G_CRITIC_LAYER_NORM:-false} n-step=${FEDV2G_N_STEP:-1} observe-grid=${FEDV2G_OBSERVE_GRID:-false} world=\"${FEDV2G_WORLD:-paper}\" fleet-seed=${FEDV2G_FLEET_SEED:-0} strategy=\"${FEDV2G_STRATEGY:-fedavg}\" trim-beta=${FEDV2G_TRIM_BETA:-0.2} byzantine-nodes=${FEDV2G_BYZANTINE_NODES:-0} dp-clipping-norm=${FEDV2G_DP_CLIPPING_NORM:-0.0} dp-noise-multiplier=${FEDV2G_DP_NOISE_MULTIPLIER:-0.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} max-empty-rounds=${FEDV2G_MAX_EMPTY_ROUNDS:-2} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire=\"${FEDV2G_EPISODE_WIRE:-batch}\" price-source=\"${FEDV2G_PRICE_SOURCE:-auto}\" num-evs=30 grid-address=\"grid:50151\" grid-spawn=false grid-secret-file=\"\" out-dir=\"/var/lib/fedv2g/out\" state-dir=\"/var/lib/fedv2g/ev/state\" price-dir=\"/var/lib/fedv2g/prices\""
+      - num-server-rounds=${FEDV2G_NUM_SERVER_ROUNDS:-3} episodes-per-round=${FEDV2G_EPISODES_PER_ROUND:-4} algo="${FEDV2G_ALGO:-fedsac}" seed=${FEDV2G_SEED:-0} gradient-steps=${FEDV2G_GRADIENT_STEPS:-12} learning-starts=${FEDV2G_LEARNING_STARTS:-128} batch-size=${FEDV2G_BATCH_SIZE:-128} init-alpha=${FEDV2G_INIT_ALPHA:-0.02} reward-scale=${FEDV2G_REWARD_SCALE:-1.0} gamma=${FEDV2G_GAMMA:-0.9} idle-band=${FEDV2G_IDLE_BAND:-0.05} critic-layer-norm=${FEDV2G_CRITIC_LAYER_NORM:-false} n-step=${FEDV2G_N_STEP:-1} observe-grid=${FEDV2G_OBSERVE_GRID:-false} world="${FEDV2G_WORLD:-paper}" fleet-seed=${FEDV2G_FLEET_SEED:-0} strategy="${FEDV2G_STRATEGY:-fedavg}" trim-beta=${FEDV2G_TRIM_BETA:-0.2} byzantine-nodes=${FEDV2G_BYZANTINE_NODES:-0} dp-clipping-norm=${FEDV2G_DP_CLIPPING_NORM:-0.0} dp-noise-multiplier=${FEDV2G_DP_NOISE_MULTIPLIER:-0.0} slot-deadline-s=${FEDV2G_SLOT_DEADLINE_S:-5.0} first-slot-deadline-s=${FEDV2G_FIRST_SLOT_DEADLINE_S:-180.0} round-timeout-s=${FEDV2G_ROUND_TIMEOUT_S:-3600.0} nodes-timeout-s=${FEDV2G_NODES_TIMEOUT_S:-600.0} max-empty-rounds=${FEDV2G_MAX_EMPTY_ROUNDS:-2} resume=${FEDV2G_RESUME:-false} episode-batching=${FEDV2G_EPISODE_BATCHING:-false} episode-wire="${FEDV2G_EPISODE_WIRE:-batch}" price-source="${FEDV2G_PRICE_SOURCE:-auto}" num-evs=30 grid-address="grid:50151" grid-spawn=false grid-secret-file="" out-dir="/var/lib/fedv2g/out" state-dir="/var/lib/fedv2g/ev/state" price-dir="/var/lib/fedv2g/prices"
       - --stream
     environment:
       FEDV2G_SUPERLINK: superlink:9091
       FEDV2G_ROOT_CERT: /var/lib/fedv2g/ca/ca.pem
       FLWR_HOME: /var/lib/fedv2g/flwr
-    volumes: ["ca:/var/lib/fedv2g/ca:ro"]
+    volumes:
+      - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       superlink:
         condition: service_started

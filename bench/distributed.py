@@ -65,7 +65,7 @@ from common.grpc_tuning import client_env  # noqa: E402
 from common.processes import stop_tree  # noqa: E402
 from common.run_config import FlowerRunConfig  # noqa: E402
 from fedv2g.launch import free_ports  # noqa: E402
-from grid.service import run_serve_command  # noqa: E402
+from grid.spawn import run_serve_command  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = {"unary_barrier_p50_ms": 23.0, "unary_barrier_p99_ms": 41.0}  # issue 5: 30 processes, no solve

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import os
 
-# One thread per EV process: 30 processes share 2 cores; set before numpy / torch load their pools.
+# One thread per EV process: 30 processes share a few cores (2 in docs/benchmarks.md); set before numpy /
+# torch load their pools.
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -39,6 +40,7 @@ from client.envs.remote_grid import RemoteGridLink  # noqa: E402
 from client.training import LoopConfig, run_episode  # noqa: E402
 from common import task  # noqa: E402
 from common.ev_config import EVWorldConfig  # noqa: E402
+from common.files import atomic_write  # noqa: E402
 from common.run_config import FlowerRunConfig  # noqa: E402
 
 
@@ -155,9 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                 **{key: [x[i] for x in link.slot_log[first:]]
                    for i, key in enumerate(("send_ns", "recv_ns", "idle"))},
             })
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"ev": k, "episodes": episodes}))
-    tmp.replace(args.out)
+    atomic_write(args.out, json.dumps({"ev": k, "episodes": episodes}))
     return 0
 
 

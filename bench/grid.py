@@ -21,10 +21,10 @@ import numpy as np
 
 from common.ev_config import BatteryConfig
 from common.ev_model import ev_power_mw
-from grid import sweep
-from grid.cases import read_case
-from grid.network import load_case
-from grid.opf import AcOpf
+from grid.physics import sweep
+from grid.physics.cases import read_case
+from grid.physics.network import load_case
+from grid.physics.opf import AcOpf
 
 
 def median_ms(fn, reps: int) -> float:

@@ -1,6 +1,6 @@
 """Load bench: one real `fedv2g grid serve` process under many light EV clients, and under hostile ones.
 
-What runs: the grid service as `grid.service.run_serve_command` starts it for a run (`--run-config` of
+What runs: the grid service as `grid.spawn.run_serve_command` starts it for a run (`--run-config` of
 `--clients` EVs, this run's episodes, a random secret in a 0600 file), on a free loopback port, and
 worker processes of this module (`--role fleet`), each holding many EV clients as asyncio tasks on
 grpc.aio. A client is what a real EV is on the wire, without its policy or physics
@@ -432,7 +432,7 @@ class Stage:
         """The grid of a run of `n_evs` EVs and `episodes` episodes; (target, secret)."""
         from common.run_config import FlowerRunConfig
         from fedv2g.launch import free_ports
-        from grid.service import run_serve_command
+        from grid.spawn import run_serve_command
 
         secret = secrets.token_hex(32).encode()
         secret_file = self.tmp / f"{self.name}.secret"
@@ -734,7 +734,8 @@ def grid_sources() -> str:
     """A digest of the grid's code as this run found it (the figures are of that code)."""
     import hashlib
 
-    files = ("grid/world.py", "grid/service.py", "grid/power_change.py", "grid/sweep.py")
+    files = ("grid/world.py", "grid/service.py", "grid/admission.py", "grid/wire.py", "grid/bootstrap.py",
+             "grid/physics/power_change.py", "grid/physics/sweep.py")
     return hashlib.sha1(b"".join((ROOT / f).read_bytes() for f in files)).hexdigest()[:12]
 
 

@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.envs.grid_link import InProcessGridLink  # noqa: E402
-from client.evaluation import ConstantPolicy, RandomPolicy, evaluate  # noqa: E402
+from client.evaluation import evaluate, reference_reports  # noqa: E402
 from common.ev_config import world_config  # noqa: E402
-from fedv2g.experiment import PAPER_TABLE_I  # noqa: E402
+from fedv2g.tables import PAPER_TABLE_I  # noqa: E402
 
 # (name, what it switches, world overrides on the alternative preset); "paper" is the paper preset.
 WORLDS: list[tuple[str, str, dict[str, Any]]] = [
@@ -53,7 +53,7 @@ WORLDS: list[tuple[str, str, dict[str, Any]]] = [
      {"preset": "paper"}),
     ("table-i", "the paper's readings, every training episode and test day afresh at 00:00", {"preset": "table-i"}),
 ]
-# The paper's Table I (a) rows (values: fedv2g.experiment.PAPER_TABLE_I), under the paper's names.
+# The paper's Table I (a) rows (values: fedv2g.tables.PAPER_TABLE_I), under the paper's names.
 PAPER_NAMES = {"ddpg-marl": "DDPG-MARL", "td3-marl": "TD3-MARL", "sac-marl": "SAC-MARL", "fedsac": "FedSAC"}
 COMPONENTS = ("sum", "power", "anxiety", "grid")
 
@@ -67,10 +67,8 @@ def world_of(name: str) -> Any:
 def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
     world = world_of(name)
     env = FleetEnv(world, InProcessGridLink(world.fleet.case))
-    rows: dict[str, Any] = {
-        "random": evaluate(env, RandomPolicy.over(env.action_space, seed), 100).as_dict(),
-        "always-max": evaluate(env, ConstantPolicy(1.0), 100).as_dict(),
-    }
+    refs = reference_reports(env, 100, seed, ("random", "always-max"))
+    rows: dict[str, Any] = {policy: r.as_dict() for policy, r in refs.items()}
     if train:
         from fedv2g.engine import LocalEngine, build_config
 

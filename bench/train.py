@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--reps", type=int, default=7)
     p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (this machine: 2 cores)")
+    p.add_argument("--threads", type=int, default=2,
+                   help="torch intra-op threads (default 2: the 2 CPU cores of docs/benchmarks.md)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant")
     args = p.parse_args(argv)

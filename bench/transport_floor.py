@@ -8,7 +8,7 @@ answers at once (`--work none`), or after one real EV step (`--work env`: FleetE
 with SAC's deterministic action in numpy, what a bench.distributed EV computes per slot, the
 grid's reply replaced by a constant).
 
-So `--work none` is what gRPC Python itself costs with N processes on this machine, and
+So `--work none` is what gRPC Python itself costs with N processes on the host it runs on, and
 `--work env` adds the EV's own compute, under the same contention. Both bound what
 bench.distributed can reach. Round trip: from the server sending a round's first message to its
 last answer arriving (the server's clock).
@@ -114,7 +114,7 @@ def env_step(k: int, n_evs: int) -> Callable[[], None]:
     from client.agents import SACConfig, make_agent
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import GridReply
-    from grid.network import load_case
+    from grid.physics.network import load_case
 
     torch.set_num_threads(1)
 

@@ -25,7 +25,8 @@ from flwr.clientapp import ClientApp
 from client.envs.remote_grid import RemoteGridLink
 from client.rounds import agent_config_for, train_round
 from client.training import first_global_model
-from common.model_wire import from_records, to_records
+from common.files import replacing
+from common.model_wire import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
 from common.run_config import FlowerRunConfig, numbered_files
 
 app = ClientApp()
@@ -54,13 +55,13 @@ def train(msg: Message, context: Context) -> Message:
     cfg = FlowerRunConfig.from_flower(context.run_config)
     k, _ = ev_of_node(context.node_config, cfg.num_evs)
     torch.set_num_threads(1)  # one EV per process: many processes share the machine's cores
-    conf = msg.content.config_records["config"]
+    conf = msg.content.config_records[CONFIG]
     rnd, first, episodes = int(conf["round"]), int(conf["first-episode"]), int(conf["episodes"])
     state_dir = Path(cfg.state_dir) / f"ev-{k}"
     previous = state_before(state_dir, rnd)
     global_arrays = None
-    if "global" in msg.content.array_records:
-        global_arrays = from_records(msg.content.array_records["global"], msg.content.config_records["global-layout"])
+    if ARRAYS in msg.content.array_records:  # the federated algorithms' global model
+        global_arrays = from_records(msg.content.array_records[ARRAYS], msg.content.config_records[layout_key(ARRAYS)])
     address = str(context.node_config.get("grid-address", cfg.grid_address))
     token = str(context.node_config.get("grid-token", ""))
     root_cert, client_cert = grid_tls(context.node_config)
@@ -76,8 +77,8 @@ def train(msg: Message, context: Context) -> Message:
     save_state(state_dir, rnd, {**agent.state_dict(), "fleet_carry": carry}, previous)
     packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_wire)
     content = RecordDict({
-        "arrays": packed, "arrays-layout": layout,
-        "metrics": MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,
+        ARRAYS: packed, layout_key(ARRAYS): layout,
+        METRICS: MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,
                                  "anxiety": done.anxiety, "grid": done.grid, "mean-sum": float(np.mean(done.sum)),
                                  "tries": done.tries, "updates": agent.n_updates}),
     })
@@ -87,7 +88,7 @@ def train(msg: Message, context: Context) -> Message:
 @app.query()
 def query(msg: Message, context: Context) -> Message:
     """The fleet's first global model (Algorithm 2, line 1; client.training.first_global_model), for a
-    server strategy that must know what every EV starts round 0 from (server.server_app.first_model)."""
+    server strategy that must know what every EV starts round 0 from (server.nodes.first_model)."""
     cfg = FlowerRunConfig.from_flower(context.run_config)
     packed, layout = to_records(first_global_model(agent_config_for(cfg), cfg.seed))
     return Message(content=RecordDict({"first-model": packed, "first-model-layout": layout}), reply_to=msg)
@@ -131,9 +132,8 @@ def save_state(state_dir: Path, rnd: int, state: dict, loaded: Path | None) -> N
     re-run of `rnd` loads again; not always round rnd - 1: an EV may have missed rounds); older ones go."""
     state_dir.mkdir(parents=True, exist_ok=True)
     path = state_dir / f"round-{rnd:03d}.pt"
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)  # a killed client never leaves half a state file
+    with replacing(path) as f:  # a killed client never leaves half a state file
+        torch.save(state, f)
     for r, old in _round_files(state_dir):
         if r < rnd and old != loaded:
             old.unlink()

@@ -2,7 +2,8 @@
 
 A policy here is anything with `act(obs (N, 53), deterministic) -> actions (N, 1)`: a trained
 agent (its deterministic, squashed-mean action), or one of the reference policies below (random,
-always-charge, and a rule-based charger of the kind the field's simulators ship).
+always-charge, and a rule-based charger of the kind the field's simulators ship; `reference_reports`
+evaluates them by name, REFERENCES).
 """
 
 from __future__ import annotations
@@ -215,6 +216,29 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
         voltage_violation_slots=bad, limit_violation_slots=broken, curtailment_mwh=0.0,
         price_source=env.price_source, day_sums=day_sums,
     )
+
+
+# The reference policies beside every learned one, in table order.
+REFERENCES = ("random", "always-max", "rule-based")
+
+
+def reference_policy(name: str, env: FleetEnv, seed: int) -> Policy:
+    """A reference policy by name for an environment: `random` (uniform over its action space, seeded with
+    `seed`), `always-max` (every EV charges at the maximum rate) or `rule-based` (RuleBasedPolicy)."""
+    if name == "random":
+        return RandomPolicy.over(env.action_space, seed)
+    if name == "always-max":
+        return ConstantPolicy(1.0)
+    if name == "rule-based":
+        return RuleBasedPolicy.for_env(env)
+    raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(REFERENCES)}")
+
+
+def reference_reports(env: FleetEnv, days: int, seed: int,
+                      names: tuple[str, ...] | list[str] = REFERENCES) -> dict[str, EvalReport]:
+    """The reference policies `names` (REFERENCES by default) evaluated on the first `days` test days of
+    `env`, one after the other in that order; `seed` seeds the random policy."""
+    return {name: evaluate(env, reference_policy(name, env, seed), days) for name in names}
 
 
 def markdown_table(reports: dict[str, EvalReport], reference: str | None = None) -> str:

@@ -14,7 +14,7 @@ process, draws exactly what the uninterrupted local run draws.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -121,9 +121,40 @@ def warmup_actions(run_seed: int, episode: int, ev_indices: np.ndarray, n_slots:
                      for k in ev_indices], axis=1)
 
 
-def n_step_transitions(steps: list[tuple[np.ndarray, ...]], rewards: list[np.ndarray], n: int,
-                       gamma: float) -> list[tuple[np.ndarray, ...]]:
-    """(obs, action, reward, next obs, no-bootstrap weight) per slot for an n-step target.
+class SlotStep(NamedTuple):
+    """One slot of an episode, arrays over the fleet's N EVs."""
+
+    obs: np.ndarray  # (N, obs_dim) the state the action was chosen in
+    action: np.ndarray  # (N, act_dim) the action chosen (the policy's or a warm-up one)
+    reward: np.ndarray  # (N,) eq. (17) without the grid part: lambda_p r^p + lambda_a r^a
+    reward_grid: np.ndarray  # (N,) the grid part lambda_g r^g
+    next_obs: np.ndarray  # (N, obs_dim)
+    terminated: np.ndarray  # (N,) bool: the return ends after this slot
+
+
+class Transition(NamedTuple):
+    """One slot's n-step transition for the replay buffers, arrays over the fleet's N EVs."""
+
+    obs: np.ndarray  # (N, obs_dim)
+    action: np.ndarray  # (N, act_dim)
+    reward: np.ndarray  # (N,) the discounted reward of the m slots it spans
+    next_obs: np.ndarray  # (N, obs_dim) the state m slots on
+    done: np.ndarray  # (N,) the no-bootstrap weight d of the target r + gamma (1 - d) V(s')
+
+
+class SteppedEpisode(NamedTuple):
+    """What `_step_episode` records of an episode."""
+
+    steps: list[SlotStep]
+    comps: dict[str, np.ndarray]  # 'r_power', 'r_anxiety': (N,) summed over slots, with the paper's weights
+    g_mw: np.ndarray  # (L,) g_t
+    v_min_pu: np.ndarray  # (L,) the lowest voltage
+    counted: np.ndarray  # (L, N) whether the grid counted each EV's power
+
+
+def n_step_transitions(steps: list[SlotStep], rewards: list[np.ndarray], n: int,
+                       gamma: float) -> list[Transition]:
+    """The transition of each slot for an n-step target.
 
     The reward is sum_{k<m} gamma^k r_{t+k} over the m = min(n, L - t) slots left in the episode, the next
     obs the one m slots on. The agents' target r + gamma (1 - d) V(s') then needs gamma^m (1 - terminated)
@@ -134,20 +165,18 @@ def n_step_transitions(steps: list[tuple[np.ndarray, ...]], rewards: list[np.nda
     for t in range(L):
         m = min(n, L - t)
         r = sum(gamma**k * rewards[t + k] for k in range(m))
-        terminated = steps[t + m - 1][5]
-        done = 1.0 - gamma ** (m - 1) * (1.0 - terminated)
-        out.append((steps[t][0], steps[t][1], r, steps[t + m - 1][4], done))
+        last = steps[t + m - 1]
+        done = 1.0 - gamma ** (m - 1) * (1.0 - last.terminated)
+        out.append(Transition(steps[t].obs, steps[t].action, r, last.next_obs, done))
     return out
 
 
 def _step_episode(env: FleetEnv, agent: BatchedAgent, obs: np.ndarray, actions: list[np.ndarray] | None,
-                  deterministic: bool) -> tuple[list[tuple[np.ndarray, ...]], dict[str, np.ndarray], np.ndarray,
-                                                np.ndarray, np.ndarray]:
-    """Step every slot from `obs`, with the given (N, 1) actions or the agent's. Returns per slot (obs,
-    action, reward without the grid part, reward's grid part, next obs, terminated); the reward
-    components summed; and per slot g_t, the lowest voltage and (L, N) whether the grid counted each EV."""
+                  deterministic: bool) -> SteppedEpisode:
+    """Step every slot from `obs`, with the given (N, 1) actions or the agent's: each slot's step, the
+    reward components summed, and per slot g_t, the lowest voltage and whether the grid counted each EV."""
     slots = env.n_slots
-    steps: list[tuple[np.ndarray, ...]] = []
+    steps: list[SlotStep] = []
     g, v_min, counted = np.empty(slots), np.full(slots, np.inf), np.ones((slots, env.n), dtype=bool)
     comps = {k: np.zeros(env.n) for k in ("r_power", "r_anxiety")}
     w = env.config.reward
@@ -158,10 +187,10 @@ def _step_episode(env: FleetEnv, agent: BatchedAgent, obs: np.ndarray, actions: 
         comps["r_power"] += r_power
         comps["r_anxiety"] += r_anxiety
         # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
-        steps.append((obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
+        steps.append(SlotStep(obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
         g[t], v_min[t], counted[t] = info["g_mw"], info["v_min_pu"], info["grid_counted"]
         obs = next_obs
-    return steps, comps, g, v_min, counted
+    return SteppedEpisode(steps, comps, g, v_min, counted)
 
 
 def run_episode(
@@ -189,7 +218,8 @@ def run_episode(
         cfg = agent.config
         random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
     actions = [random_a[t][:, None] for t in range(slots)] if exploring else None
-    steps, comps, g, v_min, counted = _step_episode(env, agent, obs, actions, deterministic)
+    stepped = _step_episode(env, agent, obs, actions, deterministic)
+    steps, comps, g, v_min, counted = stepped.steps, stepped.comps, stepped.g_mw, stepped.v_min_pu, stepped.counted
     if env.episode_batching:
         # One grid call for the whole episode; the rewards are complete before any gradient step.
         settled = env.settle_grid()
@@ -197,28 +227,27 @@ def run_episode(
             # The grid closed the episode before this EV's batch arrived (a late EV): it took power 0
             # there, so the episode is stepped again with the same actions at power 0 where not counted.
             obs = env.rewind(~settled["counted"])
-            steps, comps, *_ = _step_episode(env, agent, obs, [s[1] for s in steps], deterministic)
+            replayed = _step_episode(env, agent, obs, [s.action for s in steps], deterministic)
+            steps, comps = replayed.steps, replayed.comps
             settled = env.settle_grid()
         g, v_min, counted = settled["g_mw"], settled["v_min_pu"], settled["counted"]
-        steps = [(o, a, r, settled["r_sum_grid"][t], o2, d) for t, (o, a, r, _, o2, d) in enumerate(steps)]
-    comps["r_grid"] = np.sum([s[3] for s in steps], axis=0)
-    comps["r_sum"] = np.sum([s[2] + s[3] for s in steps], axis=0)
+        steps = [s._replace(reward_grid=settled["r_sum_grid"][t]) for t, s in enumerate(steps)]
+    comps["r_grid"] = np.sum([s.reward_grid for s in steps], axis=0)
+    comps["r_sum"] = np.sum([s.reward + s.reward_grid for s in steps], axis=0)
     comps["learn"] = comps["r_sum"] if grid_reward else comps["r_sum"] - comps["r_grid"]
     if learn:
         if loop.ends_day(env.config.train_protocol):
-            last = steps[-1]
-            steps[-1] = (*last[:5], np.ones_like(last[5]))
-        rewards = [(r_rest + r_grid if grid_reward else r_rest) * loop.reward_scale
-                   for _, _, r_rest, r_grid, _, _ in steps]
-        for t, (o, a, r_learn, o2, d) in enumerate(n_step_transitions(steps, rewards, loop.n_step,
-                                                                        agent.config.gamma)):
+            steps[-1] = steps[-1]._replace(terminated=np.ones_like(steps[-1].terminated))
+        rewards = [(s.reward + s.reward_grid if grid_reward else s.reward) * loop.reward_scale for s in steps]
+        for t, tr in enumerate(n_step_transitions(steps, rewards, loop.n_step, agent.config.gamma)):
             # A slot the grid did not count (a late EV's) was idle whatever the policy chose: no
             # transition through it is learned from.
             if not counted[t : t + loop.n_step].all():
                 continue
             # The action the policy chose: what the battery could not take (SoC bounds, driving) is
             # part of the environment's response to it, as a clipped action is in SB3.
-            agent.replay.add(o, a.astype(np.float32), r_learn.astype(np.float32), o2, d.astype(np.float32))
+            agent.replay.add(tr.obs, tr.action.astype(np.float32), tr.reward.astype(np.float32), tr.next_obs,
+                             tr.done.astype(np.float32))
     if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
         for _ in range(loop.gradient_steps_per_episode):
             agent.update(agent.sample_batch())

@@ -218,7 +218,7 @@ class FleetConfig(_Frozen):
     """The fleet on the network."""
 
     n_evs: int = Field(30, ge=1, le=10_000, description="Number of EVs (paper: 30).")
-    case: str = Field("case74ds", min_length=1, description="Grid case name for grid.network.load_case.")
+    case: str = Field("case74ds", min_length=1, description="Grid case name for grid.physics.network.load_case.")
     fleet_seed: int = Field(0, description="Seed of the fixed per-EV draws: home and office buses.")
     distinct_home_buses: bool = Field(
         True, description="Give every EV its own home station while stations suffice (paper: 'separately')."

@@ -4,7 +4,7 @@
 TCP client, as it did before EventEngine became the default, instead of EventEngine's. Each
 message then reaches the Python thread that waits on it with fewer thread hand-offs. That matters
 when 30 EV processes take turns on 2 cores, since every wake-up lands on a cold cache. Measured
-here (grpcio 1.86, 30 processes, bench.transport_floor's barrier): with its asyncio clients,
+with 2 CPU cores (grpcio 1.86, 30 processes, bench.transport_floor's barrier): with its asyncio clients,
 8.7 -> 4.7 context switches and 0.46 -> 0.28 ms CPU per client per round; with the clients made
 sync stream clients (RemoteGridLink's transport then; a one-off variant), 10.4 -> 6.9 and 0.38 -> 0.32. In
 bench.distributed, planned schedule, three interleaved pairs gave slot p50 24.6/30.2/39.6 ms

@@ -3,7 +3,7 @@
 Why one array: Flower 1.42 moves every Array of a message as its own object, one HTTP request
 each way through the SuperLink. The actor and both critics are 28 arrays, so a round of 3 EVs was
 about 170 object requests. Measured with `fedv2g launch --local --evs 3 --rounds 1 --episodes 3`
-on 2 cores: from the grid's last slot to the ServerApp holding every reply, 10-13 s before and
+with 2 CPU cores: from the grid's last slot to the ServerApp holding every reply, 10-13 s before and
 2.6-3.4 s packed; the round 27.6 s -> 12.5-13.2 s, the whole launch 55.8 s -> 32-36 s.
 
 The layout (names, shapes, dtype) travels beside it in a ConfigRecord, so the receiver checks
@@ -21,6 +21,17 @@ import numpy as np
 FLAT = "flat"  # the one array of a packed model's ArrayRecord
 LAYOUT = "layout"  # ConfigRecord key of its layout (JSON)
 MAX_LAYOUT_CHARS = 1 << 16  # the actor's and critics' layout is about 1,500 characters
+
+# The run's message keys: Flower's own (a strategy's arrayrecord_key and configrecord_key, the
+# MetricRecord of a reply). A packed model's layout travels under its ArrayRecord's key + "-layout".
+ARRAYS = "arrays"
+CONFIG = "config"
+METRICS = "metrics"
+
+
+def layout_key(key: str) -> str:
+    """The ConfigRecord key of the layout of the packed model under ArrayRecord key `key`."""
+    return f"{key}-layout"
 
 
 def pack(named: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str]:

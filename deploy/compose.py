@@ -19,7 +19,8 @@ The grid and the run read one run-config text. Each key of pyproject.toml's `[to
 that the stack does not fix (FIXED_KEYS) is overridable at `docker compose up` time by FEDV2G_ and its
 name in capitals (FEDV2G_NUM_SERVER_ROUNDS=5, FEDV2G_EPISODES_PER_ROUND=4, ...); its default is
 pyproject's, so regenerate this file when those change.
-Standard library only, so that any python3 on the host can run it.
+The standard library and PyYAML (the project's environment has it: flwr depends on it), so run it with
+the project's python (.venv/bin/python deploy/compose.py ...).
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import re
 import sys
 import tomllib
 from pathlib import Path
 from typing import TypeAlias
+
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE = "fedv2g:local"
@@ -50,7 +52,8 @@ MAX_EVS = 1000
 
 
 def _grpc_client_env() -> dict[str, str]:
-    """common/grpc_tuning.py's CLIENT_ENV (that module is standard library only, like this script)."""
+    """common/grpc_tuning.py's CLIENT_ENV, loaded from its file (standard library only): this script is not
+    part of the installed package and imports none of it."""
     spec = importlib.util.spec_from_file_location("grpc_tuning", REPO / "common" / "grpc_tuning.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -220,7 +223,7 @@ def loopback_override(evs: int, secure: bool = True) -> str:
         out[name] = override
     flag = "" if secure else " --insecure"
     header = f"# Written by `python deploy/compose.py --evs {evs}{flag} --loopback-override FILE`: host networking.\n"
-    return header + "\n".join(_yaml({"services": out}, 0)) + "\n"
+    return header + _dump({"services": out})
 
 
 def compose(evs: int, secure: bool = True) -> str:
@@ -234,37 +237,24 @@ def compose(evs: int, secure: bool = True) -> str:
               f"{security}\n"
               "# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.\n"
               "#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)\n")
-    return header + "\n".join(_yaml(doc, 0)) + "\n"
+    return header + _dump(doc)
 
 
-_PLAIN = re.compile(r"(--?)?[A-Za-z_/.][\w./:-]*")
-LINE = 120  # longer lists are written one item a line
-_YAML_WORDS = {"true", "false", "yes", "no", "on", "off", "null", "y", "n"}
+class _Dumper(yaml.SafeDumper):
+    """yaml.SafeDumper that writes a shared node in full each time (no &anchors and *aliases: services()
+    reuses its depends_on dicts) and indents a list under its key."""
+
+    def ignore_aliases(self, data: object) -> bool:
+        return True
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        super().increase_indent(flow, False)
 
 
-def _scalar(s: str, flow: bool = False) -> str:
-    plain = _PLAIN.fullmatch(s) and s.lower() not in _YAML_WORDS and not (flow and ":" in s)
-    return s if plain else json.dumps(s)  # a JSON string is a YAML double-quoted scalar
-
-
-def _yaml(node: Yaml, indent: int) -> list[str]:
-    pad = " " * indent
-    if isinstance(node, list):
-        return [f"{pad}- {_scalar(item)}" for item in node]
-    assert isinstance(node, dict)
-    lines = []
-    for key, value in node.items():
-        flow = f"{pad}{key}: [{', '.join(_scalar(v, flow=True) for v in value)}]" if isinstance(value, list) else ""
-        if isinstance(value, str):
-            lines.append(f"{pad}{key}: {_scalar(value)}")
-        elif not value:
-            lines.append(f"{pad}{key}: {{}}")
-        elif flow and len(flow) <= LINE:
-            lines.append(flow)
-        else:
-            lines.append(f"{pad}{key}:")
-            lines += _yaml(value, indent + 2)
-    return lines
+def _dump(doc: dict[str, Yaml]) -> str:
+    """The document as YAML (keys in the order written; PyYAML quotes each string that would read back as
+    another type, e.g. '30'), one line per scalar however long: the run config stays one line."""
+    return yaml.dump(doc, Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=1 << 16)
 
 
 def main(argv: list[str] | None = None) -> int:

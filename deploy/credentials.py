@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import ipaddress
-import os
 import secrets
 import sys
 from pathlib import Path
@@ -34,6 +33,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
+from common.files import atomic_write
+
 REPO = Path(__file__).resolve().parents[1]
 VALID_DAYS = 825  # the longest validity TLS clients accept for a server certificate
 NODE_CURVE = ec.SECP384R1()  # Flower's SuperNode authentication takes NIST curves
@@ -41,18 +42,11 @@ NODE_CURVE = ec.SECP384R1()  # Flower's SuperNode authentication takes NIST curv
 
 def write_private(path: Path, data: bytes) -> None:
     """Write a secret readable by its owner only, atomically (a killed run leaves no half file)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    tmp.replace(path)
+    atomic_write(path, data, mode=0o600)
 
 
 def write_public(path: Path, data: bytes) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_bytes(data)
-    tmp.chmod(0o644)
-    tmp.replace(path)
+    atomic_write(path, data, mode=0o644)
 
 
 def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
@@ -122,7 +116,7 @@ def node_key(ev_dir: Path, keys_dir: Path, k: int) -> None:
 def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
     """The grid's secret (made once) and each EV's token in that EV's folder."""
     sys.path.insert(0, str(REPO))
-    from grid.service import read_secret
+    from grid.bootstrap import read_secret
     from grid.world import ev_token
 
     secret_file = grid_dir / "grid.secret"

@@ -8,7 +8,7 @@ import os
 import sys
 
 # Before torch is imported: OpenMP threads that spin while waiting steal the cores from every other
-# process of a run (grid, other EVs); measured 85x slower small updates on a loaded 2-core machine.
+# process of a run (grid, other EVs); measured 85x slower small updates with 2 loaded CPU cores (bench/train.py).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # Each module defines register(subparsers); imported lazily per module so that `fedv2g grid ...`

@@ -1,4 +1,4 @@
-"""`fedv2g launch --local`: the distributed system as real processes on this machine.
+"""`fedv2g launch` (or `fedv2g launch --local`): the distributed system as real processes on one host.
 
 Starts the grid service, a Flower SuperLink, one SuperNode per EV and submits the run (`flwr run`
 against the SuperLink), then waits for it to finish. Everything it started is stopped on exit,
@@ -37,7 +37,7 @@ from typing import IO
 from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
 from common.run_config import FlowerRunConfig, check_resume
-from grid.service import kept_grid
+from grid.spawn import kept_grid
 from grid.world import ev_token
 
 REPO = Path(__file__).resolve().parents[1]

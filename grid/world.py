@@ -41,8 +41,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.drivers import ev_station_buses
 from common.ev_config import BatteryConfig, FleetConfig
 from common.ev_model import power_limits_mw
-from grid.network import RadialNetwork
-from grid.power_change import PowerChange
+from grid.physics.network import RadialNetwork
+from grid.physics.power_change import PowerChange
 from grid.rate_limit import TokenBuckets
 
 

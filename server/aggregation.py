@@ -13,20 +13,20 @@ on the mean):
 | krum | `Krum(num_malicious_nodes=byzantine-nodes)` | nothing: the global model is one honest reply |
 | bulyan | `Bulyan(num_malicious_nodes=byzantine-nodes)` | nothing; needs N >= 4 f + 3 replies |
 
-The strategies see only replies that server.replies accepted (validated, one per EV, in EV order),
-rebuilt as the plain records Flower's strategies read: the EV's named arrays under "arrays" and an
-equal weight (the paper's FedAvg is the uniform 1/N mean). The rule is applied to every averaged
-array (actor and critics) name by name; each one treats the entries of an array independently, or
-(Krum, Bulyan) as one vector over all arrays, so the packed wire format plays no part.
+The rule sees only replies that server.replies accepted (validated, one per EV, in EV order), each
+holding the EV's named arrays, unpacked, under the rule's `arrayrecord_key` and an equal weight under
+its `weighted_by_key` (the paper's FedAvg is the uniform 1/N mean; server.strategy.FleetStrategy
+puts them there). The rule is applied to every averaged array (actor and critics) name by name; each
+one treats the entries of an array independently, or (Krum, Bulyan) as one vector over all arrays,
+so the packed wire format plays no part.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 
 import numpy as np
-from flwr.app import Array, ArrayRecord, ConfigRecord, Message, MetricRecord, RecordDict
-from flwr.serverapp import Grid
+from flwr.app import Array, ArrayRecord, Message, MetricRecord
 from flwr.serverapp.strategy import (
     Bulyan,
     DifferentialPrivacyServerSideFixedClipping,
@@ -38,10 +38,10 @@ from flwr.serverapp.strategy import (
 )
 
 from common.fedavg import fedavg
+from common.model_wire import ARRAYS, CONFIG
 from common.run_config import FlowerRunConfig
 
 NamedArrays = dict[str, np.ndarray]
-WEIGHT_KEY = "num-examples"  # Flower's key of a reply's weight; every EV weighs the same
 
 
 class Float64FedAvg(FedAvg):
@@ -53,15 +53,20 @@ class Float64FedAvg(FedAvg):
         valid = [m for m in replies if not m.has_error()]
         if not valid:
             return None, None
-        weights = [float(m.content.metric_records["metrics"][WEIGHT_KEY]) for m in valid]  # type: ignore[arg-type]
+        # each reply's one MetricRecord holds its weight, as Flower's FedAvg reads it
+        weights = [float(next(iter(m.content.metric_records.values()))[self.weighted_by_key])  # type: ignore[arg-type]
+                   for m in valid]
         mean = fedavg([named_arrays(m.content[self.arrayrecord_key]) for m in valid], weights)
-        return to_array_record(mean), MetricRecord({WEIGHT_KEY: sum(weights)})
+        return to_array_record(mean), MetricRecord({self.weighted_by_key: sum(weights)})
 
 
-def make_strategy(cfg: FlowerRunConfig) -> Strategy:
-    """The run's Strategy. Every connected node trains each round (the paper's full participation):
-    fraction 1, and no minimum of its own, since the ServerApp waits for the SuperNodes itself."""
-    every_node = {"fraction_train": 1.0, "min_train_nodes": 0, "min_evaluate_nodes": 0, "min_available_nodes": 0}
+def make_rule(cfg: FlowerRunConfig) -> Strategy:
+    """The run's aggregation rule. Every connected node trains each round (the paper's full
+    participation): fraction 1, and no minimum of its own, since server.strategy waits for the
+    SuperNodes itself; no federated evaluation (the held-out test is `fedv2g evaluate`). The
+    messages' keys are the run's (common.model_wire), which are Flower's defaults."""
+    every_node = {"fraction_train": 1.0, "fraction_evaluate": 0.0, "min_train_nodes": 0, "min_evaluate_nodes": 0,
+                  "min_available_nodes": 0, "arrayrecord_key": ARRAYS, "configrecord_key": CONFIG}
     rule: Strategy
     if cfg.strategy == "fedavg":
         rule = Float64FedAvg(**every_node)
@@ -85,26 +90,11 @@ def needs_reference(cfg: FlowerRunConfig) -> bool:
     return cfg.dp_clipping_norm > 0
 
 
-def train_nodes(strategy: Strategy, rnd: int, global_arrays: Mapping[str, np.ndarray] | None,
-                config: Mapping[str, int], grid: Grid) -> list[int]:
-    """The nodes the strategy trains this round (its configure_train, which also keeps what its
-    aggregation needs: server-side clipping's global model). The ServerApp sends each its own
-    message, with the model packed for the wire (common.model_wire)."""
-    arrays = to_array_record(global_arrays or {})
-    return sorted(m.metadata.dst_node_id for m in strategy.configure_train(rnd, arrays, ConfigRecord(dict(config)),
-                                                                            grid))
-
-
-def aggregate(strategy: Strategy, rnd: int, uploads: Sequence[Mapping[str, np.ndarray]]) -> NamedArrays | None:
-    """The strategy's global model from the round's accepted uploads (EV order), each array in the
-    uploads' dtype; None when the strategy makes none (too few replies for Bulyan, say)."""
-    replies = [Message(content=RecordDict({"arrays": to_array_record(u), "metrics": MetricRecord({WEIGHT_KEY: 1})}),
-                       dst_node_id=0, message_type="train") for u in uploads]
-    arrays, _ = strategy.aggregate_train(rnd, replies)
-    if arrays is None or not uploads:
-        return None
-    first = uploads[0]
-    return {name: np.asarray(arrays[name].numpy(), dtype=np.asarray(first[name]).dtype) for name in first}
+def base_rule(rule: Strategy) -> FedAvg:
+    """The FedAvg-family rule inside `rule` (central DP wraps one), whose keys the messages use."""
+    inner = rule.strategy if isinstance(rule, DifferentialPrivacyServerSideFixedClipping) else rule
+    assert isinstance(inner, FedAvg), type(inner)
+    return inner
 
 
 def named_arrays(record: ArrayRecord) -> NamedArrays:

@@ -9,13 +9,17 @@ an error reply, and logs why.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from flwr.app import Message
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from common.model_wire import from_records
+from common.model_wire import ARRAYS, METRICS, from_records, layout_key
+
+log = logging.getLogger("fedv2g.server")
 
 # No weight of a trained actor or critic comes near this: PyTorch initialises them within 1/sqrt(fan_in)
 # and Adam moves each by about its learning rate (1e-4..3e-4) per step, so even the paper's 720,000
@@ -62,20 +66,20 @@ def read_reply(
     `reference`: the round's global arrays; every upload must hold the same names and shapes. Uploaded
     values must be finite. ValueError naming what is wrong otherwise.
     """
-    if "metrics" not in content.metric_records:
-        raise ValueError(f"no 'metrics' record (records: {sorted(content.metric_records)})")
+    if METRICS not in content.metric_records:
+        raise ValueError(f"no {METRICS!r} record (records: {sorted(content.metric_records)})")
     try:
-        metrics = RoundMetrics.model_validate(dict(content.metric_records["metrics"]))
+        metrics = RoundMetrics.model_validate(dict(content.metric_records[METRICS]))
     except ValidationError as exc:
         raise ValueError(f"metrics: {exc}") from None
     if metrics.ev >= num_evs:
         raise ValueError(f"metrics: ev {metrics.ev} outside the run's EVs 0..{num_evs - 1}")
     if not (reference is not None if with_arrays is None else with_arrays):
         return metrics, None
-    if "arrays" not in content.array_records or "arrays-layout" not in content.config_records:
-        raise ValueError(f"EV {metrics.ev}: no 'arrays' and 'arrays-layout' records to average")
+    if ARRAYS not in content.array_records or layout_key(ARRAYS) not in content.config_records:
+        raise ValueError(f"EV {metrics.ev}: no {ARRAYS!r} and {layout_key(ARRAYS)!r} records to average")
     try:
-        arrays = from_records(content.array_records["arrays"], content.config_records["arrays-layout"])
+        arrays = from_records(content.array_records[ARRAYS], content.config_records[layout_key(ARRAYS)])
     except ValueError as exc:
         raise ValueError(f"EV {metrics.ev}: {exc}") from None
     if reference is not None:
@@ -116,3 +120,65 @@ def fleet_layout(uploads: Mapping[int, Mapping[str, np.ndarray]]) -> Layout | No
     if not counts:
         return None
     return max(counts, key=lambda lay: (len(counts[lay]), -counts[lay][0]))
+
+
+class UsableReply(NamedTuple):
+    """A reply the round can use: the message, its checked metrics and (federated) its unpacked arrays."""
+
+    message: Message
+    metrics: RoundMetrics
+    arrays: dict[str, np.ndarray] | None
+
+
+def usable_replies(rnd: int, replies: list[Message], num_evs: int, reference: Mapping[str, np.ndarray] | None,
+                   federated: bool | None = None, bound: dict[int, int] | None = None) -> list[UsableReply]:
+    """The round's replies that FedAvg and the metrics can use, in EV order (as the local engine
+    averages along its agent axis); each one left out is logged with the reason.
+
+    Left out: an error reply, one that server.replies.read_reply refuses (missing or malformed
+    metrics, arrays of another name or shape than `reference`, non-finite values), a second reply for
+    an EV already counted, and in a federated round without a reference (round 0) arrays whose layout
+    is not the one most replies share. `federated` defaults to "a reference is given".
+
+    `bound` (node id -> EV index, kept by the caller across rounds): a node is bound to the EV its
+    first usable reply named; a later reply of that node naming another EV is left out, and so is a
+    reply naming an EV that another node is bound to.
+    """
+    federated = reference is not None if federated is None else federated
+    good: dict[int, UsableReply] = {}
+    for m in replies:
+        node = m.metadata.src_node_id
+        if not m.has_content():
+            log.warning("round %d: node %s replied with an error: %s", rnd, node,
+                        m.error.reason if m.has_error() else "no content")
+            continue
+        try:
+            metrics, arrays = read_reply(m.content, num_evs=num_evs, reference=reference, with_arrays=federated)
+        except Exception as exc:  # noqa: BLE001 - any reply that cannot be read (an infinite dimension's
+            # OverflowError, deeply nested layout JSON's RecursionError, ...) is that reply's failure alone
+            log.warning("round %d: node %s: reply left out: %s: %s", rnd, node, type(exc).__name__, exc)
+            continue
+        if metrics.ev in good:
+            log.warning("round %d: node %s: a second reply for EV %d left out", rnd, node, metrics.ev)
+            continue
+        if bound is not None:
+            owner = {ev: n for n, ev in bound.items()}.get(metrics.ev, node)
+            if bound.get(node, metrics.ev) != metrics.ev:
+                log.warning("round %d: node %s: reply for EV %d left out: the node is EV %d's", rnd, node,
+                            metrics.ev, bound[node])
+                continue
+            if owner != node:
+                log.warning("round %d: node %s: reply for EV %d left out: that EV is node %s's", rnd, node,
+                            metrics.ev, owner)
+                continue
+            bound[node] = metrics.ev
+        good[metrics.ev] = UsableReply(m, metrics, arrays)
+    if federated and reference is None:
+        shared = fleet_layout({ev: reply.arrays for ev, reply in good.items() if reply.arrays is not None})
+        for ev in sorted(good):
+            arrays = good[ev].arrays
+            if arrays is not None and layout_of(arrays) != shared:
+                log.warning("round %d: EV %d: reply left out: its arrays' names or shapes differ from those most "
+                            "EVs sent", rnd, ev)
+                del good[ev]
+    return [good[ev] for ev in sorted(good)]

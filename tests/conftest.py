@@ -41,14 +41,14 @@ def background_job(request) -> background.Job:
 
 @pytest.fixture(scope="session")
 def net74():
-    from grid.network import load_case
+    from grid.physics.network import load_case
 
     return load_case("case74ds")
 
 
 @pytest.fixture(scope="session")
 def networks():
-    from grid.network import load_case
+    from grid.physics.network import load_case
 
     return {name: load_case(name) for name in ("case74ds", "case33bw", "case69")}
 
@@ -94,3 +94,13 @@ def reference_launch(tmp_path_factory):
     if launch.proc.poll() is None:
         launch.proc.kill()
         launch.proc.wait()
+
+
+@pytest.fixture
+def run_identity():
+    """Flower builds Messages inside a run (the ServerApp's process knows its run id)."""
+    from flwr.supercore.task_identity import TaskIdentity
+
+    TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 1, 1
+    yield
+    TaskIdentity.run_id = TaskIdentity.node_id = TaskIdentity.task_id = None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from grid.cases import matpower_data_dir
+from grid.physics.cases import matpower_data_dir
 
 
 def edited_case(tmp_path: Path, base: str, name: str, edit) -> Path:

@@ -7,7 +7,7 @@ import pytest
 
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
-from client.evaluation import ConstantPolicy, RandomPolicy, evaluate
+from client.evaluation import ConstantPolicy, evaluate, reference_reports
 from common.ev_config import world_config
 from common.scenarios import OneDay
 from fedv2g.clairvoyant import TANGENTS, ClairvoyantPolicy, plan_day, plan_ev, reference_report
@@ -48,9 +48,8 @@ def test_grid_free_plan_earns_its_program_value(env: FleetEnv) -> None:
 
 def test_upper_bound_bounds_every_policy_and_the_plan_beats_random(env: FleetEnv) -> None:
     report = reference_report(env, DAYS, sweeps=2)
-    others = {"random": evaluate(env, RandomPolicy.over(env.action_space, 0), DAYS).sum,
-              "always-max": evaluate(env, ConstantPolicy(1.0), DAYS).sum,
-              "idle": evaluate(env, ConstantPolicy(0.0), DAYS).sum}
+    others = {name: r.sum for name, r in reference_reports(env, DAYS, 0).items()}
+    others["idle"] = evaluate(env, ConstantPolicy(0.0), DAYS).sum
     for name, value in others.items():
         assert value <= report["upper_bound_sum"], name
     assert report["sum"] <= report["upper_bound_sum"] + 1e-6
@@ -81,8 +80,8 @@ def test_a_continuous_test_plans_each_day_from_where_the_plan_left_the_fleet() -
         ends.append(env.carry_state().soc.copy())
     np.testing.assert_array_equal(starts[1], ends[0])
     report = reference_report(env, DAYS, sweeps=2)
-    assert report["sum"] > evaluate(env, RandomPolicy.over(env.action_space, 0), DAYS).sum
-    assert report["sum"] > evaluate(env, ConstantPolicy(1.0), DAYS).sum
+    for name, r in reference_reports(env, DAYS, 0, ("random", "always-max")).items():
+        assert report["sum"] > r.sum, name
     assert report["sum"] <= report["upper_bound_sum"] + 1e-6
 
 

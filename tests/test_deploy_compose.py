@@ -80,6 +80,20 @@ def test_docker_compose_validates_the_committed_file():
                for k in range(30))
 
 
+def test_docker_compose_validates_the_insecure_stack(tmp_path):
+    # its SuperLink and run mount nothing: an empty list (compose refuses `volumes: {}`)
+    path = tmp_path / "docker-compose.yml"
+    path.write_text(compose.compose(EVS, secure=False))
+    services = _docker_compose_config(path, {})["services"]
+    assert "register" not in services and {f"supernode-{k}" for k in range(EVS)} <= set(services)
+    assert not services["superlink"].get("volumes") and not services["run"].get("volumes")
+
+
+def test_the_file_has_no_yaml_aliases():
+    # services() shares its depends_on dicts: each service's is written in full
+    assert not re.search(r"(^|\s)[&*]id\d+", COMPOSE_FILE.read_text(), re.M)
+
+
 def test_our_interpolation_is_docker_compose_s(tmp_path):
     path = tmp_path / "docker-compose.yml"
     path.write_text(compose.compose(EVS))
@@ -348,7 +362,7 @@ def test_every_ev_took_part_with_its_own_token(local_run):
     out = local_run["system"].tmp / "binds" / "runs_compose"
     replies = json.loads((out / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS))  # the grid accepted each EV's credential
-    from grid.service import read_secret
+    from grid.bootstrap import read_secret
     from grid.world import ev_token
 
     volumes = local_run["system"].tmp / "volumes"

@@ -32,7 +32,7 @@ from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd, process
 
 from common.processes import process_tree, start_time
 from fedv2g.launch import command_line
-from server.server_app import arrays_sha256
+from server.checkpoints import arrays_sha256
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 

@@ -129,6 +129,14 @@ def test_episode_wire_slots_needs_episode_batching() -> None:
         FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "bulk"})
 
 
+def test_local_is_the_default_and_the_flag_changes_nothing() -> None:
+    from fedv2g.cli import build_parser
+
+    plain, flagged = (vars(build_parser().parse_args(["launch", *flag, "--evs", "2"])) for flag in ([], ["--local"]))
+    assert plain.pop("local") is False and flagged.pop("local") is True
+    assert plain == flagged
+
+
 def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None:
     import subprocess
     import sys
@@ -137,7 +145,9 @@ def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None
     for args, reason in [(["--episode-wire", "slots"], "episode-wire 'slots'"),
                          (["--run-config", "batch-size=0"], "batch-size"),
                          (["--evs", "2", "--run-config", "num-evs=4"], "num-evs: given in --run-config and as")]:
-        cli = subprocess.run([sys.executable, "-m", "fedv2g", "launch", "--local", "--out", str(out), *args],
+        # with and without --local (accepted, the only mode)
+        local = ["--local"] if "--evs" in args else []
+        cli = subprocess.run([sys.executable, "-m", "fedv2g", "launch", *local, "--out", str(out), *args],
                              capture_output=True, text=True, timeout=120, check=False)
         assert cli.returncode == 2 and reason in cli.stderr and "Traceback" not in cli.stderr, cli.stderr
     assert not out.exists()

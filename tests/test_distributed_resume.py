@@ -79,7 +79,7 @@ def test_ev_state_of_the_round_before_is_what_a_round_loads(tmp_path):
 
 def test_server_records_the_run_config_and_refuses_a_resume_that_changes_it(tmp_path):
     from common.run_config import FlowerRunConfig
-    from server.server_app import check_or_save_run_config
+    from server.checkpoints import check_or_save_run_config
 
     first = FlowerRunConfig(num_server_rounds=2, seed=3, episodes_per_round=2)
     check_or_save_run_config(tmp_path, first)

@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from common.ev_config import EVWorldConfig
 from fedv2g.engine import LocalEngine, TrainConfig, agent_from_checkpoint, build_config, load_checkpoint
+from fedv2g.results import read_eval
 
 SMALL = {"loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}, "agent": {"batch_size": 16}}
 
@@ -148,7 +149,7 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
     done = fedv2g("--checkpoint", str(uninterrupted / "checkpoints" / "round-002.pt"),
                   "--against", str(sac / "checkpoints" / "round-000.pt"), "--out", str(tmp_path / "eval"))
     assert done.returncode == 0, done.stderr
-    doc = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    doc = read_eval(tmp_path / "eval" / "eval.json").policies
     fed, ref = doc["fedsac"], doc["sac (--against)"]
     assert fed["sigma_g_decline"] == pytest.approx(1 - fed["sigma_g_mw"] / ref["sigma_g_mw"])
     assert ref["sigma_g_decline"] == 0.0
@@ -158,7 +159,7 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
                   "--against", str(sac / "checkpoints" / "round-000.pt"), "--out", str(tmp_path / "cont"),
                   "--test-protocol", "independent-days")
     assert done.returncode == 0, done.stderr
-    cont = json.loads((tmp_path / "cont" / "eval.json").read_text())["fedsac"]
+    cont = read_eval(tmp_path / "cont" / "eval.json").policies["fedsac"]
     assert cont["days"] == 3 and cont["sum"] != fed["sum"]
     # only a sac run is Table I (b)'s reference
     done = fedv2g("--checkpoint", str(sac / "checkpoints" / "round-000.pt"),

@@ -151,13 +151,15 @@ def test_time_anxiety_hand_checked_slot(fleet_slot_end):
 
 def test_observation_fields(fleet):
     obs = fleet.reset(seed=9)
-    H = 48
-    np.testing.assert_allclose(obs[:, H + 2], fleet._soc.astype(np.float32))
-    np.testing.assert_allclose(obs[:, H + 4], fleet._b1[0].astype(np.float32))
-    np.testing.assert_allclose(obs[:, H], np.clip(fleet._td[0] / 24.0, 0, 2).astype(np.float32))
+    lay = fleet.layout
+    assert (lay.history_hours, lay.dim) == (48, 53)
+    np.testing.assert_allclose(obs[:, lay.soc], fleet._soc.astype(np.float32))
+    np.testing.assert_allclose(obs[:, lay.soc_d], fleet._b1[0].astype(np.float32))
+    np.testing.assert_allclose(obs[:, lay.departure], np.clip(fleet._td[0] / 24.0, 0, 2).astype(np.float32))
     # the last state price is the slot's own price xi_0
-    np.testing.assert_allclose(obs[:, H - 1], fleet._xi[0].astype(np.float32))
-    assert np.all((obs[:, H + 2:] >= 0) & (obs[:, H + 2:] <= 1))
+    np.testing.assert_allclose(obs[:, lay.price_now], fleet._xi[0].astype(np.float32))
+    socs = obs[:, [lay.soc, lay.soc_x, lay.soc_d]]
+    assert np.all((socs >= 0) & (socs <= 1))
 
 
 def test_drivers_follow_the_paper(fleet):
@@ -253,3 +255,15 @@ def test_request_below_the_piles_minimum_is_idle():
         env0.step(np.zeros(30))
     _, _, _, _, info0 = env0.step(a_req)
     assert np.all(info0["a_applied"][k] == [0.049, -0.049])
+
+
+def test_the_layout_places_every_part_of_the_observation(fleet):
+    lay, space = fleet.layout, fleet.observation_space
+    parts = [lay.prices, lay.ev]
+    assert (parts[0].stop, parts[1].start, parts[1].stop, lay.dim) == (48, 48, 53, 53) and lay.grid.stop == lay.dim
+    assert [lay.departure, lay.onset, lay.soc, lay.soc_x, lay.soc_d] == list(range(lay.ev.start, lay.ev.stop))
+    assert lay.price_now == lay.prices.stop - 1
+    np.testing.assert_array_equal(space.low[lay.ev], np.float32([0, -1, 0, 0, 0]))
+    assert np.all(np.isinf(space.low[lay.prices]))
+    with pytest.raises(ValueError, match="observe_grid"):
+        _ = lay.g_fleet

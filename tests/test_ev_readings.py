@@ -117,7 +117,7 @@ def test_carried_day_continues_soc_and_the_overnight_session(grid):
     before, end_soc = env.sessions, info["soc"].copy()
     obs = env.reset(seed=2, options={"scenario": OneDay("test", date=env.split.test[1]), "carry": True})
     after = env.sessions
-    np.testing.assert_allclose(obs[:, -3], end_soc.astype(np.float32))
+    np.testing.assert_allclose(obs[:, env.layout.soc], end_soc.astype(np.float32))
     for field in ("t_a", "t_d", "t_x"):
         np.testing.assert_array_equal(getattr(after, field)[:, 0], getattr(before, field)[:, -1] - 24)
     np.testing.assert_array_equal(after.beta1[:, 0], before.beta1[:, -1])

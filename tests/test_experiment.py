@@ -16,7 +16,8 @@ import pytest
 from conftest import REPO
 
 from common.stats import mean_ci
-from fedv2g.experiment import summarise
+from fedv2g.results import SCHEMA, read_eval, write_eval
+from fedv2g.tables import summarise
 
 CMD = [sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "tiny", "--seeds", "0", "1",
        "--algos", "sac-marl", "fedsac", "--no-progress"]
@@ -42,7 +43,7 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
     for algo in ("sac-marl", "fedsac"):
         for seed in (0, 1):
             run = out / "runs" / f"{algo}-seed{seed}"
-            assert json.loads((run / "eval.json").read_text())["days"] == 3
+            assert read_eval(run / "eval.json").policies[algo]["days"] == 3
             assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["round-000.pt", "round-001.pt"]
     table = json.loads((out / "table.json").read_text())
     assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max", "rule-based", "clairvoyant"}
@@ -103,3 +104,30 @@ def test_iqm_and_the_stratified_bootstrap_interval():
     assert one_seed[2] - one_seed[1] < hi - lo  # resampling the seeds adds their spread
     with pytest.raises(ValueError, match="at least one value"):
         stratified_bootstrap([[1.0], []], np.mean)
+
+
+def test_every_committed_evaluation_file_reads_in_the_one_layout(tmp_path: Path) -> None:
+    """fedv2g.results.read_eval reads both layouts without a schema key that results/ holds (flat and by
+    policy) and schema 1, which write_eval writes: a file written again reads back the same."""
+    results = REPO / "results"
+    files = sorted({*results.rglob("eval.json"), *results.rglob("references-seed*.json"),
+                    *results.rglob("clairvoyant.json")})
+    assert len(files) >= 50
+    for path in files:
+        found = read_eval(path)
+        assert found.policies, path
+        for name, report in found.policies.items():
+            assert {"days", "first_day", "sum", "power", "anxiety", "grid", "sigma_g_mw"} <= set(report), (path, name)
+            assert isinstance(report["sum"], float) and "algo" not in report and "seed" not in report
+        if path.parent.parent.name == "runs" and path.name == "eval.json":  # an experiment run's
+            algo, seed = path.parent.name.rsplit("-seed", 1)
+            assert list(found.policies) == [algo] and (found.run["algo"], found.run["seed"]) == (algo, int(seed))
+        if path.name == "clairvoyant.json":
+            assert list(found.policies) == ["clairvoyant"] and "upper_bound_sum" in found.policies["clairvoyant"]
+        again = write_eval(tmp_path / path.name, found.policies, found.run)
+        assert json.loads(again.read_text())["schema"] == SCHEMA and read_eval(again) == found
+    continuous = read_eval(results / "study-table-i" / "continuous" / "fedsac-seed0" / "eval.json")
+    assert list(continuous.policies) == ["fedsac", "random", "always-max"] and continuous.run == {}
+    (tmp_path / "future.json").write_text(json.dumps({"schema": SCHEMA + 1, "policies": {}}))
+    with pytest.raises(ValueError, match=f"schema {SCHEMA + 1}"):
+        read_eval(tmp_path / "future.json")

@@ -7,9 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from grid import sweep
-from grid.network import load_case
-from grid.opf import AcOpf
+from grid.physics import sweep
+from grid.physics.network import load_case
+from grid.physics.opf import AcOpf
 
 CASES = ("case74ds", "case33bw", "case69")
 _OPF: dict[str, AcOpf] = {}

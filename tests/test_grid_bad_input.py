@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from grid_helpers import add_branch_row, edited_case, set_bus_field
 
-from grid import sweep
-from grid.cases import BUS_TYPE
-from grid.network import NetworkError, load_case
-from grid.power_change import PowerChange
+from grid.physics import sweep
+from grid.physics.cases import BUS_TYPE
+from grid.physics.network import NetworkError, load_case
+from grid.physics.power_change import PowerChange
 
 
 def test_unknown_case():
@@ -107,7 +107,7 @@ def test_power_past_collapse_is_no_solution(net74):
 def test_transformer_is_refused(tmp_path):
     from grid_helpers import set_branch_field
 
-    from grid.cases import TAP
+    from grid.physics.cases import TAP
 
     path = edited_case(tmp_path, "case74ds", "tap", lambda t: set_branch_field(t, 5, 6, TAP, 1.05))
     with pytest.raises(NetworkError, match=r"branch 5-6 is a transformer"):

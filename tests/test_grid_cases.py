@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grid import sweep
-from grid.network import load_case
+from grid.physics import sweep
+from grid.physics.network import load_case
 
 
 def test_case74ds_units_and_totals(net74):
@@ -60,7 +60,7 @@ def test_base_load_sweep(name, p_sub, loss, v_min):
 
 
 def test_base_load_ipopt(net74):
-    from grid.opf import AcOpf
+    from grid.physics.opf import AcOpf
 
     sol = AcOpf(net74).solve(np.zeros(net74.n_bus)).require_optimal()
     assert sol.p_sub_mw == pytest.approx(6.7621, abs=1e-4)

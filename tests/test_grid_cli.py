@@ -79,7 +79,8 @@ def test_serve_command_and_its_parser_agree():
     import argparse
 
     from common.ev_config import EVWorldConfig
-    from grid.service import add_serve_arguments, serve_command, service_config
+    from grid.cli import add_serve_arguments, service_config
+    from grid.spawn import serve_command
     from grid.world import GridServiceConfig
 
     config = GridServiceConfig(case="case33bw", solver="ipopt", n_evs=7, slots_per_episode=48, slot_deadline_s=2.5,
@@ -102,7 +103,8 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
 
     from common import task
     from common.run_config import FlowerRunConfig
-    from grid.service import add_serve_arguments, run_serve_command, serve_settings
+    from grid.cli import add_serve_arguments, serve_settings
+    from grid.spawn import run_serve_command
     from grid.world import GridServiceConfig
 
     run = FlowerRunConfig(num_evs=4, seed=7, slot_deadline_s=1.5, first_slot_deadline_s=30.0, world="alternative",
@@ -126,7 +128,7 @@ def test_a_grid_that_finds_its_restart_marker_serves_as_a_resumed_runs_grid(tmp_
     a resumed run's grid, which opens at a round's first episode, and says so in its log."""
     import argparse
 
-    from grid.service import add_serve_arguments, serve_settings
+    from grid.cli import add_serve_arguments, serve_settings
 
     marker = tmp_path / "grid-started"
     parser = argparse.ArgumentParser()

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from grid_helpers import edited_case, set_branch_field, set_bus_field
 
-from grid import sweep
-from grid.cases import BR_B, BS, GS, RATE_A, read_case
-from grid.limits import branch_receiving_current, branch_sending_current
-from grid.network import load_case
-from grid.opf import AcOpf
+from grid.physics import sweep
+from grid.physics.cases import BR_B, BS, GS, RATE_A, read_case
+from grid.physics.limits import branch_receiving_current, branch_sending_current
+from grid.physics.network import load_case
+from grid.physics.opf import AcOpf
 
 
 def _random_injection(net, rng, scale=0.5):

@@ -18,18 +18,18 @@ from service_helpers import SECRET, grid_service, wait_until
 from client.envs.remote_grid import RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from grid.rate_limit import TokenBuckets
-from grid.service import (
+from grid.admission import (
     JOIN_BURST_PER_EV_OF_FLEET,
     JOIN_BURST_SPARE,
     JOINS_PER_S_PER_EV_OF_FLEET,
     MAX_REFUSAL_WAIT_S,
-    MAX_REQUEST_BYTES,
     REFUSAL_BURST_PER_EV_OF_FLEET,
     REFUSAL_BURST_SPARE,
     REFUSALS_PER_S,
     caller_address,
 )
+from grid.rate_limit import TokenBuckets
+from grid.service import MAX_REQUEST_BYTES
 from grid.world import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 
 

@@ -76,7 +76,7 @@ def test_an_ev_whose_network_is_cut_without_a_fin_notices_and_the_other_finishes
     pings (a ping every 15 s unanswered for 20 s: within 35 s), and the grid's own pings close ev-1's
     side of the grid (its broadcast stream) within 40 s."""
     from client.envs.remote_grid import KEEPALIVE_TIME_MS, KEEPALIVE_TIMEOUT_MS
-    from grid.service import SERVER_KEEPALIVE_TIME_MS, SERVER_KEEPALIVE_TIMEOUT_MS
+    from grid.bootstrap import SERVER_KEEPALIVE_TIME_MS, SERVER_KEEPALIVE_TIMEOUT_MS
 
     deadline_s = 2.0
     keepalive_s = (KEEPALIVE_TIME_MS + KEEPALIVE_TIMEOUT_MS) / 1000

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from grid import sweep
-from grid.power_change import PowerChange
+from grid.physics import sweep
+from grid.physics.power_change import PowerChange
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 the replay buffers hold what an uninterrupted round puts there (client.rounds): the same
 transitions, one per slot, none doubled, the same rewards.
 
-Real processes: `fedv2g grid serve` with credentials (the command a launcher runs, grid.service.
+Real processes: `fedv2g grid serve` with credentials (the command a launcher runs, grid.spawn.
 run_serve_command), and two EV processes, each running client.rounds.train_round on a real
 RemoteGridLink, as the ClientApp does. The grid is SIGKILLed in the round's second episode and
 started again on the same port (a resumed run's grid, which opens at a round's first episode).
@@ -79,7 +79,7 @@ def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int | str
 
 
 def start_grid(group: ProcessGroup, cfg: FlowerRunConfig, name: str):
-    from grid.service import run_serve_command
+    from grid.spawn import run_serve_command
 
     proc = group.start(name, run_serve_command(cfg))
     stub = pb_grpc.GridStub(grpc.insecure_channel(cfg.grid_address))

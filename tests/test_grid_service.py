@@ -108,8 +108,8 @@ def test_two_evs_run_an_episode_over_streams(service):
         link.close()
 
     run_evs_at_once(ev, [("ev-d", 10), ("ev-e", 20)])
-    from grid.network import load_case
-    from grid.power_change import PowerChange
+    from grid.physics.network import load_case
+    from grid.physics.power_change import PowerChange
 
     pc = PowerChange(load_case("case74ds"))
     for t in (0, 11, 23):
@@ -141,8 +141,8 @@ def test_planned_episode_on_the_slot_barrier_beside_a_per_slot_ev(service):
     sent, received = np.array([x[0] for x in logs["ev-g"]]), np.array([x[1] for x in logs["ev-g"]])
     assert len(sent) == 24 and np.all(sent[1:] >= received[:-1]), "a slot was sent before the previous broadcast"
     assert [x[2] for x in logs["ev-g"]] == [0] * 24  # both EVs counted in every slot
-    from grid.network import load_case
-    from grid.power_change import PowerChange
+    from grid.physics.network import load_case
+    from grid.physics.power_change import PowerChange
 
     pc = PowerChange(load_case("case74ds"))
     for t in range(24):
@@ -277,8 +277,8 @@ def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(servic
     from client.rounds import check_same_stations
     from common.drivers import ev_station_buses
     from common.ev_config import world_config
-    from grid import cases
-    from grid.network import load_case
+    from grid.physics import cases
+    from grid.physics.network import load_case
 
     stations = load_case("case74ds").station_bus_ids
     world = world_config("table-i", fleet={"n_evs": 2})

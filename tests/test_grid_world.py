@@ -269,7 +269,7 @@ def test_a_grid_of_no_run_opens_episode_0_first_so_no_ev_sets_the_clock(net74):
 def test_a_restarted_grid_opens_the_round_its_marker_recorded(net74, tmp_path):
     """The grid records each episode it opens in its restart marker; one started again with that marker
     opens the first episode of the recorded round (where the EVs replay) or of the next round."""
-    from grid.service import restarted
+    from grid.cli import restarted
 
     marker = tmp_path / "grid-started"
 

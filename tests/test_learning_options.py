@@ -18,15 +18,17 @@ from fedv2g.engine import TrainConfig
 def test_observe_grid_puts_the_last_broadcast_in_the_state():
     world = world_config("table-i", fleet={"n_evs": 3}, observe_grid=True)
     env = FleetEnv(world, InProcessGridLink())
-    H = world.prices.history_hours
+    lay = env.layout
     obs = env.reset(seed=1)
-    assert obs.shape == (3, H + 7) == (3, env.observation_space.shape[0])
-    assert np.all(obs[:, H + 5:] == 0.0)  # nothing broadcast yet in this episode
+    assert obs.shape == (3, world.prices.history_hours + 7) == (3, lay.dim) == (3, env.observation_space.shape[0])
+    assert lay.grid == slice(lay.dim - 2, lay.dim)  # the two readings come last
+    assert np.all(obs[:, lay.grid] == 0.0)  # nothing broadcast yet in this episode
     full_fleet_mw, one_ev_mw = 3 * env.p_limits_mw[1], env.p_limits_mw[1]
     obs, _, _, _, info = env.step(np.ones(3))
-    np.testing.assert_allclose(obs[:, H + 5], info["g_mw"] / full_fleet_mw, rtol=1e-6)
-    np.testing.assert_allclose(obs[:, H + 6], info["g_i_mw"] / one_ev_mw, rtol=1e-6)
-    np.testing.assert_allclose(obs[:, H + 2], info["soc"], rtol=1e-6)  # SoC stays where the paper's state has it
+    np.testing.assert_allclose(obs[:, lay.g_fleet], info["g_mw"] / full_fleet_mw, rtol=1e-6)
+    np.testing.assert_allclose(obs[:, lay.g_own], info["g_i_mw"] / one_ev_mw, rtol=1e-6)
+    assert lay.soc == world.prices.history_hours + 2  # SoC stays where the paper's state has it
+    np.testing.assert_allclose(obs[:, lay.soc], info["soc"], rtol=1e-6)
     assert info["g_mw"] > 0
 
 

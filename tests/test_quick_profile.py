@@ -14,13 +14,13 @@ or when its training curve ends lower than after the warm-up.
 from __future__ import annotations
 
 import csv
-import json
 
 import numpy as np
 import pytest
 from background import REPO, SEEDS
 
 from fedv2g.engine import build_config
+from fedv2g.results import read_eval
 
 PLACE = 0.35  # the main job's least place between random (0) and the clairvoyant schedule (1)
 CLAIRVOYANT = REPO / "results" / "study" / "runs" / "clairvoyant.json"
@@ -31,9 +31,9 @@ CLAIRVOYANT = REPO / "results" / "study" / "runs" / "clairvoyant.json"
 def test_quick_fedsac_stands_past_a_third_of_the_way_to_the_clairvoyant(background_job, seed: int) -> None:
     out, job = background_job.procs[seed]
     assert job.wait(timeout=2400) == 0, (out.parent / "train.log").read_text()[-3000:]
-    report = json.loads((out / "eval.json").read_text())
+    report = read_eval(out / "eval.json").policies
     fed, rnd = report["fedsac"]["sum"], report["random"]["sum"]
-    clairvoyant = json.loads(CLAIRVOYANT.read_text())
+    clairvoyant = read_eval(CLAIRVOYANT).policies["clairvoyant"]
     assert report["fedsac"]["price_source"] == "isone" and report["fedsac"]["days"] == 100
     assert (clairvoyant["first_day"], clairvoyant["last_day"]) == (report["fedsac"]["first_day"],
                                                                    report["fedsac"]["last_day"])

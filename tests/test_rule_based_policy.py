@@ -12,7 +12,7 @@ import pytest
 
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
-from client.evaluation import RandomPolicy, RuleBasedPolicy, evaluate
+from client.evaluation import RuleBasedPolicy, reference_reports
 from common.ev_config import EVWorldConfig
 from common.spaces import OBS_DIM_EXTRA, action_space
 
@@ -129,8 +129,8 @@ def small_world() -> EVWorldConfig:
 def test_on_a_small_fleet_the_rule_is_finite_and_no_more_anxious_than_random() -> None:
     world = small_world()
     env = FleetEnv(world, InProcessGridLink(world.fleet.case))
-    rule = evaluate(env, RuleBasedPolicy.over(env.action_space), 2)
-    rnd = evaluate(env, RandomPolicy.over(env.action_space, 0), 2)
+    reports = reference_reports(env, 2, 0, ("rule-based", "random"))
+    rule, rnd = reports["rule-based"], reports["random"]
     for r in (rule, rnd):
         assert r.days == 2 and all(math.isfinite(v) for v in (r.sum, r.power, r.anxiety, r.grid, r.sigma_g_mw))
     assert rule.anxiety >= rnd.anxiety, (rule.anxiety, rnd.anxiety)
@@ -145,7 +145,9 @@ def test_on_a_small_fleet_the_rule_is_finite_and_no_more_anxious_than_random() -
 
 
 def test_a_references_file_without_the_rule_is_completed_not_redone(tmp_path: Path) -> None:
-    from fedv2g.experiment import REFERENCES, write_references
+    from client.evaluation import REFERENCES
+    from fedv2g.experiment import write_references
+    from fedv2g.results import read_eval
 
     assert REFERENCES == ("random", "always-max", "rule-based")
     path = tmp_path / "runs" / "references-seed0.json"
@@ -153,7 +155,7 @@ def test_a_references_file_without_the_rule_is_completed_not_redone(tmp_path: Pa
     old = {"random": {"sum": -1.0, "marker": "kept"}, "always-max": {"sum": -2.0, "marker": "kept"}}
     path.write_text(json.dumps(old))
     assert write_references("tiny", 0, tmp_path) == path
-    refs = json.loads(path.read_text())
+    refs = read_eval(path).policies
     assert list(refs) == list(REFERENCES)
     assert refs["random"] == old["random"] and refs["always-max"] == old["always-max"]  # not re-evaluated
     assert refs["rule-based"]["days"] == 3 and math.isfinite(refs["rule-based"]["sum"])

@@ -8,37 +8,14 @@ import sys
 
 import numpy as np
 import pytest
-from flwr.app import ArrayRecord, Error, Message, MetricRecord, RecordDict
-from flwr.supercore.task_identity import TaskIdentity
+from flwr.app import ArrayRecord, Error, Message, RecordDict
+from server_helpers import GLOBAL, content, reply_from, with_layout
 
 from client.training import ALGO_SPECS
 from common.algorithms import ALGOS
-from common.model_wire import to_records
 from common.run_config import FlowerRunConfig
-from server.replies import read_reply
-from server.server_app import usable_replies
-
-GLOBAL = {"actor.w": np.zeros((1, 3, 2), np.float32), "q1.b": np.zeros((1, 4), np.float32)}
-
-
-def content(ev: int = 0, episodes: int = 2, arrays: dict[str, np.ndarray] | None = None, **metrics) -> RecordDict:
-    m: dict[str, object] = {"ev": ev, "episodes": episodes, "sum": [-1.0] * episodes, "power": [-0.5] * episodes,
-                            "anxiety": [-0.25] * episodes, "grid": [-0.25] * episodes, "mean-sum": -1.0}
-    m.update(metrics)
-    arrays = {k: v + ev for k, v in GLOBAL.items()} if arrays is None else arrays
-    packed, layout = to_records(arrays)
-    return RecordDict({"arrays": packed, "arrays-layout": layout, "metrics": MetricRecord(m)})
-
-
-def with_layout(layout: str) -> RecordDict:
-    """A reply whose arrays' layout is `layout` (JSON text from another process)."""
-    from flwr.app import ConfigRecord
-
-    from common.model_wire import LAYOUT
-
-    reply = content()
-    reply["arrays-layout"] = ConfigRecord({LAYOUT: layout})
-    return reply
+from server.replies import read_reply, usable_replies
+from server.strategy import NoUsableReplyError, count_empty
 
 
 def test_a_good_reply_gives_its_metrics_and_arrays():
@@ -76,14 +53,6 @@ def test_metrics_without_an_ev_field_is_refused():
         read_reply(bad, num_evs=3, reference=GLOBAL)
 
 
-@pytest.fixture
-def run_identity():
-    """Flower builds Messages inside a run (the ServerApp's process knows its run id)."""
-    TaskIdentity.run_id, TaskIdentity.node_id, TaskIdentity.task_id = 1, 1, 1
-    yield
-    TaskIdentity.run_id = TaskIdentity.node_id = TaskIdentity.task_id = None
-
-
 def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplog, run_identity):
     sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
 
@@ -95,7 +64,7 @@ def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplo
                reply(content(ev=2))]
     with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
         good = usable_replies(5, replies, 3, GLOBAL)
-    assert [m.ev for m, _ in good] == [1, 2]
+    assert [r.metrics.ev for r in good] == [1, 2]
     text = caplog.text
     assert "round 5" in text and "sum has 1 values for 2 episodes" in text and "a second reply for EV 2" in text
     assert "replied with an error: ClientApp raised" in text
@@ -103,16 +72,15 @@ def test_the_round_averages_the_good_replies_in_ev_order_and_logs_the_rest(caplo
 
 def test_a_node_is_bound_to_the_ev_of_its_first_reply(caplog, run_identity):
     """A node cannot switch to another EV's index in a later round, nor take an index another node holds."""
-    def reply_from(node: int, ev: int) -> Message:
-        sent = Message(content=RecordDict(), dst_node_id=node, message_type="train")
-        return Message(content=content(ev=ev), reply_to=sent)
+    def of(node: int, ev: int) -> Message:
+        return reply_from(node, content(ev=ev))
 
     bound: dict[int, int] = {}
-    first = usable_replies(0, [reply_from(10, 0), reply_from(11, 1)], 3, GLOBAL, bound=bound)
-    assert [m.ev for m, _ in first] == [0, 1] and bound == {10: 0, 11: 1}
+    first = usable_replies(0, [of(10, 0), of(11, 1)], 3, GLOBAL, bound=bound)
+    assert [r.metrics.ev for r in first] == [0, 1] and bound == {10: 0, 11: 1}
     with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
-        later = usable_replies(1, [reply_from(10, 2), reply_from(11, 1), reply_from(12, 0)], 3, GLOBAL, bound=bound)
-    assert [m.ev for m, _ in later] == [1]
+        later = usable_replies(1, [of(10, 2), of(11, 1), of(12, 0)], 3, GLOBAL, bound=bound)
+    assert [r.metrics.ev for r in later] == [1]
     assert "node 10: reply for EV 2 left out: the node is EV 0's" in caplog.text
     assert "node 12: reply for EV 0 left out: that EV is node 10's" in caplog.text
     assert bound == {10: 0, 11: 1}
@@ -121,21 +89,21 @@ def test_a_node_is_bound_to_the_ev_of_its_first_reply(caplog, run_identity):
 def test_no_reply_ends_the_round_whatever_it_raises(caplog, run_identity, monkeypatch):
     """A reply whose reading raises anything, not only ValueError, is left out with its reason; the
     round goes on with the others."""
-    import server.server_app as server_app
+    import server.replies as replies_module
 
     sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
     replies = [Message(content=content(ev=k), reply_to=sent) for k in range(3)]
-    real = server_app.read_reply
+    real = replies_module.read_reply
 
     def flaky(c, **kw):
         if int(c.metric_records["metrics"]["ev"]) == 1:
             raise MemoryError("a reply too large to read")
         return real(c, **kw)
 
-    monkeypatch.setattr(server_app, "read_reply", flaky)
+    monkeypatch.setattr(replies_module, "read_reply", flaky)
     with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
         good = usable_replies(3, replies, 3, GLOBAL)
-    assert [m.ev for m, _ in good] == [0, 2]
+    assert [r.metrics.ev for r in good] == [0, 2]
     assert "reply left out: MemoryError: a reply too large to read" in caplog.text
 
 
@@ -148,8 +116,8 @@ def test_round_zero_keeps_the_layout_most_evs_share_and_refuses_non_finite_value
                (content(ev=0, arrays=other), content(ev=1), content(ev=2), content(ev=3, arrays=poisoned))]
     with caplog.at_level(logging.WARNING, logger="fedv2g.server"):
         good = usable_replies(0, replies, 4, None, federated=True)
-    assert [m.ev for m, _ in good] == [1, 2]
-    assert all(arrays is not None and arrays["actor.w"].shape == (1, 3, 2) for _, arrays in good)
+    assert [r.metrics.ev for r in good] == [1, 2]
+    assert all(r.arrays is not None and r.arrays["actor.w"].shape == (1, 3, 2) for r in good)
     assert "EV 0: reply left out: its arrays' names or shapes differ" in caplog.text
     assert "EV 3: array 'actor.w' holds non-finite values" in caplog.text
 
@@ -177,9 +145,6 @@ def test_the_run_config_names_the_same_algorithms_as_the_engine():
 
 
 def test_a_round_without_a_usable_reply_ends_the_run_naming_the_first_clientapp_error(run_identity):
-    from common.run_config import FlowerRunConfig
-    from server.server_app import NoUsableReplyError, count_empty
-
     cfg = FlowerRunConfig(max_empty_rounds=2)
     sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
     failed = [Message(Error(code=0, reason=f"ValueError: EV {k} failed"), reply_to=sent) for k in range(2)]

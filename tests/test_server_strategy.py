@@ -1,8 +1,9 @@
-"""The ServerApp's rounds through Flower strategies (server.aggregation): FedAvg is the local engine's
-mean, a robust rule keeps one poisoning node inside the honest replies' range, central DP clips.
+"""The ServerApp's rounds through Flower strategies (server.strategy over server.aggregation's rule):
+FedAvg is the local engine's mean, a robust rule keeps one poisoning node inside the honest replies'
+range, central DP clips.
 
-The replies go through the ServerApp's own check (server_app.usable_replies) before the strategy,
-as in a round: a poisoned reply that passes the check (finite, |weights| within
+The replies go through FleetStrategy.aggregate_train, the path of a round: the reply check
+(server.replies.usable_replies) before the rule; a poisoned reply that passes the check (finite, |weights| within
 server.replies.MAX_ABS_WEIGHT) is what a robust rule is for; an absurd or non-finite one never
 reaches the strategy.
 """
@@ -11,14 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from flwr.app import Message, RecordDict
-from test_server_replies import content, run_identity  # noqa: F401 - run_identity is a fixture
+from server_helpers import round_of
 
 from common.fedavg import fedavg
 from common.run_config import FlowerRunConfig
-from server.aggregation import aggregate, make_strategy
+from server.aggregation import make_rule, named_arrays
 from server.replies import MAX_ABS_WEIGHT
-from server.server_app import usable_replies
+from server.strategy import FleetStrategy
 
 HONEST, SHAPES = 7, {"actor.w": (1, 6, 4), "q1.b": (1, 8)}
 
@@ -30,19 +30,16 @@ def honest_uploads(seed: int = 0) -> list[dict[str, np.ndarray]]:
             for _ in range(HONEST)]
 
 
-def round_of(uploads: list[dict[str, np.ndarray]]) -> list[Message]:
-    """One reply per EV, each from its own node, as the SuperLink hands them to the ServerApp."""
-    replies = []
-    for ev, arrays in enumerate(uploads):
-        sent = Message(content=RecordDict(), dst_node_id=100 + ev, message_type="train")
-        replies.append(Message(content=content(ev=ev, arrays=arrays), reply_to=sent))
-    return replies
+@pytest.fixture
+def global_model(tmp_path, run_identity):
+    """The global model one round of `cfg`'s FleetStrategy makes of `uploads` (its checkpoint in tmp_path)."""
+    def make(cfg: FlowerRunConfig, uploads: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray] | None:
+        strategy = FleetStrategy(cfg.model_copy(update={"out_dir": str(tmp_path)}), make_rule(cfg))
+        strategy.global_arrays = {name: np.zeros(shape, np.float32) for name, shape in SHAPES.items()}
+        arrays, _ = strategy.aggregate_train(1, round_of(uploads))
+        return named_arrays(arrays) if arrays is not None else None
 
-
-def global_model(cfg: FlowerRunConfig, uploads: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray] | None:
-    reference = {name: np.zeros(shape, np.float32) for name, shape in SHAPES.items()}
-    good = usable_replies(1, round_of(uploads), len(uploads), reference)
-    return aggregate(make_strategy(cfg), 1, [arrays for _, arrays in good if arrays is not None])
+    return make
 
 
 def inside(model: dict[str, np.ndarray], honest: list[dict[str, np.ndarray]]) -> bool:
@@ -50,7 +47,7 @@ def inside(model: dict[str, np.ndarray], honest: list[dict[str, np.ndarray]]) ->
                       & (model[n] <= np.max([u[n] for u in honest], axis=0))) for n in SHAPES)
 
 
-def test_the_fedavg_strategy_is_the_local_engines_mean_bit_for_bit(run_identity):  # noqa: F811
+def test_the_fedavg_strategy_is_the_local_engines_mean_bit_for_bit(global_model):
     uploads = honest_uploads()
     model = global_model(FlowerRunConfig(num_evs=HONEST), uploads)
     expected = fedavg(uploads)  # the local engine's average (fedv2g.engine)
@@ -65,8 +62,7 @@ POISON = 0.5 * MAX_ABS_WEIGHT  # finite and within the weight bound: the reply c
     ("fedmedian", {}), ("fedtrimmedavg", {"trim-beta": 0.2}), ("krum", {"byzantine-nodes": 1}),
     ("bulyan", {"byzantine-nodes": 1}),
 ])
-def test_one_poisoning_node_stays_inside_the_honest_range_under_a_robust_rule(run_identity, strategy,  # noqa: F811
-                                                                            extra):
+def test_one_poisoning_node_stays_inside_the_honest_range_under_a_robust_rule(global_model, strategy, extra):
     honest = honest_uploads()
     poisoned = honest + [{n: np.full(shape, POISON, np.float32) for n, shape in SHAPES.items()}]
     cfg = FlowerRunConfig.from_flower({"strategy": strategy, "num-evs": len(poisoned), **extra})
@@ -78,7 +74,7 @@ def test_one_poisoning_node_stays_inside_the_honest_range_under_a_robust_rule(ru
 
 
 @pytest.mark.parametrize("bad", [3e38, np.inf, np.nan])
-def test_under_fedavg_an_absurd_or_non_finite_reply_is_refused(run_identity, bad):  # noqa: F811
+def test_under_fedavg_an_absurd_or_non_finite_reply_is_refused(global_model, bad):
     honest = honest_uploads()
     poisoned = honest + [{n: np.full(shape, bad, np.float32) for n, shape in SHAPES.items()}]
     model = global_model(FlowerRunConfig(num_evs=len(poisoned)), poisoned)
@@ -92,7 +88,7 @@ def test_a_robust_rule_needs_enough_evs_for_the_nodes_it_withstands(strategy, f,
         FlowerRunConfig.from_flower({"strategy": strategy, "byzantine-nodes": f, "num-evs": evs})
 
 
-def test_bulyan_with_too_few_replies_makes_no_model(run_identity):  # noqa: F811
+def test_bulyan_with_too_few_replies_makes_no_model(global_model):
     """A round where fewer EVs replied than Bulyan needs: no global model (the ServerApp keeps the last one)."""
     cfg = FlowerRunConfig.from_flower({"strategy": "bulyan", "byzantine-nodes": 1, "num-evs": 7})
     assert global_model(cfg, honest_uploads()[:5]) is None

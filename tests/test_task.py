@@ -11,7 +11,7 @@ from client.training import LoopConfig
 from common import task
 from common.algorithms import ALGOS, algorithm
 from common.run_config import FlowerRunConfig
-from grid.network import load_case
+from grid.physics.network import load_case
 from grid.world import GridServiceConfig, GridWorld
 
 

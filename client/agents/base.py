@@ -33,7 +33,8 @@ CHECKPOINT_FORMAT = 1
 
 # Stream numbers of agent_seed(): one independent RNG stream per purpose.
 STREAM_INIT, STREAM_ACT, STREAM_UPDATE, STREAM_REPLAY = 0, 1, 2, 3
-# Agents per update chunk on CPU (see module docstring); measured best 6-8 on this 2-core machine.
+# Agents per update chunk on CPU (see module docstring); measured best 6-8 with 2 CPU cores (2 MB L2 each) on
+# the 30-agent, batch-512 update that bench/train.py times.
 CPU_CHUNK_SIZE = 6
 
 ChunkParams = dict[str, dict[str, torch.Tensor]]

@@ -1,5 +1,8 @@
 """Pydantic configs of the learning agents, one model per algorithm (defaults = the paper's §IV.A).
 
+The shape fields (obs_dim, act_dim, action_low, action_high) default to the spaces of the default world
+(common.spaces); a run on another world passes its own (`space_fields`).
+
 ``AgentConfig`` is the discriminated union on ``algo``; ``parse_agent_config`` validates a plain mapping
 (from a TOML/JSON file or a Flower message) into the right model. Validation errors name the field, the
 value and the limit (pydantic's messages), and unknown fields are rejected.
@@ -12,8 +15,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, model_validator
 
+from common.ev_config import EVWorldConfig
+from common.spaces import space_fields, world_spaces
+
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
 PAPER_CRITIC_HIDDEN: tuple[int, ...] = (128, 128, 128)
+_DEFAULT_SHAPES = space_fields(*world_spaces(EVWorldConfig()))  # one EV of the default (paper) world
 
 
 class _AgentConfigBase(BaseModel):
@@ -21,10 +28,14 @@ class _AgentConfigBase(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    obs_dim: int = Field(53, gt=0, description="State size: 48 past prices + t_d, t_x, SoC, SoC_x, SoC_d.")
-    act_dim: int = Field(1, gt=0, description="Action size: the EV's charging rate a_t (one number).")
-    action_low: float = Field(-0.2, description="Lowest charging rate (maximum V2G discharge), §IV.A.")
-    action_high: float = Field(1.0, description="Highest charging rate (maximum G2V charge), §IV.A.")
+    obs_dim: int = Field(_DEFAULT_SHAPES["obs_dim"], gt=0,
+                         description="State size: the observation space's (common.spaces.ObservationLayout).")
+    act_dim: int = Field(_DEFAULT_SHAPES["act_dim"], gt=0,
+                         description="Action size: the EV's charging rate a_t (one number).")
+    action_low: float = Field(_DEFAULT_SHAPES["action_low"],
+                              description="Lowest charging rate (maximum V2G discharge), §IV.A.")
+    action_high: float = Field(_DEFAULT_SHAPES["action_high"],
+                               description="Highest charging rate (maximum G2V charge), §IV.A.")
     actor_hidden: tuple[PositiveInt, ...] = Field(
         PAPER_ACTOR_HIDDEN, min_length=1, description="Actor hidden layer widths (paper: 4 x 128, ReLU)."
     )

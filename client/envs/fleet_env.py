@@ -10,6 +10,7 @@ Modelling choices (docs/modeling-choices.md gives each reading of the paper and 
   destination station while driving), then (t_d - t)/24 clipped to [0, 2], (t_x - t)/24 clipped to
   [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session;
   with EVWorldConfig.observe_grid (beyond the paper) two more: g_{t-1} / (N P_max) and g_i,{t-1} / P_max.
+  common.spaces.ObservationLayout (FleetEnv.layout) gives the index of each.
 * Action a_t in [-0.2, 1.0] SoC/h. NaN/inf raise ValueError; finite out-of-range values are clipped
   (BatteryConfig.out_of_range_action). While driving the applied rate is 0. The part of a rate that
   would leave SoC outside [0, 1] is cut (neither paid nor delivered). info has requested and applied.
@@ -28,7 +29,6 @@ Modelling choices (docs/modeling-choices.md gives each reading of the paper and 
 
 from __future__ import annotations
 
-import datetime as dt
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,10 +43,9 @@ from common.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slo
 from common.ev_config import EVWorldConfig
 from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
 from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
-from common.spaces import OBS_DIM_EXTRA, OBS_DIM_GRID, world_spaces
+from common.spaces import OBS_DIM_GRID, observation_layout, world_spaces
 
 RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
-REWARD_KEYS = ("r_power", "r_time_anxiety", "r_range_anxiety", "r_anxiety", "r_grid", "r_sum")
 
 
 @dataclass(frozen=True)
@@ -98,6 +97,7 @@ class FleetEnv:
         b = cfg.battery
         self.p_limits_mw = em.power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
         self.observation_space, self.action_space = world_spaces(cfg)
+        self.layout = observation_layout(cfg)  # where each part of the observation lies
         self._episode = -1
         self._t = -1
         self.n_slots = 0
@@ -161,14 +161,15 @@ class FleetEnv:
         # The state at times 0..L, all but SoC_t known now; time L repeats slot L-1's session.
         col = np.minimum(np.arange(L + 1), L - 1)
         tt = np.arange(L + 1)[:, None]
-        obs = np.zeros((L + 1, self.n, self.observation_space.shape[0]), dtype=np.float32)
-        obs[:, :, :H] = self._windows[station[col], col[:, None]]
-        obs[:, :, H] = np.clip((td[col] - tt) / 24.0, 0.0, 2.0)
-        obs[:, :, H + 1] = np.clip((tx[col] - tt) / 24.0, -1.0, 1.0)
+        lay = self.layout
+        obs = np.zeros((L + 1, self.n, lay.dim), dtype=np.float32)
+        obs[:, :, lay.prices] = self._windows[station[col], col[:, None]]
+        obs[:, :, lay.departure] = np.clip((td[col] - tt) / 24.0, 0.0, 2.0)
+        obs[:, :, lay.onset] = np.clip((tx[col] - tt) / 24.0, -1.0, 1.0)
         sx = em.expected_soc(tt, ta[col], td[col], b1[col], b2[col])
-        obs[:, :, H + 3] = np.where((tt >= tx[col]) & (tt < td[col]), sx, 0.0)
-        self._sx_start = obs[:L, :, H + 3].astype(np.float64)  # SoC^x_t on [t_x, t_d), judged at slot start
-        obs[:, :, H + 4] = b1[col]
+        obs[:, :, lay.soc_x] = np.where((tt >= tx[col]) & (tt < td[col]), sx, 0.0)
+        self._sx_start = obs[:L, :, lay.soc_x].astype(np.float64)  # SoC^x_t on [t_x, t_d), judged at slot start
+        obs[:, :, lay.soc_d] = b1[col]
         self._obs = obs
         self._pending_power = np.zeros((L, self.n))
         self._pending_rate = np.zeros((L, self.n))
@@ -210,10 +211,9 @@ class FleetEnv:
 
     def _observe(self, t: int) -> NDArray[np.float32]:
         obs = self._obs[t].copy()
-        H = self.config.prices.history_hours
-        obs[:, H + 2] = self._soc
+        obs[:, self.layout.soc] = self._soc
         if self.config.observe_grid:
-            obs[:, H + OBS_DIM_EXTRA:] = self._last_grid
+            obs[:, self.layout.grid] = self._last_grid
         return obs
 
     # ------------------------------------------------------------------ one slot
@@ -358,10 +358,6 @@ class FleetEnv:
     @property
     def slot(self) -> int:
         return self._t
-
-    @property
-    def date(self) -> dt.date:
-        return self.start_date
 
 
 class FleetParallelEnv(ParallelEnv):  # type: ignore[misc]

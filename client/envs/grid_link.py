@@ -1,6 +1,6 @@
 """How an EV environment gets g_t and g_i,t (eq. (15)) for the powers it submits in a slot.
 
-`GridLink` is the protocol; `InProcessGridLink` solves in this process with grid.power_change.
+`GridLink` is the protocol; `InProcessGridLink` solves in this process with grid.physics.power_change.
 A remote link (the gRPC grid service) implements the same four members: the env submits its EVs'
 powers for (episode, slot) and receives g_t over all EVs of the world plus one g_i,t per submitted EV.
 """
@@ -58,8 +58,8 @@ class InProcessGridLink:
     """The grid in this process: every EV of the world is the set submitted in one `exchange` call."""
 
     def __init__(self, case: str = "case74ds", solver: str = "sweep") -> None:
-        from grid.network import load_case
-        from grid.power_change import PowerChange
+        from grid.physics.network import load_case
+        from grid.physics.power_change import PowerChange
 
         self.network = load_case(case)
         self._pc = PowerChange(self.network, solver=solver)  # type: ignore[arg-type]

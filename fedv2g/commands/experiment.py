@@ -1,4 +1,5 @@
-"""`fedv2g experiment run` and `fedv2g experiment table`: the algorithms on the same seeds, Table I over seeds."""
+"""`fedv2g experiment run`, `reference`, `deviation`, `table` and `figures`: the algorithms on the same seeds
+(fedv2g.experiment), Table I over seeds (fedv2g.tables) and the figures (fedv2g.plots)."""
 
 from __future__ import annotations
 
@@ -85,17 +86,17 @@ def run_deviation(args: argparse.Namespace) -> int:
 
 
 def run_table(args: argparse.Namespace) -> int:
-    from fedv2g import experiment
+    from fedv2g.tables import write_tables
 
-    md, js = experiment.write_tables(args.out)
+    md, js = write_tables(args.out)
     print(md.read_text())
     print(f"tables: {md}, {js}")
     return 0
 
 
 def run_figures(args: argparse.Namespace) -> int:
-    from fedv2g import experiment
+    from fedv2g.plots import write_figures
 
-    for path in experiment.write_figures(args.out, args.figures):
+    for path in write_figures(args.out, args.figures):
         print(path)
     return 0

@@ -1,4 +1,5 @@
-"""`fedv2g grid solve`: one slot's power flow / OPF from the command line."""
+"""`fedv2g grid`: solve (one slot's power flow / OPF), serve (the grid service: grid.cli's options, run by
+grid.bootstrap) and token (an EV's credential for a grid secret)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,7 @@ import argparse
 import asyncio
 import json
 import logging
-import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -49,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the grid service (gRPC): the world clock of a distributed run",
         description="Serve the grid over gRPC: per-slot barrier, one batched solve per slot, broadcasts.",
     )
-    from grid.service import add_serve_arguments  # the options serve_command writes, in one place
+    from grid.cli import add_serve_arguments  # the options grid.spawn's serve_command writes, in one place
 
     add_serve_arguments(serve)
     serve.set_defaults(func=run_serve)
@@ -61,8 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_solve(args: argparse.Namespace) -> int:
-    from grid import sweep
-    from grid.network import NetworkError, load_case
+    from grid.physics import sweep
+    from grid.physics.network import NetworkError, load_case
 
     try:
         net = load_case(args.case)
@@ -77,7 +75,7 @@ def run_solve(args: argparse.Namespace) -> int:
 
     if args.solver == "ipopt":
         try:
-            from grid.opf import AcOpf, OpfError
+            from grid.physics.opf import AcOpf, OpfError
         except ImportError as exc:
             print(f"fedv2g grid solve: error: {exc}", file=sys.stderr)
             return 2
@@ -148,8 +146,9 @@ def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from common.scenarios import OneDay
+    from grid.bootstrap import read_secret, serve, stop_with_parent
+    from grid.cli import serve_settings
     from grid.price_schedule import PriceSchedule
-    from grid.service import read_secret, serve, serve_settings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
@@ -197,21 +196,8 @@ def run_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def stop_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """SIGTERM this process (serve's clean stop) once `parent_pid` is no longer its parent: the process
-    that started it has ended, however it ended (a SIGKILL too), and this one was handed to another."""
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        logging.getLogger("fedv2g.grid").warning("the process that started this grid (pid %d) is gone: "
-                                                 "stopping", parent_pid)
-        os.kill(os.getpid(), signal.SIGTERM)
-
-    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
-
-
 def run_token(args: argparse.Namespace) -> int:
-    from grid.service import read_secret
+    from grid.bootstrap import read_secret
     from grid.world import ev_token
 
     try:

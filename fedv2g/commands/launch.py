@@ -1,4 +1,7 @@
-"""`fedv2g launch --local`: grid service, SuperLink, one SuperNode per EV and the run, on loopback."""
+"""`fedv2g launch [--local]`: grid service, SuperLink, one SuperNode per EV and the run, on loopback.
+
+Loopback is the only mode: `--local` is accepted, as README.md and docs/ write it, and changes nothing.
+"""
 
 from __future__ import annotations
 
@@ -17,7 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Start the grid service, flower-superlink and N flower-supernode processes on loopback, "
         "submit the FedSAC run, wait for it, and stop everything on exit or Ctrl-C.",
     )
-    p.add_argument("--local", action="store_true", required=True, help="on this machine (the only mode)")
+    p.add_argument("--local", action="store_true",
+                   help="accepted, and changes nothing: a launch on this host's loopback is the only mode, "
+                   "and the default")
     p.add_argument("--evs", type=int, default=None, help="EVs, one SuperNode each (run config num-evs; default 3)")
     p.add_argument("--rounds", type=int, default=None, help="federated rounds (num-server-rounds; default 2)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per round (episodes-per-round; default 4)")

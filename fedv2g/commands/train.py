@@ -106,17 +106,12 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
-    from client.evaluation import (
-        ConstantPolicy,
-        RandomPolicy,
-        RuleBasedPolicy,
-        evaluate,
-        markdown_table,
-        sigma_g_decline,
-    )
+    from client.evaluation import evaluate, markdown_table, reference_reports, sigma_g_decline
+    from common.files import atomic_write
     from fedv2g.engine import agent_from_checkpoint
     from fedv2g.global_model import agent_from_global_round, is_global_round
     from fedv2g.plots import plot_power_change
+    from fedv2g.results import EVAL_FILE, write_eval
 
     try:
         if is_global_round(checkpoint):  # a distributed run's global model (the ServerApp's)
@@ -147,21 +142,19 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     except (ValueError, OSError, CheckpointMismatchError) as exc:
         return _fail("evaluate", exc)
     if baselines:
-        reports["random"] = evaluate(env, RandomPolicy.over(env.action_space, seed), days)
-        reports["always-max"] = evaluate(env, ConstantPolicy(1.0), days)
-        reports["rule-based"] = evaluate(env, RuleBasedPolicy.for_env(env), days)
+        reports.update(reference_reports(env, days, seed))
     out.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
     if reference is not None:
         for name, r in reports.items():
             doc[name]["sigma_g_decline"] = sigma_g_decline(r.sigma_g_mw, reports[reference].sigma_g_mw)
-    (out / "eval.json").write_text(json.dumps(doc, indent=2))
+    write_eval(out / EVAL_FILE, doc, {"algo": algo, "seed": seed})
     table = markdown_table(reports, reference=reference)
-    (out / "table.md").write_text(table + "\n")
+    atomic_write(out / "table.md", table + "\n")
     plot_power_change(trace, out / "power_change.png", f"{algo}: g_t on {days} held-out weekdays")
     if as_json:
         print(json.dumps(doc))
     else:
         print(table)
-        print(f"\nresults: {out / 'eval.json'}, {out / 'table.md'}, {out / 'power_change.png'}")
+        print(f"\nresults: {out / EVAL_FILE}, {out / 'table.md'}, {out / 'power_change.png'}")
     return 0

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from grid import cases
+from grid.physics import cases
 
 StationRule = Literal["paper-odd", "matpower-odd", "all"]
 

@@ -11,9 +11,9 @@ from typing import Literal
 
 import numpy as np
 
-from grid import sweep
-from grid.limits import Violation
-from grid.network import RadialNetwork
+from grid.physics import sweep
+from grid.physics.limits import Violation
+from grid.physics.network import RadialNetwork
 
 SolverName = Literal["sweep", "ipopt"]
 
@@ -55,7 +55,7 @@ class PowerChange:
         self._warm = (base.v_pu[0] ** 2, base.l_pu[0])
         self._opf = None
         if self.solver == "ipopt":
-            from grid.opf import AcOpf  # Pyomo is imported only when asked for
+            from grid.physics.opf import AcOpf  # Pyomo is imported only when asked for
 
             self._opf = AcOpf(self.network)
             self.p_sub0_mw = self._opf.solve(np.zeros(self.network.n_bus)).require_optimal().p_sub_mw

@@ -12,7 +12,7 @@ k + 1; loads and EV charging consume):
                 v_min^2 <= v <= v_max^2,  v_substation = V_slack^2
 
 With every load fixed the problem has no freedom, and its optimum is the power flow that
-grid.sweep computes (they agree to 1e-6; tests/test_grid_agreement.py). The OPF is the reference
+grid.physics.sweep computes (they agree to 1e-6; tests/test_grid_agreement.py). The OPF is the reference
 and the place to add controllable devices; the model is built once per network and re-solved
 with new aggregator powers, which are mutable parameters.
 
@@ -38,9 +38,9 @@ except ImportError as exc:  # the OPF is the `opf` extra; the sweep needs none o
     raise ImportError("the AC OPF (--solver ipopt) needs Pyomo: pip install 'fedv2g[opf]' (and the ipopt "
                       "executable), or use --solver sweep, the exact power flow of the same equations") from exc
 
-from grid import sweep
-from grid.limits import Violation
-from grid.network import RadialNetwork
+from grid.physics import sweep
+from grid.physics.limits import Violation
+from grid.physics.network import RadialNetwork
 
 
 class OpfError(RuntimeError):

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from grid.limits import TOL, Violation, branch_receiving_current, branch_sending_current, find_violations
-from grid.network import RadialNetwork
+from grid.physics.limits import TOL, Violation, branch_receiving_current, branch_sending_current, find_violations
+from grid.physics.network import RadialNetwork
 
 
 class PowerFlowError(ValueError):

@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from grid.network import RadialNetwork
+from grid.physics.network import RadialNetwork
 
 ViolationKind = Literal["v_min", "v_max", "branch_sending", "branch_receiving", "no_solution"]
 TOL = 1e-9
