@@ -63,7 +63,7 @@ import numpy as np  # noqa: E402
 
 from common.grpc_tuning import client_env  # noqa: E402
 from common.processes import stop_tree  # noqa: E402
-from common.run_config import FlowerRunConfig  # noqa: E402
+from common.run_spec import RunSpec  # noqa: E402
 from fedv2g.launch import free_ports  # noqa: E402
 from grid.spawn import run_serve_command  # noqa: E402
 
@@ -137,7 +137,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     try:
         grid_log = tmp / "grid.log"
         logs.append(open(grid_log, "w"))  # noqa: SIM115 - closed in finally
-        run = FlowerRunConfig(num_evs=args.evs, seed=args.seed, slot_deadline_s=args.deadline,
+        run = RunSpec(num_evs=args.evs, seed=args.seed, slot_deadline_s=args.deadline,
                               first_slot_deadline_s=600, grid_address=target, num_server_rounds=1,
                               episodes_per_round=run_episodes)
         grid_cmd = run_serve_command(run, solver=args.solver, secret_file=secret_file)

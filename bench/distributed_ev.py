@@ -38,15 +38,14 @@ from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.envs.grid_link import GridReply  # noqa: E402
 from client.envs.remote_grid import RemoteGridLink  # noqa: E402
 from client.training import LoopConfig, run_episode  # noqa: E402
-from common import task  # noqa: E402
 from common.ev_config import EVWorldConfig  # noqa: E402
 from common.files import atomic_write  # noqa: E402
-from common.run_config import FlowerRunConfig  # noqa: E402
+from common.run_spec import RunSpec  # noqa: E402
 
 
 def world_config(n_evs: int) -> EVWorldConfig:
     """The world of bench.distributed's run (its grid reads the same run config)."""
-    return task.world_config(FlowerRunConfig(num_evs=n_evs))
+    return RunSpec(num_evs=n_evs).world_config()
 
 
 class TimedLink:

@@ -430,7 +430,7 @@ class Stage:
 
     def start_grid(self, n_evs: int, episodes: int, args: argparse.Namespace) -> tuple[str, bytes]:
         """The grid of a run of `n_evs` EVs and `episodes` episodes; (target, secret)."""
-        from common.run_config import FlowerRunConfig
+        from common.run_spec import RunSpec
         from fedv2g.launch import free_ports
         from grid.spawn import run_serve_command
 
@@ -439,7 +439,7 @@ class Stage:
         secret_file.write_bytes(secret)
         secret_file.chmod(0o600)
         target = f"127.0.0.1:{free_ports(1)[0]}"
-        run = FlowerRunConfig(num_evs=n_evs, seed=args.seed, slot_deadline_s=args.deadline, first_slot_deadline_s=600,
+        run = RunSpec(num_evs=n_evs, seed=args.seed, slot_deadline_s=args.deadline, first_slot_deadline_s=600,
                               grid_address=target, num_server_rounds=1, episodes_per_round=episodes)
         self.grid_log = self.tmp / f"{self.name}-grid.log"
         cmd = run_serve_command(run, secret_file=secret_file)
@@ -524,10 +524,10 @@ def fleet_workers(s: Stage, target: str, secret: bytes, n: int, workers: int, ep
                   args: argparse.Namespace) -> list[Worker]:
     """`n` EV clients ev-0..ev-(n-1) in `workers` processes, joined."""
     from common import task
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
     from grid.world import ev_token
 
-    limits = task.world_grid_settings(task.world_config(FlowerRunConfig(num_evs=n, seed=args.seed)))
+    limits = task.world_grid_settings(RunSpec(num_evs=n, seed=args.seed).world_config())
     scale = args.power_scale
     extra = ["--total-episodes", str(episodes), "--seed", str(args.seed), "--read-timeout", str(args.deadline + 60),
              "--power-min", repr(scale * limits["ev_power_min_mw"]),

@@ -26,14 +26,15 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from client.training import run_episode
-    from fedv2g.engine import LocalEngine, build_config
+    from common.run_spec import build_spec
+    from fedv2g.engine import LocalEngine
 
     p = argparse.ArgumentParser(prog="python -m bench.paper_gpu", description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--episodes", type=int, default=30, help="episodes to time (at least 24: 22 warm-up + 2)")
     args = p.parse_args(argv)
-    cfg = build_config("paper", {"device": args.device})
-    warmup = -(-cfg.loop.learning_starts // 24)
+    cfg = build_spec("paper", {"device": args.device})
+    warmup = -(-cfg.learning_starts // 24)
     if args.episodes < warmup + 2:
         p.error(f"--episodes must be at least {warmup + 2} (the warm-up is {warmup} episodes)")
     with tempfile.TemporaryDirectory() as tmp:
@@ -41,24 +42,23 @@ def main(argv: list[str] | None = None) -> int:
         times = []
         for episode in range(args.episodes):
             t0 = time.perf_counter()
-            run_episode(engine.env, engine.agent, cfg.seed, episode, grid_reward=True, learn=True, loop=cfg.loop)
+            run_episode(engine.env, engine.agent, cfg.seed, episode, grid_reward=True, learn=True, loop=engine.loop)
             if args.device.startswith("cuda"):
                 torch.cuda.synchronize()
             times.append(time.perf_counter() - t0)
     env_s = statistics.median(times[1:warmup])
     learn_s = statistics.median(times[warmup:])
-    total_episodes = cfg.rounds * cfg.episodes_per_round
+    total_episodes = cfg.num_server_rounds * cfg.episodes_per_round
     out = {
         "device": args.device,
         "device_name": torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu",
         "torch": torch.__version__, "episodes_timed": args.episodes,
         "warmup_episode_s": round(env_s, 4), "learning_episode_s": round(learn_s, 4),
-        "update_s": round((learn_s - env_s) / cfg.loop.gradient_steps_per_episode, 5),
+        "update_s": round((learn_s - env_s) / cfg.gradient_steps, 5),
         "round_s": round(learn_s * cfg.episodes_per_round, 1),
         "projected_total_h": round(learn_s * total_episodes / 3600.0, 2),
-        "paper_budget": f"{cfg.rounds} rounds x {cfg.episodes_per_round} episodes x "
-                        f"{cfg.loop.gradient_steps_per_episode} gradient steps, 30 EVs, "
-                        f"batch {cfg.agent_config().batch_size}",
+        "paper_budget": f"{cfg.num_server_rounds} rounds x {cfg.episodes_per_round} episodes x "
+                        f"{cfg.gradient_steps} gradient steps, {cfg.num_evs} EVs, batch {cfg.batch_size}",
     }
     print(f"{args.device}: {learn_s:.3f} s per learning episode, {out['round_s'] / 60:.1f} min per round, "
           f"projected {out['projected_total_h']:.1f} h for the paper's budget")

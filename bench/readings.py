@@ -70,10 +70,11 @@ def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
     refs = reference_reports(env, 100, seed, ("random", "always-max"))
     rows: dict[str, Any] = {policy: r.as_dict() for policy, r in refs.items()}
     if train:
-        from fedv2g.engine import LocalEngine, build_config
+        from common.run_spec import build_spec
+        from fedv2g.engine import LocalEngine
 
         t0 = time.perf_counter()
-        cfg = build_config("quick", {"seed": seed, "world": world.model_dump(mode="json")})
+        cfg = build_spec("quick", {"seed": seed, "world": world.model_dump(mode="json")})
         engine = LocalEngine(cfg, out / "runs" / f"{name}-seed{seed}", progress=False)
         engine.train()
         rows["fedsac (quick)"] = {**evaluate(engine.env, engine.agent, 100).as_dict(),

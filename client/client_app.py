@@ -27,7 +27,7 @@ from client.rounds import agent_config_for, train_round
 from client.training import first_global_model
 from common.files import replacing
 from common.model_wire import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
-from common.run_config import FlowerRunConfig, numbered_files
+from common.run_spec import RunSpec, numbered_files
 
 app = ClientApp()
 
@@ -52,7 +52,7 @@ def ev_of_node(node_config: Mapping[str, object], num_evs: int) -> tuple[int, in
 
 @app.train()
 def train(msg: Message, context: Context) -> Message:
-    cfg = FlowerRunConfig.from_flower(context.run_config)
+    cfg = RunSpec.from_flower(context.run_config)
     k, _ = ev_of_node(context.node_config, cfg.num_evs)
     torch.set_num_threads(1)  # one EV per process: many processes share the machine's cores
     conf = msg.content.config_records[CONFIG]
@@ -89,7 +89,7 @@ def train(msg: Message, context: Context) -> Message:
 def query(msg: Message, context: Context) -> Message:
     """The fleet's first global model (Algorithm 2, line 1; client.training.first_global_model), for a
     server strategy that must know what every EV starts round 0 from (server.nodes.first_model)."""
-    cfg = FlowerRunConfig.from_flower(context.run_config)
+    cfg = RunSpec.from_flower(context.run_config)
     packed, layout = to_records(first_global_model(agent_config_for(cfg), cfg.seed))
     return Message(content=RecordDict({"first-model": packed, "first-model-layout": layout}), reply_to=msg)
 

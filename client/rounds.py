@@ -30,10 +30,11 @@ import torch
 from client.agents import make_agent, parse_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.remote_grid import GridUnavailableError, RemoteGridLink
-from client.training import LoopConfig, algo_spec, first_global_model, run_episode
+from client.training import LoopConfig, first_global_model, run_episode
 from common import task
+from common.algorithms import algorithm
 from common.drivers import Carry
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 
 log = logging.getLogger("fedv2g.client")
 
@@ -56,17 +57,17 @@ class RoundResult:
     carry: Carry | None = None  # where the EV's continuous training simulation stands (train_protocol)
 
 
-def agent_config_for(cfg: FlowerRunConfig):
+def agent_config_for(cfg: RunSpec):
     """The agent config of every EV of the run, as the run's assembly (common.task) sets it."""
     return parse_agent_config(task.agent_settings(cfg))
 
 
-def agent_for(cfg: FlowerRunConfig, k: int):
+def agent_for(cfg: RunSpec, k: int):
     """EV k's fresh agent (its initial weights depend on the run seed and k alone)."""
     return make_agent(agent_config_for(cfg), [k], cfg.seed)
 
 
-def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Mapping[str, Any] | None,
+def round_start_agent(cfg: RunSpec, k: int, start_state: Mapping[str, Any] | None,
                       global_arrays: Mapping[str, np.ndarray] | None):
     """EV k's agent as the round starts: its state at the end of its previous round (the loaded round
     state file; None: a fresh agent), then the round's global model (fedsac), or in round 0 the fleet's first one."""
@@ -78,15 +79,15 @@ def round_start_agent(cfg: FlowerRunConfig, k: int, start_state: Mapping[str, An
     if global_arrays is not None:
         # A global model that is the EV's first replaces its own initial weights, target critics included;
         # after that a personalised federation keeps the EV's own output layers.
-        keep = agent.head_keys() if algo_spec(cfg.algo).personal_heads and not first_round else frozenset()
-        agent.set_federated_arrays(dict(global_arrays), sync_targets=first_round, keep=keep)
-    elif algo_spec(cfg.algo).federated and first_round:
+        keep = agent.head_keys() if algorithm(cfg.algo).personal_heads and not first_round else frozenset()
+        agent.set_federated_arrays(dict(global_arrays), sync_targets=first_round or cfg.sync_targets, keep=keep)
+    elif algorithm(cfg.algo).federated and first_round:
         # Round 0: the server holds no model yet; every EV starts from the fleet's first global model.
         agent.set_federated_arrays(first_global_model(agent_config_for(cfg), cfg.seed), sync_targets=True)
     return agent
 
 
-def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_state: Path | None,
+def train_round(cfg: RunSpec, k: int, first: int, episodes: int, start_state: Path | None,
                 global_arrays: Mapping[str, np.ndarray] | None, open_link: Callable[[], RemoteGridLink],
                 *, backoff_s: tuple[float, ...] = BACKOFF_S, grid_wait_s: float = GRID_WAIT_S) -> RoundResult:
     """Run episodes first..first+episodes-1 of EV k, learning; the whole round again from its start
@@ -95,7 +96,7 @@ def train_round(cfg: FlowerRunConfig, k: int, first: int, episodes: int, start_s
     `open_link`: a new joined link to the grid (one per try). The EV's stations and each episode's
     prices are checked against the grid's (check_same_stations, check_same_prices): a ValueError.
     """
-    world, spec, loop = task.world_config(cfg), algo_spec(cfg.algo), LoopConfig(**task.loop_settings(cfg))
+    world, spec, loop = cfg.world_config(), algorithm(cfg.algo), LoopConfig(**task.loop_settings(cfg))
     # The round state file is read once: every try starts from the same state (agent and carried simulation).
     saved = torch.load(start_state, map_location="cpu", weights_only=False) if start_state is not None else None
     carried = saved_carry(saved)

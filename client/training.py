@@ -21,30 +21,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent
 from client.envs.fleet_env import FleetEnv
-from common.algorithms import ALGORITHMS, algorithm
+from common.run_spec import RunSpec
 from common.scenarios import episode_seed
 
+_SPEC = RunSpec.model_fields
 _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams
-
-
-@dataclass(frozen=True)
-class AlgoSpec:
-    """What an algorithm name means (§IV.D-E, common.algorithms) and its agent's config model."""
-
-    agent: type[SACConfig] | type[DDPGConfig] | type[TD3Config]
-    grid_reward: bool  # learns from eq. (16)
-    federated: bool  # FedAvg of actor and critics after every round
-    personal_heads: bool  # the output layers stay each EV's own (FedPer)
-
-
-_AGENT_CONFIGS = {"sac": SACConfig, "ddpg": DDPGConfig, "td3": TD3Config}
-ALGO_SPECS: dict[str, AlgoSpec] = {name: AlgoSpec(_AGENT_CONFIGS[a.agent], a.grid_reward, a.federated,
-                                           a.personal_heads) for name, a in ALGORITHMS.items()}
-
-
-def algo_spec(algo: str) -> AlgoSpec:
-    algorithm(algo)  # ValueError naming the choices
-    return ALGO_SPECS[algo]
 
 
 def first_global_model(config: SACConfig | DDPGConfig | TD3Config, seed: int) -> dict[str, np.ndarray]:
@@ -55,35 +36,35 @@ def first_global_model(config: SACConfig | DDPGConfig | TD3Config, seed: int) ->
 
 
 class LoopConfig(BaseModel):
-    """How episodes turn into gradient steps."""
+    """How episodes turn into gradient steps: the run's loop settings (common.task.loop_settings; each
+    default and its meaning is the RunSpec field's of the same name)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    gradient_steps_per_episode: int = Field(
-        24, ge=0, le=10_000, description="gradient steps after each episode (Algorithm 1, lines 19-28)"
-    )
+    gradient_steps_per_episode: int = Field(_SPEC["gradient_steps"].default, ge=0, le=10_000,
+                                            description=_SPEC["gradient_steps"].description)
     day_end: Literal["auto", "truncate", "terminate"] = Field(
-        "auto",
+        _SPEC["day_end"].default,
         description="how the learner treats an episode's end at midnight: 'truncate' bootstraps from the next "
         "state (the EV's life goes on), 'terminate' ends the return there (a one-day task, values bounded "
         "by one day of rewards); 'auto' follows the world's train_protocol: truncate where the next episode "
         "continues the simulation ('continuous'), terminate where it starts afresh ('independent-days')",
     )
     reward_scale: float = Field(
-        1.0, gt=0.0, le=1.0,
+        _SPEC["reward_scale"].default, gt=0.0, le=1.0,
         description="factor on the reward the agents learn from (what goes into replay); the reported rewards "
         "keep eq. (17)'s scale. Eq. (17)'s weights give per-slot rewards of tens, which a critic fits only "
         "after thousands of Adam steps; a smaller scale brings the values into its reach sooner",
     )
     n_step: int = Field(
-        1, ge=1, le=24,
+        _SPEC["n_step"].default, ge=1, le=24,
         description="transitions of n slots: the reward summed over the next n slots of the episode, discounted, "
         "and the state n slots on (fewer at the episode's end); 1 is Algorithm 1's one-step target. A larger n "
         "carries a penalty that lands hours after its cause (an empty battery's anxiety at departure) back "
         "to the action in fewer updates",
     )
     learning_starts: int = Field(
-        512, ge=1, le=1_000_000,
+        _SPEC["learning_starts"].default, ge=1, le=1_000_000,
         description="transitions per EV before learning starts; until then actions are uniform random "
         "(exploration, as SB3 and CleanRL do); at least the batch size",
     )

@@ -1,17 +1,17 @@
 """A run's assembly: what each process of a distributed run builds from the run config.
 
-The role of `task.py` in Flower's app template. The ClientApp, the ServerApp, the grid service
-(`fedv2g grid serve --run-config`), the local launcher, the compose generator and the distributed
-bench all start from one `FlowerRunConfig` and take their pieces from here, so a run setting is
-read in one place:
+The role of `task.py` in Flower's app template. The local engine, the ClientApp, the ServerApp, the
+grid service (`fedv2g grid serve --run-config`), the launcher, the compose generator and the
+distributed bench all start from one `RunSpec` (common.run_spec) and take their pieces from here,
+so a run setting is read in one place:
 
-* `world_config`: the EVs' world (preset, fleet size, prices);
+* `RunSpec.world_config`: the EVs' world (preset and readings, fleet size, prices);
 * `agent_settings`: the fields of the algorithm's agent config (client.agents parses them), its
   shapes and action bounds from the world's spaces;
 * `loop_settings`: the fields of the training loop's config (client.training.LoopConfig);
 * `grid_settings`: the fields of the grid service's config (grid.world.GridServiceConfig) that
   the run and its world decide: fleet size, clock seed, deadlines, eq. (8)'s power limits, stations;
-* `FlowerRunConfig.to_text` / `from_text` (common.run_config): the run config on a command line.
+* `RunSpec.to_text` / `from_text` (common.run_spec): the run config on a command line.
 
 Plain data out, so that this floor imports neither the learning code nor the grid.
 """
@@ -23,38 +23,29 @@ from typing import Any
 from common.algorithms import algorithm
 from common.ev_config import EVWorldConfig
 from common.ev_model import power_limits_mw
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from common.spaces import space_fields, world_spaces
 
 
-def world_config(run: FlowerRunConfig, base: EVWorldConfig | None = None) -> EVWorldConfig:
-    """The EV world of a run: its preset and prices; the fleet size is the run's (one SuperNode per EV),
-    and so is the fleet seed that places each EV at its stations."""
-    base = base or EVWorldConfig(preset=run.world)
-    world = base.with_prices(**run.price_overrides())
-    fleet = base.fleet.model_copy(update={"n_evs": run.num_evs, "fleet_seed": run.fleet_seed})
-    return world.model_copy(update={"fleet": fleet, "observe_grid": run.observe_grid or base.observe_grid})
-
-
-def agent_settings(run: FlowerRunConfig) -> dict[str, Any]:
+def agent_settings(run: RunSpec) -> dict[str, Any]:
     """The agent config of every EV of the run, as a mapping for client.agents.parse_agent_config: the
     algorithm's agent with the run's batch and (SAC only) temperature, its shapes from the world's spaces."""
     agent = algorithm(run.algo).agent
     fields: dict[str, Any] = {"algo": agent, "batch_size": run.batch_size, "gamma": run.gamma,
                               "idle_band": run.idle_band, "critic_layer_norm": run.critic_layer_norm,
-                              **space_fields(*world_spaces(world_config(run)))}
+                              **space_fields(*world_spaces(run.world_config()))}
     if agent == "sac":  # DDPG and TD3 have no temperature
         fields["init_alpha"] = run.init_alpha
     return fields
 
 
-def loop_settings(run: FlowerRunConfig) -> dict[str, Any]:
+def loop_settings(run: RunSpec) -> dict[str, Any]:
     """The training loop's settings (client.training.LoopConfig fields)."""
     return {"gradient_steps_per_episode": run.gradient_steps, "learning_starts": run.learning_starts,
-            "reward_scale": run.reward_scale, "n_step": run.n_step}
+            "reward_scale": run.reward_scale, "n_step": run.n_step, "day_end": run.day_end}
 
 
-def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:
+def grid_settings(run: RunSpec) -> dict[str, Any]:
     """The grid service's settings that the run decides (grid.world.GridServiceConfig fields): the
     fleet, the clock's seed, deadlines and episodes, and what the EVs' world decides (`world_grid_settings`)."""
     return {"n_evs": run.num_evs, "world_seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
@@ -64,7 +55,7 @@ def grid_settings(run: FlowerRunConfig) -> dict[str, Any]:
             "episodes_per_round": run.episodes_per_round, "resumed": run.resume,
             # the episode's wire is the run's: a batch per episode only where the EVs plan and send it whole
             "wire": "batch" if run.episode_batching and run.episode_wire == "batch" else "slots",
-            **world_grid_settings(world_config(run))}
+            **world_grid_settings(run.world_config())}
 
 
 def world_grid_settings(world: EVWorldConfig) -> dict[str, Any]:

@@ -39,7 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 IMAGE = "fedv2g:local"
 APP = "/app"  # the repository inside the image
 DATA = "/var/lib/fedv2g"  # every other path a container uses lives below this
-GRID_PORT, LINK_PORT, NODE_PORT = 50151, 9091, 9094
+LINK_PORT, NODE_PORT = 9091, 9094
 # In the grid container's own files, not a volume: a container started again by its restart policy
 # keeps them (the grid finds the marker and serves as a resumed run's grid), a new stack has none.
 GRID_RESTART_MARKER = f"{DATA}/grid-started"
@@ -72,10 +72,18 @@ def env_var(key: str) -> str:
 Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
 
 
+def pyproject_run_config() -> dict[str, object]:
+    """pyproject's run config: the run spec's `simulation` profile (tests/test_run_spec.py checks it)."""
+    return tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
+
+
 def run_defaults() -> dict[str, object]:
     """pyproject's run config, less the keys the stack fixes: each one is overridable (`env_var`)."""
-    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
-    return {key: value for key, value in config.items() if key not in FIXED_KEYS}
+    return {key: value for key, value in pyproject_run_config().items() if key not in FIXED_KEYS}
+
+
+# The grid's port: the one of the run spec's grid address (pyproject's).
+GRID_PORT = int(str(pyproject_run_config()["grid-address"]).rsplit(":", 1)[1])
 
 
 def _toml(value: object) -> str:

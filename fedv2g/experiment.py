@@ -26,32 +26,44 @@ from typing import Any
 from client.evaluation import REFERENCES
 from common.algorithms import ALGOS
 from common.files import atomic_write
-from fedv2g.engine import PROFILES, LocalEngine, TrainConfig, build_config
+from common.run_spec import RunSpec, build_spec
+from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
 EXPERIMENT_FILE = "experiment.json"
-# Profiles of an experiment: TrainConfig overrides on top of the local engine's `quick` profile.
-EXPERIMENT_PROFILES: dict[str, dict[str, Any]] = {
-    # For the tests: a 4-EV fleet, two episodes, three test days.
-    "tiny": {"rounds": 2, "episodes_per_round": 1, "eval_days": 3, "world": {"fleet": {"n_evs": 4}},
-             "agent": {"batch_size": 16}, "loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}},
-    # The study on 2 cores: quick's learning settings over the paper's six federated rounds, in the default
-    # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
-    "study": {"rounds": 6, "episodes_per_round": 50},
-    "study-table-i": {"rounds": 6, "episodes_per_round": 50, "world": "table-i"},
-}
+PROFILES = ("tiny", "study", "study-table-i")  # common.run_spec.PROFILES: what each sets
+# What the runs of one experiment may differ in: their algorithm and seed, and where they run.
+PER_RUN = ("algo", "seed", "device", "torch-threads")
 
 
-def run_config(profile: str, algo: str, seed: int, device: str = "cpu") -> TrainConfig:
-    if profile not in EXPERIMENT_PROFILES:
-        raise ValueError(f"unknown experiment profile {profile!r}; choose one of {', '.join(EXPERIMENT_PROFILES)}")
-    return build_config("quick", {**EXPERIMENT_PROFILES[profile], "algo": algo, "seed": seed, "device": device})
+def run_config(profile: str, algo: str, seed: int, device: str = "cpu") -> RunSpec:
+    if profile not in PROFILES:
+        raise ValueError(f"unknown experiment profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    return build_spec(profile, {"algo": algo, "seed": seed, "device": device})
 
 
 def _settings(profile: str) -> dict[str, Any]:
     """What an experiment's runs are made of: a resumed experiment must keep it."""
-    base = run_config(profile, "fedsac", 0).model_dump(mode="json", exclude={"algo", "seed", "device", "torch_threads"})
-    return {"profile": profile, "quick": PROFILES["quick"], "train": base}
+    spec = run_config(profile, "fedsac", 0).to_flower()
+    return {"profile": profile, "spec": {k: v for k, v in spec.items() if k not in PER_RUN}}
+
+
+def _recorded(saved: dict[str, Any]) -> dict[str, Any]:
+    """An experiment file's settings as _settings gives them; a file of the local engine's earlier config
+    layout ("train": rounds, loop, agent and a whole world) is read into the run spec's fields."""
+    if "train" not in saved:
+        return saved
+    old = saved["train"]
+    world = json.loads(json.dumps(old.get("world", {})))
+    fleet, prices = world.get("fleet", {}), world.get("prices", {})
+    spec = {"num_server_rounds": old["rounds"], "episodes_per_round": old["episodes_per_round"],
+            **{"gradient_steps" if k == "gradient_steps_per_episode" else k: v for k, v in old["loop"].items()},
+            **old["agent"], "sync_targets": old["sync_targets"], "episode_batching": old["episode_batching"],
+            "eval_days": old["eval_days"], "num_evs": fleet.pop("n_evs", 30), "fleet_seed": fleet.pop("fleet_seed", 0),
+            "price_source": prices.pop("source", "auto"), "price_dir": prices.pop("data_dir", None) or "",
+            "observe_grid": world.pop("observe_grid", False), "world": world}
+    flower = RunSpec.model_validate(spec).to_flower()
+    return {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
 
 
 def check_settings(out: Path, profile: str) -> None:
@@ -59,7 +71,7 @@ def check_settings(out: Path, profile: str) -> None:
     path = out / EXPERIMENT_FILE
     now = _settings(profile)
     if path.exists():
-        saved = json.loads(path.read_text())
+        saved = _recorded(json.loads(path.read_text()))
         changed = sorted(_diff(saved, now))
         if changed:
             raise ValueError(f"{out} holds an experiment with other settings: {'; '.join(changed)}; "
@@ -128,7 +140,7 @@ def write_references(profile: str, seed: int, out: Path, device: str = "cpu") ->
     missing = [name for name in REFERENCES if name not in refs]
     if missing:
         cfg = run_config(profile, "fedsac", seed, device)
-        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
+        env = FleetEnv(cfg.world_config(), InProcessGridLink(cfg.world.fleet.case))
         refs.update({name: r.as_dict() for name, r in reference_reports(env, cfg.eval_days, seed, missing).items()})
         ordered = {**{name: refs[name] for name in REFERENCES}, **refs}
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -146,7 +158,7 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
     path = clairvoyant_path(out)
     if not path.exists():
         cfg = run_config(profile, "fedsac", 0)
-        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
+        env = FleetEnv(cfg.world_config(), InProcessGridLink(cfg.world.fleet.case))
         report = reference_report(env, cfg.eval_days, sweeps=sweeps)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_eval(path, {"clairvoyant": report})
@@ -163,7 +175,7 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
 
     cfg = run_config(profile, "fedsac" if algo in REFERENCES else algo, seed)
     if algo in REFERENCES:
-        env = FleetEnv(cfg.world, InProcessGridLink(cfg.world.fleet.case))
+        env = FleetEnv(cfg.world_config(), InProcessGridLink(cfg.world.fleet.case))
         policy = reference_policy(algo, env, seed)
     else:
         folder = run_dir(out, algo, seed)
@@ -197,6 +209,6 @@ def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
             "evs": {f"kind {kind + 1}": {"ev": first[kind], **rows[kind]} for kind in sorted(first)}}
 
 
-def _episodes_left(cfg: TrainConfig, folder: Path) -> int:
+def _episodes_left(cfg: RunSpec, folder: Path) -> int:
     done = len(list((folder / "checkpoints").glob("round-*.pt"))) if folder.exists() else 0
-    return max(0, cfg.rounds - done) * cfg.episodes_per_round
+    return max(0, cfg.num_server_rounds - done) * cfg.episodes_per_round

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from client.agents import BatchedAgent, make_agent, parse_agent_config
-from client.training import algo_spec
 from common import task
+from common.algorithms import algorithm
 from common.ev_config import EVWorldConfig
-from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig
+from common.run_spec import RUN_CONFIG_FILE, RunSpec
 
 
 def is_global_round(path: Path) -> bool:
@@ -38,8 +38,8 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
     if not record.is_file():
         raise ValueError(f"{path}: no {RUN_CONFIG_FILE} beside it (the ServerApp writes one per run), so the fleet "
                          "and world it was trained for are unknown")
-    cfg = FlowerRunConfig.from_flower(json.loads(record.read_text()))
-    if not algo_spec(cfg.algo).federated:
+    cfg = RunSpec.from_flower(json.loads(record.read_text()))
+    if not algorithm(cfg.algo).federated:
         raise ValueError(f"{path}: a {cfg.algo} run has no global model (its EVs are not averaged); their own "
                          f"weights are in the run's state-dir {cfg.state_dir}")
     try:
@@ -55,4 +55,4 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
         raise ValueError(f"{path}: arrays must hold one model (a leading axis of 1), got shapes "
                          f"{ {k: a.shape for k, a in arrays.items()} }")
     agent.set_federated_arrays({k: np.repeat(a, cfg.num_evs, axis=0) for k, a in arrays.items()}, sync_targets=True)
-    return agent, task.world_config(cfg), cfg.algo, cfg.seed
+    return agent, cfg.world_config(), cfg.algo, cfg.seed

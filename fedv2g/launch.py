@@ -36,7 +36,7 @@ from typing import IO
 
 from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
-from common.run_config import FlowerRunConfig, check_resume
+from common.run_spec import RunSpec, check_resume
 from grid.spawn import kept_grid
 from grid.world import ev_token
 
@@ -222,7 +222,7 @@ def flower_env(flwr_home: Path) -> dict[str, str]:
             "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1", "PYTHONPATH": str(REPO)}
 
 
-def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, on_started: object = None) -> int:
+def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_started: object = None) -> int:
     """Run the distributed training `run` on loopback; returns `flwr run`'s exit code.
 
     The launcher decides where the run's processes meet and write (grid address, out-dir, state-dir)
@@ -240,7 +240,7 @@ def launch_local(run: FlowerRunConfig, out: Path, *, timeout_s: float = 3600.0, 
     grid_port, link_port, *node_ports = free_ports(2 + run.num_evs)
     prices = dict(zip(("price-source", "price-dir"), resolve_prices(), strict=True)) \
         if run.price_source == "auto" and not run.price_dir else {}
-    run = FlowerRunConfig.from_flower({
+    run = RunSpec.from_flower({
         **run.to_flower(), **prices, "grid-address": f"127.0.0.1:{grid_port}", "grid-spawn": False,
         "grid-secret-file": "", "out-dir": str(out / "server"), "state-dir": str(out / "ev-state")})
     if run.resume:  # before any process starts: the ServerApp would refuse it too, less visibly

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import grpc
 
+from common.run_spec import GRID_PORT
 from grid.physics.network import load_case
 from grid.price_schedule import PriceSchedule
 from grid.service import MAX_REQUEST_BYTES, GridServicer, generic_handler
@@ -56,7 +57,7 @@ async def serve(
     config: GridServiceConfig,
     *,
     host: str = "127.0.0.1",
-    port: int = 50151,
+    port: int = GRID_PORT,
     secret: bytes | None = None,
     prices: PriceSchedule,
     tls: tuple[bytes, bytes, bytes | None] | None = None,

@@ -10,11 +10,11 @@ from pathlib import Path
 from typing import IO
 
 from common.processes import Restarting
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from grid.world import GridServiceConfig
 
 
-def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: str = "sweep",
+def run_serve_command(run: RunSpec, *, host: str | None = None, solver: str = "sweep",
                       secret_file: str | Path | None = None) -> list[str]:
     """The `fedv2g grid serve --run-config` command of a run: the grid of `run.grid_address` (listening
     on `host`, default the address's own), with the run's credentials file unless `secret_file` is given."""
@@ -26,7 +26,7 @@ def run_serve_command(run: FlowerRunConfig, *, host: str | None = None, solver: 
     return cmd + (["--secret-file", str(secret)] if secret else ["--insecure"])
 
 
-def kept_grid(run: FlowerRunConfig, log: IO[str], *, secret_file: str | Path | None = None,
+def kept_grid(run: RunSpec, log: IO[str], *, secret_file: str | Path | None = None,
               env: dict[str, str] | None = None) -> Restarting:
     """The run's grid service, started again whenever it dies during the run, as a resumed run's grid
     (it opens at a round's first episode, where the EVs replay their round: client.rounds). It stops

@@ -41,6 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from common.drivers import ev_station_buses
 from common.ev_config import BatteryConfig, FleetConfig
 from common.ev_model import power_limits_mw
+from common.run_spec import RunSpec
 from grid.physics.network import RadialNetwork
 from grid.physics.power_change import PowerChange
 from grid.rate_limit import TokenBuckets
@@ -50,6 +51,10 @@ def _battery_limits_mw(b: BatteryConfig) -> tuple[float, float]:
     return power_limits_mw(b.a_min, b.a_max, b.capacity_mwh, b.eta_c, b.eta_d)
 
 
+# The run settings the grid shares: their defaults are the run spec's.
+_RUN = RunSpec.model_fields
+
+
 class GridServiceConfig(BaseModel):
     """How the grid service runs the world; every field has a default for a local run."""
 
@@ -57,11 +62,13 @@ class GridServiceConfig(BaseModel):
 
     case: str = Field("case74ds", description="MATPOWER case of the feeder")
     solver: str = Field("sweep", pattern="^(sweep|ipopt)$", description="sweep (fast, exact) or ipopt (the OPF)")
-    n_evs: int = Field(30, ge=1, le=10_000, description="EVs of each episode: an episode starts when all joined")
+    n_evs: int = Field(_RUN["num_evs"].default, ge=1, le=10_000,
+                       description="EVs of each episode: an episode starts when all joined")
     slots_per_episode: int = Field(24, ge=1, le=24 * 31, description="hourly slots per episode (24: one day)")
-    slot_deadline_s: float = Field(5.0, gt=0, le=3600, description="how long a slot waits for missing EVs")
+    slot_deadline_s: float = Field(_RUN["slot_deadline_s"].default, gt=0, le=3600,
+                                   description="how long a slot waits for missing EVs")
     first_slot_deadline_s: float = Field(
-        180.0, gt=0, le=3600,
+        _RUN["first_slot_deadline_s"].default, gt=0, le=3600,
         description="deadline of an episode's first slot, which also waits for all n_evs to join: "
         "clients may still be starting (importing torch)",
     )
@@ -76,8 +83,10 @@ class GridServiceConfig(BaseModel):
     wire: Literal["slots", "batch"] = Field(
         "slots", description="how an episode is submitted, the grid's setting, never the first submitter's: "
         "'slots', one slot at a time; 'batch', all its slots in one submission solved at once")
-    world_seed: int = Field(0, ge=0, description="seeds the choice of price days, shared with the EVs")
-    fleet_seed: int = Field(0, description="the EVs' FleetConfig.fleet_seed: which stations EV K is given at Join")
+    world_seed: int = Field(_RUN["seed"].default, ge=0,
+                            description="seeds the choice of price days, shared with the EVs")
+    fleet_seed: int = Field(_RUN["fleet_seed"].default,
+                            description="the EVs' FleetConfig.fleet_seed: which stations EV K is given at Join")
     run_episodes: int | None = Field(
         None, ge=1, description="episodes of the run (rounds x episodes per round): no EV may name one beyond; "
         "None: a grid of no particular run, any episode")

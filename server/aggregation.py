@@ -39,7 +39,7 @@ from flwr.serverapp.strategy import (
 
 from common.fedavg import fedavg
 from common.model_wire import ARRAYS, CONFIG
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 
 NamedArrays = dict[str, np.ndarray]
 
@@ -60,7 +60,7 @@ class Float64FedAvg(FedAvg):
         return to_array_record(mean), MetricRecord({self.weighted_by_key: sum(weights)})
 
 
-def make_rule(cfg: FlowerRunConfig) -> Strategy:
+def make_rule(cfg: RunSpec) -> Strategy:
     """The run's aggregation rule. Every connected node trains each round (the paper's full
     participation): fraction 1, and no minimum of its own, since server.strategy waits for the
     SuperNodes itself; no federated evaluation (the held-out test is `fedv2g evaluate`). The
@@ -84,7 +84,7 @@ def make_rule(cfg: FlowerRunConfig) -> Strategy:
     return rule
 
 
-def needs_reference(cfg: FlowerRunConfig) -> bool:
+def needs_reference(cfg: RunSpec) -> bool:
     """Whether the strategy needs the global model the EVs start a round from (server-side clipping
     clips each update, reply minus that model), also in round 0, before any average."""
     return cfg.dp_clipping_norm > 0

@@ -4,7 +4,7 @@ round-NNN.json (the replies' metrics, the sha256 of the global model the round s
 the one it made) and global-round-NNN.npz (what a resumed run reads), each written whole under
 another name and renamed, so that a kill leaves no half file; metrics.csv, one row per EV and
 episode, which a resumed run rebuilds from the round files; run-config.json, the run config a
-resumed run is checked against (common.run_config.check_resume).
+resumed run is checked against (common.run_spec.check_resume).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from common.files import atomic_write, replacing
-from common.run_config import RUN_CONFIG_FILE, FlowerRunConfig, check_resume, numbered_files
+from common.run_spec import RUN_CONFIG_FILE, RunSpec, check_resume, numbered_files
 
 METRICS_FILE = "metrics.csv"
 
@@ -48,7 +48,7 @@ def save_round(out: Path, rnd: int, arrays: Mapping[str, np.ndarray] | None, row
     return path
 
 
-def check_or_save_run_config(out: Path, cfg: FlowerRunConfig) -> None:
+def check_or_save_run_config(out: Path, cfg: RunSpec) -> None:
     """Record the run config in `out`; a resumed run must first not change the recorded run's identity."""
     if cfg.resume:
         check_resume(cfg, out)  # nothing recorded: nothing to check against

@@ -23,7 +23,7 @@ from flwr.serverapp import Grid, ServerApp
 from common.logs import log_fedv2g
 from common.processes import Restarting
 from common.reaper import start_reaper
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from common.tracking import tensorboard
 from server.aggregation import make_rule, to_array_record
 from server.checkpoints import METRICS_FILE, arrays_sha256, check_or_save_run_config, last_round, rebuild_metrics
@@ -39,7 +39,7 @@ widen_simulation_thread_pool()  # no effect outside the Simulation Engine's proc
 def main(grid: Grid, context: Context) -> None:
     log_fedv2g()
     start_reaper(os.getpid())  # `flwr stop` kills this process: what it started goes with it
-    cfg = FlowerRunConfig.from_flower(context.run_config)
+    cfg = RunSpec.from_flower(context.run_config)
     out = Path(cfg.out_dir)
     check_or_save_run_config(out, cfg)
     # Before the first average there is no global model here: each EV starts round 0 from the fleet's
@@ -56,7 +56,7 @@ def main(grid: Grid, context: Context) -> None:
 
 
 @contextlib.contextmanager
-def spawned_grid(cfg: FlowerRunConfig) -> Iterator[Restarting | None]:
+def spawned_grid(cfg: RunSpec) -> Iterator[Restarting | None]:
     """`fedv2g grid serve` for this run, when asked for: started again if it dies during the run (as
     a resumed run's grid, which opens at a round's first episode, where the EVs replay their round:
     client.rounds), stopped whatever happens."""

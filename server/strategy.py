@@ -36,7 +36,7 @@ from flwr.serverapp.strategy import Strategy
 
 from common.algorithms import algorithm
 from common.model_wire import METRICS, layout_key, to_records
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from common.tracking import add_scalars
 from server.aggregation import NamedArrays, base_rule, named_arrays, needs_reference, to_array_record
 from server.checkpoints import METRICS_FILE, append_metrics, arrays_sha256, save_round
@@ -53,7 +53,7 @@ class NoUsableReplyError(RuntimeError):
 class FleetStrategy(Strategy):
     """The rounds of one distributed run: `rule` aggregates, this strategy talks to the fleet."""
 
-    def __init__(self, cfg: FlowerRunConfig, rule: Strategy, *, first_round: int = 0, board: Any = None):
+    def __init__(self, cfg: RunSpec, rule: Strategy, *, first_round: int = 0, board: Any = None):
         self.cfg, self.rule, self.first_round, self.board = cfg, rule, first_round, board
         keys = base_rule(rule)
         self.arrayrecord_key, self.configrecord_key = keys.arrayrecord_key, keys.configrecord_key
@@ -142,7 +142,7 @@ class FleetStrategy(Strategy):
 
 
 def count_empty(rnd: int, empty_rounds: int, usable: bool, replies: list[Message], asked: int,
-                cfg: FlowerRunConfig) -> int:
+                cfg: RunSpec) -> int:
     """Rounds in a row without a usable reply, this one counted; NoUsableReplyError once that is round 0
     or `max-empty-rounds` rounds (a run that learns nothing fails instead of going on)."""
     empty = 0 if usable else empty_rounds + 1

@@ -12,15 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from common.ev_config import EVWorldConfig
-from common.run_config import FlowerRunConfig
 
 EVS, ROUNDS, EPISODES = 3, 2, 2
 LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
 BATCH = 16
-# The distributed run's agent settings (its run config's defaults), given to the local engine too
-DEFAULTS = FlowerRunConfig()
-AGENT = {"batch_size": BATCH, "gamma": DEFAULTS.gamma, "idle_band": DEFAULTS.idle_band,
-         "init_alpha": DEFAULTS.init_alpha}
 
 
 # The small run's settings on the launcher's command line. The deadlines are far above any wait an EV
@@ -57,13 +52,17 @@ class ReferenceLaunch:
 
 def local_rewards(folder: Path) -> np.ndarray:
     """The local engine's per-episode rewards (mean over EVs) of the small run: fedsac, seed 0, EVS EVs,
-    ROUNDS rounds of EPISODES episodes, the default world."""
-    from fedv2g.engine import LocalEngine, TrainConfig
+    ROUNDS rounds of EPISODES episodes, the default world. Its run is the one `launch_cmd` launches, as
+    the launcher reads that command line (fedv2g.commands.launch.run_of)."""
+    from fedv2g.cli import build_parser
+    from fedv2g.commands.launch import run_of
+    from fedv2g.engine import LocalEngine
 
-    base = EVWorldConfig()
-    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": EVS})})
-    cfg = TrainConfig(algo="fedsac", seed=0, rounds=ROUNDS, episodes_per_round=EPISODES, loop=LOOP,
-                      agent=AGENT, world=world)
+    cfg = run_of(build_parser().parse_args(launch_cmd(folder / "distributed")[3:]))
+    assert (cfg.algo, cfg.seed, cfg.num_evs, cfg.num_server_rounds, cfg.episodes_per_round, cfg.world) == (
+        "fedsac", 0, EVS, ROUNDS, EPISODES, EVWorldConfig())
+    assert (cfg.gradient_steps, cfg.learning_starts, cfg.batch_size) == (
+        LOOP["gradient_steps_per_episode"], LOOP["learning_starts"], BATCH)
     LocalEngine(cfg, folder / "local", progress=False).train()
     with (folder / "local" / "metrics.csv").open() as f:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])

@@ -193,11 +193,11 @@ def learning_ev_main(argv: list[str]) -> None:
     from client.rounds import agent_for
     from client.training import LoopConfig, run_episode
     from common import task
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
     from grid.world import ev_token
 
     s = json.loads(argv[0])
-    cfg, k = FlowerRunConfig.from_text(s["run_config"]), s["k"]
+    cfg, k = RunSpec.from_text(s["run_config"]), s["k"]
 
     def say(**event: object) -> None:
         print(json.dumps({**event, "at": time.monotonic()}), flush=True)
@@ -206,7 +206,7 @@ def learning_ev_main(argv: list[str]) -> None:
         agent = agent_for(cfg, k)
         with RemoteGridLink(s["target"], f"ev-{k}", None, ev_token(SECRET, f"ev-{k}"), timeout_s=60,
                             episode_wire=cfg.episode_wire) as link:
-            env = FleetEnv(task.world_config(cfg), grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
+            env = FleetEnv(cfg.world_config(), grid=link, ev_indices=[k], episode_batching=cfg.episode_batching)
             record: dict[int, dict] = {}
             step = env.step
 

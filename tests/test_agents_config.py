@@ -65,12 +65,12 @@ def test_parse_picks_the_model_by_algo_and_rejects_unknown_algo() -> None:
 
 def test_flower_run_config_carries_the_initial_temperature_to_sac_clients_only() -> None:
     from client.rounds import agent_for
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
 
-    sac = agent_for(FlowerRunConfig.from_flower({"init-alpha": 0.02, "num-evs": 3}), 0)
+    sac = agent_for(RunSpec.from_flower({"init-alpha": 0.02, "num-evs": 3}), 0)
     assert sac.config.init_alpha == 0.02
     assert float(sac.temperature.alpha().detach()[0]) == pytest.approx(0.02)
-    td3 = agent_for(FlowerRunConfig.from_flower({"init-alpha": 0.02, "algo": "td3-marl", "num-evs": 3}), 0)
+    td3 = agent_for(RunSpec.from_flower({"init-alpha": 0.02, "algo": "td3-marl", "num-evs": 3}), 0)
     assert td3.config.algo == "td3"
     with pytest.raises(ValueError, match="init-alpha"):
-        FlowerRunConfig.from_flower({"init-alpha": 0.0})
+        RunSpec.from_flower({"init-alpha": 0.0})

@@ -221,9 +221,9 @@ def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
 def test_the_global_model_differs_from_the_initial_one(stack):
     from client.rounds import agent_config_for
     from client.training import first_global_model
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
 
-    run = FlowerRunConfig.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
+    run = RunSpec.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
     initial = first_global_model(agent_config_for(run), run.seed)
     with np.load(stack["out"] / "global-round-000.npz") as data:
         trained = {k: data[k] for k in data.files}

@@ -11,16 +11,15 @@ import pytest
 import torch
 
 from client.evaluation import evaluate
-from common.ev_config import world_config
-from fedv2g.engine import LocalEngine, TrainConfig, agent_from_checkpoint
+from common.run_spec import RunSpec
+from fedv2g.engine import LocalEngine, agent_from_checkpoint
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="torch sees no CUDA GPU on this machine")
 
 
 def test_fedsac_trains_checkpoints_and_evaluates_on_cuda(tmp_path):
-    cfg = TrainConfig(algo="fedsac", rounds=2, episodes_per_round=2, device="cuda", eval_days=2,
-                      world=world_config(fleet={"n_evs": 4}), agent={"batch_size": 16},
-                      loop={"learning_starts": 24, "gradient_steps_per_episode": 2})
+    cfg = RunSpec(algo="fedsac", num_server_rounds=2, episodes_per_round=2, device="cuda", eval_days=2, num_evs=4,
+                  batch_size=16, learning_starts=24, gradient_steps=2)
     engine = LocalEngine(cfg, tmp_path, progress=False)
     history = engine.train()
     assert all(np.isfinite(m.sum) for m in history)

@@ -20,7 +20,7 @@ from distributed_helpers import processes_of_run
 
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from fedv2g.launch import launch_local
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
@@ -73,8 +73,8 @@ def run(tmp_path_factory):
         threading.Thread(target=watch, daemon=True).start()
 
     t0 = time.monotonic()
-    run = FlowerRunConfig(num_evs=3, num_server_rounds=2, episodes_per_round=3, gradient_steps=2, learning_starts=24,
-                          batch_size=16, slot_deadline_s=2.0, first_slot_deadline_s=150.0)
+    run = RunSpec(num_evs=3, num_server_rounds=2, episodes_per_round=3, gradient_steps=2, learning_starts=24,
+                  batch_size=16, slot_deadline_s=2.0, first_slot_deadline_s=150.0)
     rc = launch_local(run, out, timeout_s=600, on_started=killer)
     return {"rc": rc, "out": out, "killed": killed, "seconds": time.monotonic() - t0}
 
@@ -86,7 +86,7 @@ def test_run_completes_and_changes_the_global_model(run):
     r1 = np.load(out / "server" / "global-round-001.npz")
     from client.rounds import agent_for
 
-    init = agent_for(FlowerRunConfig(num_evs=3, batch_size=16), 0).federated_arrays()
+    init = agent_for(RunSpec(num_evs=3, batch_size=16), 0).federated_arrays()
     assert set(r0.files) == set(init) and r0.files
     assert any(not np.array_equal(init[k], r0[k]) for k in init), "round 0 did not change the global model"
     assert any(not np.array_equal(r0[k], r1[k]) for k in r0.files), "round 1 did not change the global model"
@@ -122,11 +122,11 @@ def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
 
 def test_episode_wire_slots_needs_episode_batching() -> None:
 
-    assert FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "slots"}).episode_wire == "slots"
+    assert RunSpec.from_flower({"episode-batching": True, "episode-wire": "slots"}).episode_wire == "slots"
     with pytest.raises(ValueError, match="episode-wire 'slots'.*episode-batching"):
-        FlowerRunConfig.from_flower({"episode-wire": "slots"})
+        RunSpec.from_flower({"episode-wire": "slots"})
     with pytest.raises(ValueError, match="episode-wire"):
-        FlowerRunConfig.from_flower({"episode-batching": True, "episode-wire": "bulk"})
+        RunSpec.from_flower({"episode-batching": True, "episode-wire": "bulk"})
 
 
 def test_local_is_the_default_and_the_flag_changes_nothing() -> None:

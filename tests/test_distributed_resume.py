@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 from distributed_helpers import BATCH, EPISODES, EVS, LOOP, ROUNDS
 
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from fedv2g.launch import launch_local
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
 def launch(out, rounds: int, resume: bool, seed: int = 0) -> int:
-    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=rounds, episodes_per_round=EPISODES, seed=seed,
-                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
-                          batch_size=BATCH, first_slot_deadline_s=150, resume=resume)
+    run = RunSpec(num_evs=EVS, num_server_rounds=rounds, episodes_per_round=EPISODES, seed=seed,
+                  gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
+                  batch_size=BATCH, first_slot_deadline_s=150, resume=resume)
     return launch_local(run, out, timeout_s=600)
 
 
@@ -78,14 +78,14 @@ def test_ev_state_of_the_round_before_is_what_a_round_loads(tmp_path):
 
 
 def test_server_records_the_run_config_and_refuses_a_resume_that_changes_it(tmp_path):
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
     from server.checkpoints import check_or_save_run_config
 
-    first = FlowerRunConfig(num_server_rounds=2, seed=3, episodes_per_round=2)
+    first = RunSpec(num_server_rounds=2, seed=3, episodes_per_round=2)
     check_or_save_run_config(tmp_path, first)
-    more_rounds = FlowerRunConfig(num_server_rounds=6, seed=3, episodes_per_round=2, resume=True, slot_deadline_s=9.0)
+    more_rounds = RunSpec(num_server_rounds=6, seed=3, episodes_per_round=2, resume=True, slot_deadline_s=9.0)
     check_or_save_run_config(tmp_path, more_rounds)  # more rounds, another deadline: the same run
-    other = FlowerRunConfig(num_server_rounds=6, seed=3, resume=True, episodes_per_round=5, algo="sac")
+    other = RunSpec(num_server_rounds=6, seed=3, resume=True, episodes_per_round=5, algo="sac")
     with pytest.raises(ValueError) as err:
         check_or_save_run_config(tmp_path, other)
     message = str(err.value)

@@ -12,18 +12,18 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from common.ev_config import EVWorldConfig
-from fedv2g.engine import LocalEngine, TrainConfig, agent_from_checkpoint, build_config, load_checkpoint
+from common.algorithms import ALGOS, algorithm
+from common.ev_config import world_config
+from common.run_spec import RunSpec, build_spec, world_text
+from fedv2g.engine import LocalEngine, agent_config, agent_from_checkpoint, load_checkpoint
 from fedv2g.results import read_eval
 
-SMALL = {"loop": {"learning_starts": 24, "gradient_steps_per_episode": 2}, "agent": {"batch_size": 16}}
+SMALL = {"learning_starts": 24, "gradient_steps": 2, "batch_size": 16}
 
 
-def small_config(**kw) -> TrainConfig:
-    base = EVWorldConfig()
-    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": 4})})
-    return TrainConfig(**{"algo": "fedsac", "seed": 3, "rounds": 3, "episodes_per_round": 2, "world": world,
-                          **SMALL, **kw})
+def small_config(**kw) -> RunSpec:
+    return RunSpec(**{"algo": "fedsac", "seed": 3, "num_server_rounds": 3, "episodes_per_round": 2, "num_evs": 4,
+                      **SMALL, **kw})
 
 
 def rows(path):
@@ -40,7 +40,7 @@ def uninterrupted(tmp_path_factory):
 
 def test_resume_ends_where_uninterrupted_ends(uninterrupted, tmp_path):
     out = tmp_path / "resumed"
-    LocalEngine(small_config(rounds=2), out, progress=False).train()  # stopped after round 1
+    LocalEngine(small_config(num_server_rounds=2), out, progress=False).train()  # stopped after round 1
     engine = LocalEngine(small_config(), out, progress=False)
     assert engine.resume() == 2
     engine.train()
@@ -69,7 +69,7 @@ def test_fedavg_leaves_every_ev_with_the_global_model(uninterrupted):
 
 
 def test_sac_marl_is_not_averaged(tmp_path):
-    LocalEngine(small_config(algo="sac-marl", rounds=1), tmp_path, progress=False).train()
+    LocalEngine(small_config(algo="sac-marl", num_server_rounds=1), tmp_path, progress=False).train()
     agent, _ = agent_from_checkpoint(tmp_path / "checkpoints" / "round-000.pt")
     actor = agent.federated_arrays()
     name = next(iter(actor))
@@ -78,30 +78,41 @@ def test_sac_marl_is_not_averaged(tmp_path):
 
 def test_resume_refuses_another_configuration(uninterrupted):
     engine = LocalEngine(small_config(seed=9), uninterrupted, progress=False)
-    with pytest.raises(ValueError, match="written by another configuration"):
+    with pytest.raises(ValueError, match=r"written by another run \(seed = 3 in the run, 9 now\); use a new --out"):
         engine.resume()
+
+
+def test_the_local_engine_refuses_what_only_a_distributed_run_does_and_a_missing_gpu(tmp_path):
+    for other in ({"strategy": "krum"}, {"dp_clipping_norm": 1.0}):
+        with pytest.raises(ValueError, match="the local engine averages with FedAvg"):
+            LocalEngine(small_config(**other), tmp_path / "x", progress=False)
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="torch sees no CUDA GPU"):
+            LocalEngine(small_config(device="cuda"), tmp_path / "x", progress=False)
 
 
 @pytest.mark.parametrize(
     ("kwargs", "field"),
-    [({"algo": "ppo"}, "algo"), ({"rounds": 0}, "rounds"), ({"episodes_per_round": -1}, "episodes_per_round"),
-     ({"device": "tpu"}, "device"), ({"loop": {"learning_starts": 0}}, "learning_starts")],
+    [({"algo": "ppo"}, "algo"), ({"num_server_rounds": 0}, "num_server_rounds"),
+     ({"episodes_per_round": -1}, "episodes_per_round"), ({"device": "tpu"}, "device"),
+     ({"learning_starts": 0}, "learning_starts")],
 )
 def test_bad_config_names_the_field(kwargs, field):
     with pytest.raises(ValidationError, match=field):
-        TrainConfig(**kwargs)
+        RunSpec(**kwargs)
 
 
 def test_unknown_profile():
     with pytest.raises(ValueError, match="unknown profile 'huge'; choose one of quick, paper"):
-        build_config("huge")
+        build_spec("huge")
 
 
 def test_checkpoint_of_another_network_shape_is_refused(uninterrupted, tmp_path):
     from client.agents import CheckpointMismatchError
 
     state = load_checkpoint(uninterrupted / "checkpoints" / "round-000.pt")
-    state["train_config"]["agent"] = {**state["train_config"]["agent"], "actor_hidden": [64, 64, 64, 64]}
+    # the run it records has a world of shorter price histories: another actor input layer than the agent saved
+    state["run_spec"]["world"] = world_text(world_config("paper", prices={"history_hours": 24}))
     bad = tmp_path / "bad.pt"
     torch.save(state, bad)
     with pytest.raises(CheckpointMismatchError, match="actor"):
@@ -115,21 +126,24 @@ def test_cli_errors_are_clear(tmp_path):
     out = fedv2g("train", "--algo", "a2c", "--out", str(tmp_path / "x"), "--no-progress")
     assert out.returncode == 2 and "unknown algorithm 'a2c'" in out.stderr
     out = fedv2g("train", "--profile", "huge", "--out", str(tmp_path / "x"))
-    assert out.returncode == 2 and "unknown profile 'huge'" in out.stderr
-    (tmp_path / "cfg.json").write_text(json.dumps({"rounds": -2}))
+    assert out.returncode == 2 and "invalid choice: 'huge'" in out.stderr and "'quick'" in out.stderr
+    (tmp_path / "cfg.json").write_text(json.dumps({"num_server_rounds": -2}))
     out = fedv2g("train", "--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "x"))
-    assert out.returncode == 2 and "rounds" in out.stderr and "greater than or equal to 1" in out.stderr
+    assert out.returncode == 2 and "num_server_rounds" in out.stderr and "greater than or equal to 1" in out.stderr
     out = fedv2g("evaluate", "--checkpoint", str(tmp_path / "missing.pt"))
     assert out.returncode == 2 and "does not exist" in out.stderr
 
 
-def test_an_agent_algo_that_contradicts_the_algorithm_is_refused():
-    with pytest.raises(ValidationError, match="agent.algo 'td3' contradicts algo 'fedsac'"):
+def test_the_agent_is_the_algorithms_and_no_setting_contradicts_it():
+    for name in ALGOS:
+        assert agent_config(small_config(algo=name)).algo == algorithm(name).agent
+    # the agent's algorithm is no run setting: only the top-level algo decides it
+    with pytest.raises(ValidationError, match="agent\n  Extra inputs are not permitted"):
         small_config(agent={"algo": "td3", "batch_size": 16})
 
 
 def test_resume_takes_the_last_round_by_number(tmp_path):
-    from common.run_config import numbered_files
+    from common.run_spec import numbered_files
 
     for name in ["round-999.pt", "round-1000.pt", "round-010.pt", "round-best.pt"]:
         (tmp_path / name).touch()
@@ -140,7 +154,7 @@ def test_resume_takes_the_last_round_by_number(tmp_path):
 @pytest.mark.slow
 def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_path):
     sac = tmp_path / "sac"
-    LocalEngine(small_config(algo="sac", rounds=1), sac, progress=False).train()
+    LocalEngine(small_config(algo="sac", num_server_rounds=1), sac, progress=False).train()
 
     def fedv2g(*args):
         return subprocess.run([sys.executable, "-m", "fedv2g", "evaluate", "--days", "3", "--no-baselines", *args],
@@ -171,19 +185,18 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
 def test_every_algorithm_builds_on_every_profile(algo):
     # SAC's temperature in a profile is left out of DDPG's and TD3's agents; a field of no agent is an error
     for profile in ("quick", "paper"):
-        agent = build_config(profile, {"algo": algo}).agent_config()
+        agent = agent_config(build_spec(profile, {"algo": algo}))
         assert agent.batch_size == (128 if profile == "quick" else 512)
         assert hasattr(agent, "init_alpha") == (algo in ("sac", "sac-marl", "fedsac"))
-    with pytest.raises(ValidationError, match="bogus"):
-        build_config("quick", {"algo": algo, "agent": {"bogus": 1}}).agent_config()
+    with pytest.raises(ValueError, match="bogus\n  Extra inputs are not permitted"):
+        build_spec("quick", {"algo": algo, "bogus": 1})
 
 
 def test_the_agents_shapes_come_from_the_worlds_spaces(tmp_path):
     """A shorter price history and another discharge bound reach the agent without any other change."""
-    world = {"preset": "table-i", "prices": {"history_hours": 24}, "battery": {"a_min": -0.1},
-             "fleet": {"n_evs": 2}}
-    cfg = build_config("quick", {"algo": "fedsac", "world": world})
-    agent_cfg = cfg.agent_config()
+    world = {"preset": "table-i", "prices": {"history_hours": 24}, "battery": {"a_min": -0.1}}
+    cfg = build_spec("quick", {"algo": "fedsac", "world": world, "num_evs": 2})
+    agent_cfg = agent_config(cfg)
     assert (agent_cfg.obs_dim, agent_cfg.act_dim, agent_cfg.action_low, agent_cfg.action_high) == (29, 1, -0.1, 1.0)
     engine = LocalEngine(cfg, tmp_path / "run", progress=False)
     assert engine.agent.nets["actor"].trunk.layers[0].weight.shape == (2, 29, 128)
@@ -199,31 +212,31 @@ def test_continuous_training_carries_each_ev_from_one_episode_into_the_next(tmp_
     from client.envs.grid_link import InProcessGridLink
     from client.training import run_episode
 
-    cfg = small_config(rounds=1, episodes_per_round=3)
-    assert cfg.world.train_protocol == "continuous"
+    cfg = small_config(num_server_rounds=1, episodes_per_round=3)
+    assert cfg.world_config().train_protocol == "continuous"
     engine = LocalEngine(cfg, tmp_path / "run", progress=False)
     ends = []
     for e in range(3):
-        run_episode(engine.env, engine.agent, cfg.seed, e, grid_reward=True, learn=True, loop=cfg.loop)
+        run_episode(engine.env, engine.agent, cfg.seed, e, grid_reward=True, learn=True, loop=engine.loop)
         ends.append(engine.env.carry_state().soc.copy())
-        nxt = FleetEnv(cfg.world, InProcessGridLink())
+        nxt = FleetEnv(cfg.world_config(), InProcessGridLink())
         nxt.restore_carry(engine.env.carry_state())
         nxt.reset(seed=1, options={"carry": True})
         np.testing.assert_array_equal(nxt._soc, ends[-1])  # noqa: SLF001 - the state the next slot starts from
-    fresh = small_config(world={"preset": "paper", "train_protocol": "independent-days",
-                                "fleet": {"n_evs": 4}}, rounds=1, episodes_per_round=2)
+    fresh = small_config(world={"preset": "paper", "train_protocol": "independent-days"}, num_server_rounds=1,
+                         episodes_per_round=2)
     other = LocalEngine(fresh, tmp_path / "fresh", progress=False)
-    run_episode(other.env, other.agent, cfg.seed, 0, grid_reward=True, learn=True, loop=cfg.loop)
+    run_episode(other.env, other.agent, cfg.seed, 0, grid_reward=True, learn=True, loop=other.loop)
     soc_end = other.env.carry_state().soc.copy()
     other.env.reset(seed=5, options={"episode": 1})
     assert not np.array_equal(other.env._soc, soc_end)  # noqa: SLF001
 
     # resume: a run stopped after round 0 continues the simulation where the uninterrupted one does
     full, part = tmp_path / "full", tmp_path / "part"
-    LocalEngine(small_config(rounds=2), full, progress=False).train()
-    LocalEngine(small_config(rounds=1), part, progress=False).train()
+    LocalEngine(small_config(num_server_rounds=2), full, progress=False).train()
+    LocalEngine(small_config(num_server_rounds=1), part, progress=False).train()
     assert load_checkpoint(part / "checkpoints" / "round-000.pt")["fleet_carry"] is not None
-    resumed = LocalEngine(small_config(rounds=2), part, progress=False)
+    resumed = LocalEngine(small_config(num_server_rounds=2), part, progress=False)
     assert resumed.resume() == 1
     resumed.train()
     assert rows(part) == rows(full)
@@ -244,8 +257,8 @@ def test_wandb_offline_records_the_run(tmp_path, monkeypatch):
     pytest.importorskip("wandb", reason="the wandb extra (in dev)")
     monkeypatch.setenv("WANDB_SILENT", "true")
     out = tmp_path / "wb"
-    LocalEngine(small_config(rounds=1), out, progress=False, wandb="offline").train()
+    LocalEngine(small_config(num_server_rounds=1), out, progress=False, wandb="offline").train()
     runs = list((out / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and list(runs[0].glob("*.wandb")), sorted(p.name for p in (out / "wandb").iterdir())
     with pytest.raises(ValueError, match="choose off, offline or online"):
-        LocalEngine(small_config(rounds=1), out, progress=False, wandb="cloud")
+        LocalEngine(small_config(num_server_rounds=1), out, progress=False, wandb="cloud")

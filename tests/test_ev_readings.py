@@ -10,7 +10,7 @@ from client.envs import FleetEnv, InProcessGridLink, OneDay
 from client.evaluation import ConstantPolicy, evaluate
 from common import ev_model as em
 from common.ev_config import WORLD_PRESETS, EVWorldConfig, world_config
-from fedv2g.engine import build_config
+from common.run_spec import build_spec
 
 SYNTH = {"source": "synthetic"}
 
@@ -47,9 +47,9 @@ def test_unknown_preset_or_reading_is_a_clear_error():
     with pytest.raises(ValidationError, match=r"test_protocol"):
         EVWorldConfig(test_protocol="weekly")
     # the run config takes a preset by name
-    assert build_config("quick", {"world": "paper"}).world == world_config("paper")
-    with pytest.raises(ValidationError, match="unknown world preset"):
-        build_config("quick", {"world": "nope"})
+    assert build_spec("quick", {"world": "paper"}).world_config() == world_config("paper")
+    with pytest.raises(ValueError, match="unknown world preset 'nope'"):
+        build_spec("quick", {"world": "nope"})
 
 
 @pytest.mark.parametrize("onset", ["window", "stay"])

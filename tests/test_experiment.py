@@ -64,10 +64,36 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
             assert (out / "figures" / f"{name}.{ext}").stat().st_size > 1000
     # a changed setting is refused, naming it
     settings = json.loads((out / "experiment.json").read_text())
-    settings["train"]["episodes_per_round"] = 7
+    settings["spec"]["episodes-per-round"] = 7
     (out / "experiment.json").write_text(json.dumps(settings))
     done = subprocess.run([*CMD, "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2 and "train.episodes_per_round = 7 in the experiment, 1 now" in done.stderr
+    assert done.returncode == 2 and "spec.episodes-per-round = 7 in the experiment, 1 now" in done.stderr
+
+
+def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_path: Path) -> None:
+    """experiment.json as the local engine's earlier config wrote it (rounds, loop, agent and the whole world
+    under "train") holds the same runs as the profile's spec: accepted, then recorded in the spec's layout;
+    a setting changed in it is refused, named as the spec names it."""
+    from common.ev_config import world_config
+    from fedv2g.experiment import EXPERIMENT_FILE, check_settings
+
+    train = {"rounds": 2, "episodes_per_round": 1,
+             "loop": {"gradient_steps_per_episode": 2, "day_end": "auto", "reward_scale": 1.0, "n_step": 1,
+                      "learning_starts": 24},
+             "agent": {"init_alpha": 0.02, "batch_size": 16, "idle_band": 0.05, "gamma": 0.9},
+             "world": world_config(fleet={"n_evs": 4}).model_dump(mode="json"), "sync_targets": False,
+             "episode_batching": False, "eval_days": 3}
+    quick = {"rounds": 3, "episodes_per_round": 40,
+             "agent": {"init_alpha": 0.02, "batch_size": 128, "idle_band": 0.05, "gamma": 0.9},
+             "loop": {"gradient_steps_per_episode": 12, "learning_starts": 128}}
+    path = tmp_path / EXPERIMENT_FILE
+    path.write_text(json.dumps({"profile": "tiny", "quick": quick, "train": train}))
+    check_settings(tmp_path, "tiny")
+    recorded = json.loads(path.read_text())
+    assert set(recorded) == {"profile", "spec"} and recorded["spec"]["num-evs"] == 4
+    path.write_text(json.dumps({"profile": "tiny", "quick": quick, "train": {**train, "episodes_per_round": 7}}))
+    with pytest.raises(ValueError, match="spec.episodes-per-round = 7 in the experiment, 1 now"):
+        check_settings(tmp_path, "tiny")
 
 
 def test_summary_confidence_intervals_decline_and_welch() -> None:

@@ -102,13 +102,13 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     import argparse
 
     from common import task
-    from common.run_config import FlowerRunConfig
+    from common.run_spec import RunSpec
     from grid.cli import add_serve_arguments, serve_settings
     from grid.spawn import run_serve_command
     from grid.world import GridServiceConfig
 
-    run = FlowerRunConfig(num_evs=4, seed=7, slot_deadline_s=1.5, first_slot_deadline_s=30.0, world="alternative",
-                          price_source="synthetic", grid_address="10.0.0.2:50777", out_dir="runs/a b")
+    run = RunSpec(num_evs=4, seed=7, slot_deadline_s=1.5, first_slot_deadline_s=30.0, world="alternative",
+                  price_source="synthetic", grid_address="10.0.0.2:50777", out_dir="runs/a b")
     cmd = run_serve_command(run, host="0.0.0.0", solver="ipopt")
     parser = argparse.ArgumentParser()
     add_serve_arguments(parser)
@@ -117,9 +117,12 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     config, world = serve_settings(args)
     assert config == GridServiceConfig(solver="ipopt", **task.grid_settings(run))
     assert (config.n_evs, config.world_seed, config.slot_deadline_s) == (4, 7, 1.5)
-    assert world == task.world_config(run) and world.preset == "alternative"
-    with pytest.raises(ValueError, match="--evs, --seed: the run config"):
-        serve_settings(parser.parse_args([*cmd[5:], "--evs", "5", "--seed", "1"]))
+    assert world == run.world_config() and world.preset == "alternative"
+    # named as the run's fields are, in their order, whichever spelling was given
+    with pytest.raises(ValueError, match="^--num-evs, --seed: the run config"):
+        serve_settings(parser.parse_args([*cmd[5:], "--seed", "1", "--evs", "5"]))
+    with pytest.raises(ValueError, match="^--world, --config, --wire: the run config"):
+        serve_settings(parser.parse_args([*cmd[5:], "--wire", "batch", "--config", "w.json", "--world", "paper"]))
 
 
 def test_a_grid_that_finds_its_restart_marker_serves_as_a_resumed_runs_grid(tmp_path):

@@ -15,16 +15,16 @@ import signal
 import pytest
 from service_helpers import SECRET, ev_events, ev_finished, grid_service, start_learning_ev, wait_until
 
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from fedv2g.launch import ProcessGroup
 
 pytestmark = pytest.mark.slow
 
 
 def run_config(**overrides) -> str:
-    return FlowerRunConfig(num_evs=2, seed=3, num_server_rounds=1, episodes_per_round=2, price_source="synthetic",
-                           slot_deadline_s=1.0, first_slot_deadline_s=4.0, learning_starts=24, batch_size=16,
-                           gradient_steps=2, **overrides).to_text()
+    return RunSpec(num_evs=2, seed=3, num_server_rounds=1, episodes_per_round=2, price_source="synthetic",
+                   slot_deadline_s=1.0, first_slot_deadline_s=4.0, learning_starts=24, batch_size=16,
+                   gradient_steps=2, **overrides).to_text()
 
 
 def episodes(log) -> dict[int, list[dict]]:

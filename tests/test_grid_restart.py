@@ -25,7 +25,7 @@ from service_helpers import SECRET, free_port, wait_until
 
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from fedv2g.launch import ProcessGroup
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
@@ -35,13 +35,13 @@ BETWEEN_EPISODES = "between episodes"  # a kill after an episode closes, before 
 FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
 
 
-def run_config(port: int, secret: Path, resume: bool = False) -> FlowerRunConfig:
-    return FlowerRunConfig(num_evs=EVS, episodes_per_round=EPISODES, num_server_rounds=1, learning_starts=24,
-                           batch_size=16, gradient_steps=2, slot_deadline_s=30.0, first_slot_deadline_s=120.0,
-                           grid_address=f"127.0.0.1:{port}", grid_secret_file=str(secret), resume=resume)
+def run_config(port: int, secret: Path, resume: bool = False) -> RunSpec:
+    return RunSpec(num_evs=EVS, episodes_per_round=EPISODES, num_server_rounds=1, learning_starts=24,
+                   batch_size=16, gradient_steps=2, slot_deadline_s=30.0, first_slot_deadline_s=120.0,
+                   grid_address=f"127.0.0.1:{port}", grid_secret_file=str(secret), resume=resume)
 
 
-def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int | str, str] | None) -> None:
+def ev_round_main(cfg: RunSpec, k: int, out: str, pause: tuple[int | str, str] | None) -> None:
     """EV k's round 0 (a fresh agent, the fleet's first model), its replay buffer and rewards to `out`.
 
     With `pause` = (where, folder), the EV's first link stops before submitting slot `where` of the
@@ -78,7 +78,7 @@ def ev_round_main(cfg: FlowerRunConfig, k: int, out: str, pause: tuple[int | str
     np.savez(out, tries=done.tries, sums=np.array(done.sum), **{f: replay[f].numpy() for f in FIELDS})
 
 
-def start_grid(group: ProcessGroup, cfg: FlowerRunConfig, name: str):
+def start_grid(group: ProcessGroup, cfg: RunSpec, name: str):
     from grid.spawn import run_serve_command
 
     proc = group.start(name, run_serve_command(cfg))
@@ -229,9 +229,9 @@ def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_o
     def kill_the_grid(group, addresses) -> None:
         threading.Thread(target=kill_the_grid_in, args=(addresses["grid"], 0, killed), daemon=True).start()
 
-    run = FlowerRunConfig(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES, seed=0, batch_size=BATCH,
-                          gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
-                          first_slot_deadline_s=150.0)
+    run = RunSpec(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES, seed=0, batch_size=BATCH,
+                  gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
+                  first_slot_deadline_s=150.0)
     assert launch_local(run, tmp_path / "dist", timeout_s=900, on_started=kill_the_grid) == 0
     assert killed, "no grid process was found to kill"
     replies = json.loads((tmp_path / "dist" / "server" / "round-000.json").read_text())["replies"]

@@ -11,8 +11,8 @@ from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
 from common.ev_config import world_config
-from common.run_config import FlowerRunConfig
-from fedv2g.engine import TrainConfig
+from common.run_spec import RunSpec
+from fedv2g.engine import agent_config
 
 
 def test_observe_grid_puts_the_last_broadcast_in_the_state():
@@ -37,13 +37,14 @@ def test_observe_grid_refuses_episode_batching():
     with pytest.raises(ValueError, match="episode batching"):
         FleetEnv(world, InProcessGridLink(), episode_batching=True)
     with pytest.raises(ValidationError, match="observe-grid"):
-        FlowerRunConfig(observe_grid=True, episode_batching=True)
+        RunSpec(observe_grid=True, episode_batching=True)
 
 
 def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
     world = world_config("table-i", fleet={"n_evs": 2})
-    cfg = TrainConfig(algo="sac-marl", world=world, agent={"idle_band": 0.05, "batch_size": 16})
-    agent = make_agent(cfg.agent_config(), [0, 1], seed=0)
+    cfg = RunSpec(algo="sac-marl", world="table-i", num_evs=2, idle_band=0.05, batch_size=16)
+    assert cfg.world_config() == world
+    agent = make_agent(agent_config(cfg), [0, 1], seed=0)
     np.testing.assert_array_equal(agent.request(np.array([[0.04], [-0.049], [0.05], [-0.2]], dtype=np.float32)),
                                   np.array([[0.0], [0.0], [0.05], [-0.2]], dtype=np.float32))
     env = FleetEnv(world, InProcessGridLink())

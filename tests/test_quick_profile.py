@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from background import REPO, SEEDS
 
-from fedv2g.engine import build_config
+from common.run_spec import build_spec
 from fedv2g.results import read_eval
 
 PLACE = 0.35  # the main job's least place between random (0) and the clairvoyant schedule (1)
@@ -41,8 +41,7 @@ def test_quick_fedsac_stands_past_a_third_of_the_way_to_the_clairvoyant(backgrou
     assert place >= PLACE, (f"seed {seed}: quick fedsac {fed:.1f} stands at {place:.2f} between random {rnd:.1f} "
                             f"and the clairvoyant {clairvoyant['sum']:.1f}, below {PLACE}")
     # The stochastic training curve: the last 10 episodes above the first 10 the learned policy played.
-    loop = build_config("quick").loop
-    first_learned = -(-loop.learning_starts // 24)
+    first_learned = -(-build_spec("quick").learning_starts // 24)
     with (out / "metrics.csv").open() as f:
         sums = np.array([float(r["sum"]) for r in csv.DictReader(f)])
     start, end = sums[first_learned:first_learned + 10].mean(), sums[-10:].mean()

@@ -11,9 +11,8 @@ import pytest
 from flwr.app import ArrayRecord, Error, Message, RecordDict
 from server_helpers import GLOBAL, content, reply_from, with_layout
 
-from client.training import ALGO_SPECS
 from common.algorithms import ALGOS
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from server.replies import read_reply, usable_replies
 from server.strategy import NoUsableReplyError, count_empty
 
@@ -136,16 +135,15 @@ def test_without_federation_no_arrays_are_read():
     assert metrics.ev == 1 and arrays is None
 
 
-def test_the_run_config_names_the_same_algorithms_as_the_engine():
-    assert tuple(ALGO_SPECS) == ALGOS
+def test_the_run_spec_takes_every_algorithm_of_the_one_registry():
     for name in ALGOS:
-        assert FlowerRunConfig.from_flower({"algo": name}).algo == name
+        assert RunSpec.from_flower({"algo": name}).algo == name
     with pytest.raises(ValueError, match="algo"):
-        FlowerRunConfig.from_flower({"algo": "ppo"})
+        RunSpec.from_flower({"algo": "ppo"})
 
 
 def test_a_round_without_a_usable_reply_ends_the_run_naming_the_first_clientapp_error(run_identity):
-    cfg = FlowerRunConfig(max_empty_rounds=2)
+    cfg = RunSpec(max_empty_rounds=2)
     sent = Message(content=RecordDict(), dst_node_id=7, message_type="train")
     failed = [Message(Error(code=0, reason=f"ValueError: EV {k} failed"), reply_to=sent) for k in range(2)]
     with pytest.raises(NoUsableReplyError, match=r"round 0: .*2 of 3 EVs replied with an error; .*EV 0 failed"):

@@ -10,14 +10,14 @@ from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig
 from common import task
 from common.algorithms import ALGOS, algorithm
-from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec
 from grid.physics.network import load_case
 from grid.world import GridServiceConfig, GridWorld
 
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algorithm_gets_its_agent_with_the_world_s_shapes(algo: str) -> None:
-    run = FlowerRunConfig(algo=algo, batch_size=64, init_alpha=0.05, world="paper")
+    run = RunSpec(algo=algo, batch_size=64, init_alpha=0.05, world="paper")
     agent = parse_agent_config(task.agent_settings(run))
     assert agent.algo == algorithm(algo).agent and agent.batch_size == 64
     assert (agent.obs_dim, agent.act_dim, agent.action_low, agent.action_high) == (53, 1, -0.2, 1.0)
@@ -29,8 +29,8 @@ def test_every_algorithm_gets_its_agent_with_the_world_s_shapes(algo: str) -> No
 def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
     """A run's fleet seed reaches both sides: the stations the grid assigns at Join are where each
     EV's own world puts it (what client.rounds.check_same_stations checks in a real run)."""
-    run = FlowerRunConfig(num_evs=6, fleet_seed=5, seed=2, world="alternative")
-    world = task.world_config(run)
+    run = RunSpec(num_evs=6, fleet_seed=5, seed=2, world="alternative")
+    world = run.world_config()
     assert (world.fleet.n_evs, world.fleet.fleet_seed, world.preset) == (6, 5, "alternative")
     grid_cfg = GridServiceConfig(**task.grid_settings(run))
     assert (grid_cfg.n_evs, grid_cfg.world_seed, grid_cfg.fleet_seed) == (6, 2, 5)
@@ -44,7 +44,7 @@ def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
 
 
 def test_the_run_config_text_round_trips() -> None:
-    run = FlowerRunConfig(num_evs=4, out_dir="runs/with space", episode_batching=True, init_alpha=0.25)
-    assert FlowerRunConfig.from_text(run.to_text()) == run
+    run = RunSpec(num_evs=4, out_dir="runs/with space", episode_batching=True, init_alpha=0.25)
+    assert RunSpec.from_text(run.to_text()) == run
     with pytest.raises(ValueError, match="not a key=value pair"):
-        FlowerRunConfig.from_text("num-evs=3 stray")
+        RunSpec.from_text("num-evs=3 stray")

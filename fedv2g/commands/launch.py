@@ -8,10 +8,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from common.run_config import FlowerRunConfig
+from common.run_spec import RunSpec, add_spec_options, build_spec, parse_run_config_text, spec_names, spec_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,46 +21,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--local", action="store_true",
                    help="accepted, and changes nothing: a launch on this host's loopback is the only mode, "
                    "and the default")
-    p.add_argument("--evs", type=int, default=None, help="EVs, one SuperNode each (run config num-evs; default 3)")
-    p.add_argument("--rounds", type=int, default=None, help="federated rounds (num-server-rounds; default 2)")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per round (episodes-per-round; default 4)")
-    p.add_argument("--algo", default=None, help="sac | sac-marl | ddpg-marl | td3-marl | fedsac (algo)")
-    p.add_argument("--seed", type=int, default=None, help="run seed (seed)")
-    p.add_argument("--episode-batching", action="store_true", default=None,
-                   help="each EV chooses an episode's actions first and sends them as --episode-wire says")
-    p.add_argument("--episode-wire", choices=("batch", "slots"), default=None,
-                   help="with --episode-batching: one submission per episode solved as one batch (batch), or "
-                   "one per slot on the grid's per-slot barrier (slots)")
-    p.add_argument("--resume", action="store_true", default=None,
-                   help="continue the run in --out from its last saved round (give the same settings)")
     p.add_argument("--run-config", default="", metavar="TEXT",
-                   help="any other run-config keys, in `flwr run --run-config` syntax (pyproject.toml lists "
-                   "them, common/run_config.py says what each does): e.g. 'gradient-steps=12 batch-size=128'")
+                   help="run settings in `flwr run --run-config` syntax (pyproject.toml lists them, "
+                   "common/run_spec.py says what each does), e.g. 'gradient-steps=12 batch-size=128'; the same as "
+                   "the options below, each of which may be given one way only")
     p.add_argument("--out", type=Path, default=Path("runs/launch"))
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before the run is abandoned")
+    add_spec_options(p, LAUNCH_SETTINGS)
     p.set_defaults(func=run_launch)
 
 
-# A small run for one machine, where the options and --run-config leave these unset: 2 rounds of pyproject's 4
-# episodes, so that each EV's warm-up (128 transitions) ends in round 1.
-SMALL_RUN = {"num-evs": 3, "num-server-rounds": 2}
-# Options of this command that set a run-config key.
-RUN_FLAGS = {"evs": "num-evs", "rounds": "num-server-rounds", "episodes": "episodes-per-round", "algo": "algo",
-             "seed": "seed", "episode_batching": "episode-batching", "episode_wire": "episode-wire",
-             "resume": "resume"}
+# What a launch takes from its options: every setting of a distributed run but where its processes meet
+# and write, which the launcher decides (fedv2g.launch.launch_local).
+LAUNCH_SETTINGS = tuple(n for n in spec_names("distributed") if n not in ("grid_address", "grid_spawn",
+                                                                          "grid_secret_file", "out_dir", "state_dir"))
 
 
-def run_of(args: argparse.Namespace) -> FlowerRunConfig:
-    """The run config of the options: --run-config's keys and the options' own; ValueError for a bad value
-    or a key given both ways."""
-    from common.run_config import FlowerRunConfig, parse_run_config_text
-
-    given = parse_run_config_text(args.run_config)
-    flags = {key: getattr(args, name) for name, key in RUN_FLAGS.items() if getattr(args, name) is not None}
+def run_of(args: argparse.Namespace) -> RunSpec:
+    """The run of the options: the `launch` profile (common.run_spec.PROFILES), --run-config's keys and the
+    options' own; ValueError for a bad value or a setting given both ways."""
+    given = {k.replace("-", "_"): v for k, v in parse_run_config_text(args.run_config).items()}
+    flags = spec_options(args, LAUNCH_SETTINGS)
     both = sorted(set(given) & set(flags))
     if both:
         raise ValueError(f"{', '.join(both)}: given in --run-config and as an option; give one")
-    return FlowerRunConfig.from_flower({**SMALL_RUN, **flags, **given})
+    return build_spec("launch", {**given, **flags})
 
 
 def run_launch(args: argparse.Namespace) -> int:

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from common.run_spec import PROFILES, RunSpec, add_spec_options, build_spec, spec_names, spec_options
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser(
@@ -15,23 +17,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Train the 30-EV fleet on the in-process grid: rounds of episodes, FedAvg for fedsac, "
         "a checkpoint per round, then the held-out evaluation.",
     )
-    train.add_argument("--algo", default=None, help="sac, sac-marl, ddpg-marl, td3-marl or fedsac (default: fedsac)")
-    train.add_argument("--profile", default="quick", help="quick (about 3 min on 2 cores) or paper (6 x 5000)")
-    train.add_argument("--config", type=Path, default=None, help="JSON file of TrainConfig fields to override")
-    train.add_argument("--seed", type=int, default=None)
-    train.add_argument("--world", default=None,
-                       help="world preset: paper (default), table-i or alternative (docs/modeling-choices.md)")
-    train.add_argument("--rounds", type=int, default=None)
-    train.add_argument("--episodes-per-round", type=int, default=None)
+    train.add_argument("--profile", default="quick", choices=tuple(PROFILES),
+                       help="named settings (common.run_spec.PROFILES): quick, the defaults (about 3 min with 2 CPU "
+                       "cores); paper, 6 x 5000 episodes and the paper's agent; the options below override it")
+    train.add_argument("--config", type=Path, default=None,
+                       help="JSON file of run settings (common.run_spec.RunSpec fields) over the profile's")
     train.add_argument("--out", type=Path, default=Path("runs/fedsac-quick"), help="run folder")
-    train.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
-    train.add_argument("--device", default=None, help="cpu (default) or cuda")
     train.add_argument("--no-evaluate", action="store_true", help="skip the held-out evaluation at the end")
-    train.add_argument("--eval-days", type=int, default=None, help="held-out weekdays to evaluate on (100)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("--wandb", choices=("off", "offline", "online"), default="off",
                        help="the run's scalars to Weights & Biases too (offline: kept in OUT/wandb for `wandb "
                        "sync`; the wandb extra); TensorBoard's event files are written either way")
+    add_spec_options(train, spec_names("local"))
     train.set_defaults(func=run_train)
 
     ev = subparsers.add_parser(
@@ -41,7 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ev.add_argument("--checkpoint", type=Path, required=True,
                     help="a local run's checkpoints/round-NNN.pt, or a distributed run's server/global-round-NNN.npz")
-    ev.add_argument("--days", type=int, default=100)
+    ev.add_argument("--eval-days", "--days", dest="days", type=int, default=RunSpec.model_fields["eval_days"].default,
+                    help="held-out weekdays to evaluate on")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--no-baselines", action="store_true", help="evaluate the checkpoint only")
     ev.add_argument("--out", type=Path, default=None, help="folder for eval.json, table.md and plots")
@@ -61,34 +59,29 @@ def _fail(command: str, exc: BaseException) -> int:
 def run_train(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from fedv2g.engine import LocalEngine, build_config
+    from fedv2g.engine import LocalEngine
 
     overrides: dict[str, Any] = {}
     try:
         if args.config is not None:
             overrides.update(json.loads(args.config.read_text()))
-        for key, value in (("algo", args.algo), ("seed", args.seed), ("rounds", args.rounds),
-                           ("episodes_per_round", args.episodes_per_round), ("device", args.device),
-                           ("eval_days", args.eval_days)):
-            if value is not None:
-                overrides[key] = value
-        if args.world is not None:  # the preset, under any single readings the --config file sets
-            given = overrides.get("world")
-            overrides["world"] = {**given, "preset": args.world} if isinstance(given, dict) else args.world
-        config = build_config(args.profile, overrides)
-        if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not args.resume:
+        flags = spec_options(args, spec_names("local"))
+        if "world" in flags and isinstance(overrides.get("world"), dict):  # the preset, under the file's readings
+            flags["world"] = {**overrides["world"], "preset": flags["world"]}
+        config = build_spec(args.profile, {**overrides, **flags})
+        if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not config.resume:
             raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
         engine = LocalEngine(config, args.out, progress=not args.no_progress, wandb=args.wandb)
-        if args.resume:
+        if config.resume:
             start = engine.resume()
-            print(f"resuming {args.out} at round {start} of {config.rounds}", file=sys.stderr)
+            print(f"resuming {args.out} at round {start} of {config.num_server_rounds}", file=sys.stderr)
     except (ValidationError, ValueError, OSError, json.JSONDecodeError) as exc:
         return _fail("train", exc)
     engine.train()
     from fedv2g.plots import plot_training
 
     plot_training(args.out / "metrics.csv", args.out / "training.png")
-    last = engine.checkpoint_path(config.rounds - 1)
+    last = engine.checkpoint_path(config.num_server_rounds - 1)
     print(f"trained {config.algo}: checkpoints in {last.parent}, metrics in {args.out / 'metrics.csv'}, "
           f"curves in {args.out / 'training.png'}")
     if args.no_evaluate:
@@ -119,7 +112,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             out = out or checkpoint.parent
         else:
             agent, cfg = agent_from_checkpoint(checkpoint, device)
-            world, algo, seed = cfg.world, cfg.algo, cfg.seed
+            world, algo, seed = cfg.world_config(), cfg.algo, cfg.seed
             out = out or checkpoint.parent.parent
         if test_protocol is not None:
             world = world.model_copy(update={"test_protocol": test_protocol})
@@ -135,7 +128,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             if ref_cfg.algo != "sac":
                 raise ValueError(f"--against {against}: a {ref_cfg.algo!r} run; Table I (b) compares against 'sac' "
                                  "(SAC without the grid reward)")
-            if ref_cfg.world.model_copy(update={"test_protocol": world.test_protocol}) != world:
+            if ref_cfg.world_config().model_copy(update={"test_protocol": world.test_protocol}) != world:
                 raise ValueError(f"--against {against} was trained in another world than {checkpoint}")
             reference = "sac (--against)"
             reports[reference] = evaluate(env, ref_agent, days)

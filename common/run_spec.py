@@ -1,0 +1,401 @@
+"""The run specification: every setting of a run, in one model, for every form of run.
+
+The local engine (`fedv2g train`), the ClientApp, the ServerApp, the grid service (`fedv2g grid
+serve --run-config`), the launcher (`fedv2g launch`) and compose all read one `RunSpec`; each
+field's default is written here once. Its names are Flower's run-config keys in kebab case
+(pyproject's `[tool.flwr.app.config]` holds them all: tests/test_run_spec.py checks it against the
+`simulation` profile), and the command-line options of `fedv2g train`, `fedv2g launch` and
+`fedv2g grid serve` are derived from the fields (`add_spec_options`): `--num-evs` for `num_evs`,
+with the older spellings (`--evs`, `--rounds`, `--episodes`) kept as aliases. `world` is a preset
+name, or the whole EV world as JSON text where single readings differ from the preset's.
+
+Profiles (`PROFILES`) are named sets of overrides of the defaults: `quick` (the README's main job:
+the defaults), `paper` (§IV.B's budget), `simulation` (the Simulation Engine's run, pyproject's),
+`launch` (a small run on loopback), and the studies'. A field marked `identity` decides what a run
+computes: a resumed run must keep it (`resume_conflicts`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from common.algorithms import ALGOS, algorithm
+from common.ev_config import EVWorldConfig, FleetConfig
+
+GRID_PORT = 50151  # the grid service's port, wherever a run does not name another
+# The run config a ServerApp or the local engine records in its out-dir, for a resumed run to be checked against.
+RUN_CONFIG_FILE = "run-config.json"
+# What a field of the world may not set: the run's own fields set it in every form of run.
+_WORLD_FROM_RUN = {("fleet", "n_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
+                   ("prices", "source"): "price-source", ("prices", "data_dir"): "price-dir",
+                   ("observe_grid",): "observe-grid"}
+
+
+def _kebab(name: str) -> str:
+    return name.replace("_", "-")
+
+
+Form = Literal["any", "distributed", "local"]
+
+
+def setting(default: Any, description: str, *, identity: bool = False, aliases: tuple[str, ...] = (),
+            form: Form = "any", **checks: Any) -> Any:
+    """A RunSpec field: its default, what it does (the options' help), whether a resumed run must
+    keep it (`identity`), older option spellings (`aliases`, e.g. "--evs"), and the form of run that
+    reads it (`form`: any; only the distributed run's processes; only the local engine)."""
+    return Field(default, description=description,
+                 json_schema_extra={"identity": identity, "aliases": list(aliases), "form": form}, **checks)
+
+
+def distributed_setting(default: Any, description: str, **kw: Any) -> Any:
+    """A setting only the processes of a distributed run read (grid, server, client processes)."""
+    return setting(default, description, form="distributed", **kw)
+
+
+def local_setting(default: Any, description: str, **kw: Any) -> Any:
+    """A setting only the local engine reads (its process and its final evaluation)."""
+    return setting(default, description, form="local", **kw)
+
+
+class RunSpec(BaseModel):
+    """One run of the EV fleet, in any form; keys are kebab case in Flower's run config and pyproject."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, alias_generator=_kebab)
+
+    # --- the run
+    algo: str = setting("fedsac", f"algorithm: {', '.join(ALGOS)} (§IV.D-E)", identity=True)
+    seed: int = setting(0, "run seed: agents' weights, episodes' days and drivers", identity=True, ge=0)
+    num_server_rounds: int = setting(3, "federated rounds (paper: 6); a checkpoint after each", aliases=("--rounds",),
+                                     ge=1, le=10_000)
+    episodes_per_round: int = setting(40, "episodes each EV runs per round (paper: 5000)", identity=True,
+                                      aliases=("--episodes",), ge=1, le=1_000_000)
+    # --- the EVs' world
+    world: EVWorldConfig = setting(EVWorldConfig(), "the EV world: a preset (paper, table-i, alternative; "
+                                   "docs/modeling-choices.md), or JSON of common.ev_config.EVWorldConfig fields",
+                                   identity=True)
+    num_evs: int = setting(FleetConfig.model_fields["n_evs"].default, "EVs of the fleet (one SuperNode each)",
+                           identity=True, aliases=("--evs",), ge=1, le=10_000)
+    fleet_seed: int = setting(0, "which stations each EV is given (common.ev_config.FleetConfig.fleet_seed)",
+                              identity=True, ge=0)
+    observe_grid: bool = setting(False, "g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the paper "
+                                 "(common.ev_config.EVWorldConfig.observe_grid); not with episode-batching",
+                                 identity=True)
+    price_source: Literal["auto", "isone", "synthetic"] = setting(
+        "auto", "prices: the real ISO-NE files, the synthetic year, or auto", identity=True)
+    price_dir: str = setting("", "folder of ISO-NE price files; empty: the default search")
+    # --- learning (client.training, client.agents)
+    gradient_steps: int = setting(12, "gradient steps after each episode (Algorithm 1, lines 19-28)", identity=True,
+                                  ge=0, le=10_000)
+    learning_starts: int = setting(128, "transitions per EV of uniform random actions before learning starts",
+                                   identity=True, ge=1, le=1_000_000)
+    batch_size: int = setting(128, "mini-batch per EV and update (paper: 512)", identity=True, ge=1)
+    init_alpha: float = setting(0.02, "SAC's initial temperature (algorithms on SAC only; paper: 1.0); "
+                                "docs/modeling-choices.md says why 0.02", identity=True, gt=0.0)
+    gamma: float = setting(0.9, "agents' discount factor (paper: 0.99)", identity=True, ge=0.0, le=1.0)
+    idle_band: float = setting(0.05, "EVs request 0 where the policy's action lies within this distance of 0 "
+                               "(beyond the paper)", identity=True, ge=0.0, lt=0.2)
+    critic_layer_norm: bool = setting(False, "LayerNorm in the critics' hidden layers (beyond the paper)",
+                                      identity=True)
+    reward_scale: float = setting(1.0, "factor on the reward the EVs learn from; reported rewards keep eq. (17)'s "
+                                  "scale (client.training.LoopConfig.reward_scale)", identity=True, gt=0.0, le=1.0)
+    n_step: int = setting(1, "n-step transitions (client.training.LoopConfig.n_step)", identity=True, ge=1, le=24)
+    day_end: Literal["auto", "truncate", "terminate"] = setting(
+        "auto", "how the learner treats an episode's end at midnight (client.training.LoopConfig.day_end)",
+        identity=True)
+    sync_targets: bool = setting(False, "fedsac: also copy the averaged critics into the target critics",
+                                 identity=True)
+    # --- how EVs meet the grid's clock (the same rewards either way)
+    episode_batching: bool = setting(False, "EVs choose an episode's actions first (g_t is not in the state; same "
+                                     "rewards) and send them as episode-wire says")
+    episode_wire: Literal["batch", "slots"] = distributed_setting(
+        "batch", "with episode-batching: 'batch', one submission per episode that the grid solves as one batch; "
+        "'slots', one submission per slot on the grid's per-slot barrier")
+    # --- the server's aggregation (server.aggregation)
+    strategy: Literal["fedavg", "fedmedian", "fedtrimmedavg", "krum", "bulyan"] = distributed_setting(
+        "fedavg", "Flower's aggregation rule for the federated algorithms", identity=True)
+    trim_beta: float = distributed_setting(0.2, "fedtrimmedavg: fraction of replies cut at each end", identity=True,
+                                           ge=0.0, lt=0.5)
+    byzantine_nodes: int = distributed_setting(0, "krum, bulyan: poisoned replies to withstand (f)", identity=True,
+                                               ge=0)
+    dp_clipping_norm: float = distributed_setting(
+        0.0, "> 0 clips each EV's update to this L2 norm and adds Gaussian noise to the mean (Flower's central DP); "
+        "0: off", identity=True, ge=0.0)
+    dp_noise_multiplier: float = distributed_setting(0.0, "DP noise std = this x dp-clipping-norm / N", identity=True,
+                                                     ge=0.0)
+    # --- processes, deadlines and files of a distributed run
+    grid_address: str = distributed_setting(f"127.0.0.1:{GRID_PORT}", "host:port of the grid service")
+    grid_spawn: bool = distributed_setting(False, "the ServerApp starts the grid service itself (the Simulation "
+                                           "Engine)")
+    grid_secret_file: str = distributed_setting("", "the grid's secret (spawned grid only); empty: no credentials")
+    slot_deadline_s: float = distributed_setting(5.0, "grid: seconds a slot waits for missing EVs",
+                                                 aliases=("--deadline",), gt=0, le=3600)
+    first_slot_deadline_s: float = distributed_setting(180.0, "grid: an episode's first slot's wait (EVs still "
+                                                       "starting)", aliases=("--first-deadline",), gt=0)
+    round_timeout_s: float = distributed_setting(3600.0, "server: how long a round waits for replies", gt=0)
+    nodes_timeout_s: float = distributed_setting(600.0, "server: how long to wait for all SuperNodes", gt=0)
+    max_empty_rounds: int = distributed_setting(2, "server: the run fails after this many rounds in a row with no "
+                                                "usable reply (round 0: at once), naming the first ClientApp error",
+                                                ge=1)
+    out_dir: str = distributed_setting("runs/flower", "server: checkpoints and metrics")
+    state_dir: str = distributed_setting("runs/flower/ev-state", "client: where each EV keeps its local state")
+    resume: bool = setting(False, "continue from the last checkpoint in the run's folder")
+    # --- the local engine's process and the held-out test
+    eval_days: int = local_setting(100, "held-out weekdays of the final evaluation", ge=1, le=1000)
+    device: str = local_setting("cpu", "torch device: cpu or cuda[:n]")
+    torch_threads: int = local_setting(0, "torch CPU threads (0: torch's default)", ge=0, le=256)
+
+    @field_validator("world", mode="before")
+    @classmethod
+    def _world_of(cls, value: Any) -> Any:
+        # "paper" is the preset alone; JSON text (Flower's run config) or a mapping overrides single readings.
+        if isinstance(value, str):
+            return json.loads(value) if value.lstrip().startswith("{") else {"preset": value}
+        return value
+
+    @field_validator("world")
+    @classmethod
+    def _world_leaves_the_run_its_fields(cls, world: EVWorldConfig) -> EVWorldConfig:
+        plain = EVWorldConfig(preset=world.preset)
+        for path, key in _WORLD_FROM_RUN.items():
+            if _at(world, path) != _at(plain, path):
+                raise ValueError(f"world sets {'.'.join(path)}: the run's {key} sets it")
+        return world
+
+    @field_validator("algo")
+    @classmethod
+    def _known_algorithm(cls, value: str) -> str:
+        algorithm(value)  # ValueError naming the choices
+        return value
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, value: str) -> str:
+        if not (value == "cpu" or re.fullmatch(r"cuda(:\d+)?", value)):
+            raise ValueError(f"device must be 'cpu' or 'cuda[:n]', got {value!r}")
+        return value
+
+    @model_validator(mode="after")
+    def _wire_needs_batching(self) -> RunSpec:
+        if self.episode_wire == "slots" and not self.episode_batching:
+            raise ValueError("episode-wire 'slots' sends an episode chosen in advance: "
+                             "it needs episode-batching = true")
+        if self.observe_grid and self.episode_batching:
+            raise ValueError("observe-grid puts g_{t-1} in the state, so each action waits for the grid's answer "
+                             "to the slot before: it cannot run with episode-batching = true")
+        return self
+
+    @model_validator(mode="after")
+    def _robust_rule_has_enough_evs(self) -> RunSpec:
+        f = self.byzantine_nodes
+        need = {"krum": 2 * f + 3, "bulyan": 4 * f + 3}.get(self.strategy, 0)  # Krum: n > 2f + 2; Bulyan: n >= 4f + 3
+        if self.num_evs < need:
+            raise ValueError(f"strategy {self.strategy} with byzantine-nodes = {f} needs at least {need} EVs, "
+                             f"the run has {self.num_evs}")
+        return self
+
+    # --- what the run's pieces read
+    def world_config(self) -> EVWorldConfig:
+        """The EVs' world: `world` with the run's fleet, fleet seed, prices and grid signal."""
+        world = self.world.with_prices(source=self.price_source, **({"data_dir": self.price_dir} if self.price_dir
+                                                                     else {}))
+        fleet = world.fleet.model_copy(update={"n_evs": self.num_evs, "fleet_seed": self.fleet_seed})
+        return world.model_copy(update={"fleet": fleet, "observe_grid": self.observe_grid})
+
+    def resume_conflicts(self, saved: Mapping[str, Any]) -> list[str]:
+        """What this run changes of the run it continues (`saved`: that run's to_flower()): each identity
+        field that differs. Everything else (more rounds, deadlines, addresses, folders, how an EV meets
+        the clock, which gives the same rewards) may change."""
+        now, default = self.to_flower(), RunSpec().to_flower()  # a key the file lacks: its default then
+        return [f"{k} = {saved.get(k, default[k])!r} in the run, {now[k]!r} now" for k in identity_keys()
+                if saved.get(k, default[k]) != now[k]]
+
+    # --- the run in Flower's terms
+    def to_flower(self) -> dict[str, Any]:
+        """The run config as Flower holds it: kebab-case keys, TOML scalars (`world` as text)."""
+        out = self.model_dump(by_alias=True, mode="json")
+        out["world"] = world_text(self.world)
+        return out
+
+    def to_text(self) -> str:
+        """The whole run config in `flwr run --run-config` syntax (how a launcher hands it to a process)."""
+        return run_config_text(self.to_flower())
+
+    @classmethod
+    def from_text(cls, text: str) -> RunSpec:
+        """The run of `flwr run --run-config` text: `key=value` pairs, TOML values; ValueError naming what is wrong."""
+        return cls.from_flower(parse_run_config_text(text))
+
+    @classmethod
+    def from_flower(cls, run_config: Mapping[str, Any]) -> RunSpec:
+        try:
+            return cls.model_validate(dict(run_config))
+        except ValidationError as exc:
+            raise ValueError(f"run spec (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
+
+
+def _at(model: Any, path: tuple[str, ...]) -> Any:
+    for name in path:
+        model = getattr(model, name)
+    return model
+
+
+def world_text(world: EVWorldConfig) -> str:
+    """`world` as one run-config value: its preset's name where it is the preset's world, else its JSON."""
+    if world == EVWorldConfig(preset=world.preset):
+        return world.preset
+    return world.model_dump_json()
+
+
+def identity_keys() -> tuple[str, ...]:
+    """The run-config keys of the fields a resumed run must keep."""
+    return tuple(_kebab(name) for name, f in RunSpec.model_fields.items()
+                 if (f.json_schema_extra or {}).get("identity"))  # type: ignore[union-attr]
+
+
+# The named runs: overrides of RunSpec's defaults (field names), each written once.
+PROFILES: dict[str, dict[str, Any]] = {
+    # The README's main job, about 3 minutes on 2 CPU cores with its evaluation: the defaults. Every departure
+    # from the paper's settings is measured in docs/modeling-choices.md ("Learning on the quick budget").
+    "quick": {},
+    # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
+    "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
+              "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},
+    # `flwr run .` in Flower's Simulation Engine (pyproject's [tool.flwr.app.config]): the ServerApp spawns the grid.
+    "simulation": {"episodes_per_round": 4, "grid_spawn": True},
+    # `fedv2g launch` on one machine: 3 EVs, 2 rounds of 4 episodes, so that each EV's warm-up ends in round 1.
+    "launch": {"num_evs": 3, "num_server_rounds": 2, "episodes_per_round": 4},
+    # The studies (`fedv2g experiment run`): quick's learning over the paper's six federated rounds, in the default
+    # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
+    "study": {"num_server_rounds": 6, "episodes_per_round": 50},
+    "study-table-i": {"num_server_rounds": 6, "episodes_per_round": 50, "world": "table-i"},
+    # The tests' experiment: 4 EVs, two episodes, three test days.
+    "tiny": {"num_server_rounds": 2, "episodes_per_round": 1, "eval_days": 3, "num_evs": 4, "batch_size": 16,
+             "learning_starts": 24, "gradient_steps": 2},
+}
+
+
+def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = None) -> RunSpec:
+    """The run of a profile with `overrides` (field names or run-config keys); ValueError naming a bad one."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    data = {**PROFILES[profile], **{k.replace("-", "_"): v for k, v in (overrides or {}).items()}}
+    try:
+        return RunSpec.model_validate(data)
+    except ValidationError as exc:
+        raise ValueError(f"run spec: {exc}") from None
+
+
+# ---------------------------------------------------------------- command-line options of the fields
+def spec_names(form: Literal["distributed", "local"]) -> tuple[str, ...]:
+    """The fields a form of run reads: those of any form and its own."""
+    return tuple(name for name, f in RunSpec.model_fields.items()
+                 if (f.json_schema_extra or {}).get("form") in ("any", form))  # type: ignore[union-attr]
+
+
+def add_spec_options(parser: argparse.ArgumentParser, names: tuple[str, ...] | None = None) -> None:
+    """One option per RunSpec field (all, or `names`): `--num-evs` for num_evs, the field's aliases beside
+    it, its description as help. Every option defaults to None, so that only what is given overrides."""
+    group = parser.add_argument_group("run settings (common.run_spec.RunSpec; pyproject's [tool.flwr.app.config])")
+    for name, f in RunSpec.model_fields.items():
+        if names is not None and name not in names:
+            continue
+        extra: dict[str, Any] = f.json_schema_extra or {}  # type: ignore[assignment]
+        flags = [f"--{_kebab(name)}", *extra.get("aliases", [])]
+        default = world_text(f.default) if name == "world" else f.default
+        help_text = f"{f.description} (default {default!r})".replace("%", "%%")
+        kind, choices = _option_type(f.annotation)
+        if kind is bool:
+            group.add_argument(*flags, dest=name, action=argparse.BooleanOptionalAction, default=None,
+                               help=help_text)
+        else:
+            group.add_argument(*flags, dest=name, type=kind, choices=choices, default=None, help=help_text)
+
+
+def _option_type(annotation: Any) -> tuple[type, tuple[Any, ...] | None]:
+    if typing.get_origin(annotation) is Literal:
+        return str, typing.get_args(annotation)
+    if annotation in (bool, int, float):
+        return annotation, None
+    if isinstance(annotation, types.UnionType):
+        raise TypeError(f"no option type for {annotation}")
+    return str, None  # str, and the world (a preset or JSON text)
+
+
+def spec_options(args: argparse.Namespace, names: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """The RunSpec fields given on the command line (those `add_spec_options` added)."""
+    fields = RunSpec.model_fields if names is None else names
+    return {name: getattr(args, name) for name in fields if getattr(args, name, None) is not None}
+
+
+# ---------------------------------------------------------------- `flwr run --run-config` text
+def run_config_text(values: Mapping[str, Any]) -> str:
+    """`key=value ...` in `flwr run --run-config` syntax: TOML values (strings quoted, booleans lower case;
+    a string holding double quotes, such as JSON, as a literal string in single quotes)."""
+
+    def toml(v: object) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            if '"' not in v:
+                return f'"{v}"'
+            if "'" in v:
+                raise ValueError(f"run config value {v!r}: both kinds of quote cannot pass through --run-config")
+            return f"'{v}'"
+        return repr(v)
+
+    return " ".join(f"{k}={toml(v)}" for k, v in values.items())
+
+
+# A pair of `flwr run --run-config` text: Flower's own pattern (flwr.common.config.parse_config_args).
+_PAIR = re.compile(r"(\S+?)=('[^']*'|\"[^\"]*\"|\S+)")
+
+
+def parse_run_config_text(text: str) -> dict[str, Any]:
+    """The pairs of `flwr run --run-config` text, read as Flower reads them (TOML values)."""
+    pairs = _PAIR.findall(text)
+    leftover = _PAIR.sub("", text).strip()
+    if leftover:
+        raise ValueError(f"run config text: {leftover[:80]!r} is not a key=value pair")
+    try:
+        return tomllib.loads("\n".join(f"{k} = {v}" for k, v in pairs))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"run config text: {exc}") from None
+
+
+def numbered_files(folder: Path, pattern: str) -> list[tuple[int, Path]]:
+    """(round, path) of the files in `folder` matching `pattern` whose name ends in -NNN, by round number
+    (round-1000 after round-999); a name that does not end in a number is not a round's file."""
+    found = ((p.stem.rsplit("-", 1)[-1], p) for p in Path(folder).glob(pattern))
+    return sorted((int(r), p) for r, p in found if r.isdigit())
+
+
+def check_resume(spec: RunSpec, out_dir: Path) -> None:
+    """ValueError naming each identity field in which `spec` differs from the run recorded in `out_dir`."""
+    path = Path(out_dir) / RUN_CONFIG_FILE
+    if not path.exists():
+        return
+    conflicts = spec.resume_conflicts(json.loads(path.read_text()))
+    if conflicts:
+        raise ValueError(f"resume of the run in {out_dir} with other settings: " + "; ".join(conflicts))
+
+
+def pyproject_table(profile: str = "simulation") -> str:
+    """pyproject's `[tool.flwr.app.config]`: every setting of `profile` (Flower's run config must list each
+    key a `--run-config` may set). `python -m common.run_spec` prints it."""
+    import tomli_w  # flwr's own dependency
+
+    return "[tool.flwr.app.config]\n" + tomli_w.dumps(build_spec(profile).to_flower())
+
+
+if __name__ == "__main__":
+    print(pyproject_table(), end="")
