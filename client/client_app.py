@@ -22,8 +22,9 @@ import torch
 from flwr.app import Context, Message, MetricRecord, RecordDict
 from flwr.clientapp import ClientApp
 
+from client.agents.config import run_agent_config
 from client.envs.remote_grid import RemoteGridLink
-from client.rounds import agent_config_for, train_round
+from client.rounds import train_round
 from client.training import first_global_model
 from common.files import replacing
 from common.model_wire import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
@@ -90,7 +91,7 @@ def query(msg: Message, context: Context) -> Message:
     """The fleet's first global model (Algorithm 2, line 1; client.training.first_global_model), for a
     server strategy that must know what every EV starts round 0 from (server.nodes.first_model)."""
     cfg = RunSpec.from_flower(context.run_config)
-    packed, layout = to_records(first_global_model(agent_config_for(cfg), cfg.seed))
+    packed, layout = to_records(first_global_model(run_agent_config(cfg), cfg.seed))
     return Message(content=RecordDict({"first-model": packed, "first-model-layout": layout}), reply_to=msg)
 
 

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from client.agents import make_agent, parse_agent_config
+from client.agents import make_agent
+from client.agents.config import run_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.remote_grid import GridUnavailableError, RemoteGridLink
 from client.training import LoopConfig, first_global_model, run_episode
@@ -57,14 +58,9 @@ class RoundResult:
     carry: Carry | None = None  # where the EV's continuous training simulation stands (train_protocol)
 
 
-def agent_config_for(cfg: RunSpec):
-    """The agent config of every EV of the run, as the run's assembly (common.task) sets it."""
-    return parse_agent_config(task.agent_settings(cfg))
-
-
 def agent_for(cfg: RunSpec, k: int):
     """EV k's fresh agent (its initial weights depend on the run seed and k alone)."""
-    return make_agent(agent_config_for(cfg), [k], cfg.seed)
+    return make_agent(run_agent_config(cfg), [k], cfg.seed)
 
 
 def round_start_agent(cfg: RunSpec, k: int, start_state: Mapping[str, Any] | None,
@@ -83,7 +79,7 @@ def round_start_agent(cfg: RunSpec, k: int, start_state: Mapping[str, Any] | Non
         agent.set_federated_arrays(dict(global_arrays), sync_targets=first_round or cfg.sync_targets, keep=keep)
     elif algorithm(cfg.algo).federated and first_round:
         # Round 0: the server holds no model yet; every EV starts from the fleet's first global model.
-        agent.set_federated_arrays(first_global_model(agent_config_for(cfg), cfg.seed), sync_targets=True)
+        agent.set_federated_arrays(first_global_model(run_agent_config(cfg), cfg.seed), sync_targets=True)
     return agent
 
 

@@ -19,7 +19,7 @@ gRPC has not started yet (the benches' EVs); a Flower ClientApp has already talk
 SuperNode, so an EV started by hand needs the variable in its SuperNode's environment (README).
 A value the user set wins over `client_env` and `tune_this_process`; GRPC_EXPERIMENTS="" gives
 gRPC's defaults. gRPC logs "Unknown experiment" at start-up if a later version drops this
-experiment; tests/test_grpc_tuning.py fails on that, so that it is noticed and removed here.
+experiment; tests/test_common_grpc_tuning.py fails on that, so that it is noticed and removed here.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ synthetic=True and its report says SYNTHETIC; the environments put price_source 
 
 The numbers in CALIBRATION were computed from the real files by ``python -m common.calibrate_prices``
 (EIA hub CSVs isone_lmp_rt_hr_hubs_2021/2022.csv, wall-clock days after gap filling and DST handling)
-and pasted here; tests/test_ev_prices.py recomputes them when the files are present. The model:
+and pasted here; tests/test_common_prices.py recomputes them when the files are present. The model:
 
     price[d, h] = level_d * shape[h] * (1 + hour_sd[h] * z[d, h])
     level_d     = month_mean[month(d)] * (weekend_factor on Sat/Sun) * exp(x_d - var(x) / 2)

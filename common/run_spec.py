@@ -3,7 +3,7 @@
 The local engine (`fedv2g train`), the ClientApp, the ServerApp, the grid service (`fedv2g grid
 serve --run-config`), the launcher (`fedv2g launch`) and compose all read one `RunSpec`; each
 field's default is written here once. Its names are Flower's run-config keys in kebab case
-(pyproject's `[tool.flwr.app.config]` holds them all: tests/test_run_spec.py checks it against the
+(pyproject's `[tool.flwr.app.config]` holds them all: tests/test_common_run_spec.py checks it against the
 `simulation` profile), and the command-line options of `fedv2g train`, `fedv2g launch` and
 `fedv2g grid serve` are derived from the fields (`add_spec_options`): `--num-evs` for `num_evs`,
 with the older spellings (`--evs`, `--rounds`, `--episodes`) kept as aliases. `world` is a preset

@@ -73,7 +73,7 @@ Yaml: TypeAlias = dict[str, "Yaml"] | list[str] | str
 
 
 def pyproject_run_config() -> dict[str, object]:
-    """pyproject's run config: the run spec's `simulation` profile (tests/test_run_spec.py checks it)."""
+    """pyproject's run config: the run spec's `simulation` profile (tests/test_common_run_spec.py checks it)."""
     return tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
 
 

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from client.agents import AgentConfig, BatchedAgent, make_agent, parse_agent_config
+from client.agents import BatchedAgent, make_agent
+from client.agents.config import run_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import EpisodeMetrics, LoopConfig, first_global_model, run_episode
@@ -61,7 +62,7 @@ class LocalEngine:
         self.loop = LoopConfig(**task.loop_settings(config))
         world = config.world_config()
         self.env = FleetEnv(world, InProcessGridLink(world.fleet.case), episode_batching=config.episode_batching)
-        self.agent: BatchedAgent = make_agent(agent_config(config), list(self.env.ev_indices), config.seed,
+        self.agent: BatchedAgent = make_agent(run_agent_config(config), list(self.env.ev_indices), config.seed,
                                               config.device)
         self.next_round = 0
 
@@ -129,7 +130,7 @@ class LocalEngine:
         history: list[EpisodeMetrics] = []
         if spec.federated and self.next_round == 0:
             # Algorithm 2, line 1: one global model to start from (targets too).
-            first = first_global_model(agent_config(cfg), cfg.seed)
+            first = first_global_model(run_agent_config(cfg), cfg.seed)
             self.agent.set_federated_arrays({k: np.repeat(v, self.agent.n_agents, axis=0) for k, v in first.items()},
                                             sync_targets=True)
         try:
@@ -176,15 +177,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return state
 
 
-def agent_config(spec: RunSpec) -> AgentConfig:
-    """Every EV's agent config (common.task.agent_settings, as each EV client of a distributed run builds it)."""
-    return parse_agent_config(task.agent_settings(spec))
-
-
 def agent_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, RunSpec]:
     state = load_checkpoint(path)
     cfg = RunSpec.from_flower({**state["run_spec"], "device": device})
-    agent = make_agent(agent_config(cfg), state["ev_indices"], cfg.seed, device)
+    agent = make_agent(run_agent_config(cfg), state["ev_indices"], cfg.seed, device)
     agent.load_state_dict(state["agent"])
     return agent, cfg
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from client.agents import BatchedAgent, make_agent, parse_agent_config
-from common import task
+from client.agents import BatchedAgent, make_agent
+from client.agents.config import run_agent_config
 from common.algorithms import algorithm
 from common.ev_config import EVWorldConfig
 from common.run_spec import RUN_CONFIG_FILE, RunSpec
@@ -50,7 +50,7 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
     if not arrays:
         raise ValueError(f"{path} holds no arrays")
     # built as every EV of the run built its agent (common.task)
-    agent = make_agent(parse_agent_config(task.agent_settings(cfg)), list(range(cfg.num_evs)), cfg.seed, device)
+    agent = make_agent(run_agent_config(cfg), list(range(cfg.num_evs)), cfg.seed, device)
     if any(a.shape[:1] != (1,) for a in arrays.values()):
         raise ValueError(f"{path}: arrays must hold one model (a leading axis of 1), got shapes "
                          f"{ {k: a.shape for k, a in arrays.items()} }")

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from repo_paths import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 SEEDS = (0, 1, 2)  # the main job's
 
 
@@ -81,5 +81,5 @@ def plain_install() -> Job:
 
 
 # The check module -> the work it waits for.
-JOBS: dict[str, Callable[[], Job]] = {"test_quick_profile": main_job, "test_install": plain_install}
+JOBS: dict[str, Callable[[], Job]] = {"test_fedv2g_main_job": main_job, "test_deploy_install": plain_install}
 KEY = pytest.StashKey[dict[str, Job]]()  # the session's jobs, by check module (conftest starts them)

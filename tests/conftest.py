@@ -3,12 +3,8 @@ starts in the background as soon as the suite holds them (tests/background.py)."
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import background
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _module(item: pytest.Item) -> str:

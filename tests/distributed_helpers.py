@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from repo_paths import REPO
 
 from common.ev_config import EVWorldConfig
 
@@ -23,7 +24,6 @@ BATCH = 16
 # the same rounds, bit for bit (FedAvg averages in EV order; each EV trains on one thread).
 SETTINGS = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
             f"batch-size={BATCH} first-slot-deadline-s=600 slot-deadline-s=60")
-REPO = Path(__file__).resolve().parents[1]
 
 
 def launch_cmd(out: Path, *flags: str) -> list[str]:

@@ -10,7 +10,7 @@ import sys
 import time
 
 import pytest
-from conftest import REPO
+from repo_paths import REPO
 
 from common.processes import process_tree, start_time
 

@@ -22,10 +22,10 @@ from types import ModuleType
 
 import pytest
 import yaml
+from repo_paths import REPO
 
 from common.processes import stop_tree
 
-REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker-compose.yml"
 DOCKER_COMPOSE = shutil.which("docker-compose") or "/usr/bin/docker-compose"
 EVS = 3

@@ -100,7 +100,7 @@ def test_a_run_with_central_dp_clips_each_round_from_the_first_model_the_nodes_r
     model each EV starts from also in round 0; the ServerApp asks the nodes for it (ClientApp query),
     and the round-0 global model lies within the clipping norm of it (noise 0: the mean of updates
     clipped to a norm has at most that norm)."""
-    from client.client_app import agent_config_for
+    from client.agents.config import run_agent_config
     from client.training import first_global_model
     from fedv2g.launch import launch_local
 
@@ -108,7 +108,7 @@ def test_a_run_with_central_dp_clips_each_round_from_the_first_model_the_nodes_r
     run = RunSpec(num_evs=3, num_server_rounds=1, episodes_per_round=2, gradient_steps=4, learning_starts=24,
                   batch_size=16, dp_clipping_norm=clip, first_slot_deadline_s=150.0)
     assert launch_local(run, tmp_path, timeout_s=600) == 0, (tmp_path / "logs" / "flwr-run.log").read_text()[-3000:]
-    first = first_global_model(agent_config_for(run), run.seed)
+    first = first_global_model(run_agent_config(run), run.seed)
     with np.load(tmp_path / "server" / "global-round-000.npz") as saved:
         moved = np.sqrt(sum(float(np.sum((saved[n].astype(np.float64) - first[n]) ** 2)) for n in first))
         assert sorted(saved.files) == sorted(first)

@@ -15,7 +15,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, model_validator
 
+from common import task
 from common.ev_config import EVWorldConfig
+from common.run_spec import RunSpec
 from common.spaces import space_fields, world_spaces
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
@@ -124,3 +126,9 @@ _ADAPTER: TypeAdapter[SACConfig | DDPGConfig | TD3Config] = TypeAdapter(AgentCon
 def parse_agent_config(data: Mapping[str, Any]) -> SACConfig | DDPGConfig | TD3Config:
     """Validate a mapping with an ``algo`` key ('sac', 'ddpg', 'td3') into its config model."""
     return _ADAPTER.validate_python(dict(data))
+
+
+def run_agent_config(run: RunSpec) -> SACConfig | DDPGConfig | TD3Config:
+    """Every EV's agent config in run `run`: the run's assembly (common.task.agent_settings), the same in the
+    local engine and in each EV's ClientApp."""
+    return parse_agent_config(task.agent_settings(run))

@@ -1,6 +1,6 @@
 """Regenerate the gRPC code from grid.proto: `python -m common.proto.generate [--out DIR]`.
 
-The generated files are committed; tests/test_proto_current.py fails when they are stale.
+The generated files are committed; tests/test_common_proto_current.py fails when they are stale.
 """
 
 from __future__ import annotations

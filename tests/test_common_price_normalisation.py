@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import datetime as dt
-from pathlib import Path
 
 import numpy as np
 import pytest
+from repo_paths import REPO
 
 from common.ev_config import PriceConfig
 from common.prices import (
@@ -20,7 +20,7 @@ from common.prices import (
     station_price_table,
 )
 
-PACKAGED_DIR = Path(__file__).resolve().parents[1] / "common" / "data" / "isone"
+PACKAGED_DIR = REPO / "common" / "data" / "isone"
 CLEAN = {"station_noise_usd_per_mwh": 0.0, "station_offset_max_h": 0}  # the hub price at every station
 
 

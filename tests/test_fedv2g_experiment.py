@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
+from repo_paths import REPO
 
 from common.stats import mean_ci
 from fedv2g.results import SCHEMA, read_eval, write_eval

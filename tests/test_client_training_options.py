@@ -7,12 +7,12 @@ import pytest
 from pydantic import ValidationError
 
 from client.agents import make_agent
+from client.agents.config import run_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
 from common.ev_config import world_config
 from common.run_spec import RunSpec
-from fedv2g.engine import agent_config
 
 
 def test_observe_grid_puts_the_last_broadcast_in_the_state():
@@ -44,7 +44,7 @@ def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
     world = world_config("table-i", fleet={"n_evs": 2})
     cfg = RunSpec(algo="sac-marl", world="table-i", num_evs=2, idle_band=0.05, batch_size=16)
     assert cfg.world_config() == world
-    agent = make_agent(agent_config(cfg), [0, 1], seed=0)
+    agent = make_agent(run_agent_config(cfg), [0, 1], seed=0)
     np.testing.assert_array_equal(agent.request(np.array([[0.04], [-0.049], [0.05], [-0.2]], dtype=np.float32)),
                                   np.array([[0.0], [0.0], [0.05], [-0.2]], dtype=np.float32))
     env = FleetEnv(world, InProcessGridLink())

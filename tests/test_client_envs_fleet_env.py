@@ -15,7 +15,7 @@ from common.ev_config import BatteryConfig, EVWorldConfig, PriceConfig
 
 # Synthetic prices keep these tests apart from the price files; the price tests cover the real ones.
 CFG = EVWorldConfig(prices=PriceConfig(source="synthetic"))
-# The hand checks of one slot's rewards judge anxiety at the slot's end (tests/test_ev_readings.py checks
+# The hand checks of one slot's rewards judge anxiety at the slot's end (tests/test_common_ev_readings.py checks
 # both readings of eqs. (12)-(13) against the sessions).
 SLOT_END = CFG.model_copy(update={"reward": CFG.reward.model_copy(update={"anxiety_judged": "slot-end"})})
 

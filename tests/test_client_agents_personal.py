@@ -5,14 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from client.agents import make_agent
+from client.agents.config import run_agent_config
 from common.algorithms import algorithm
 from common.fedavg import fedavg_agent_axis
 from common.run_spec import RunSpec
-from fedv2g.engine import LocalEngine, agent_config
+from fedv2g.engine import LocalEngine
 
 
 def test_heads_are_the_output_layers_of_actor_and_critics():
-    agent = make_agent(agent_config(RunSpec(algo="fedsac-per")), [0, 1], seed=0)
+    agent = make_agent(run_agent_config(RunSpec(algo="fedsac-per")), [0, 1], seed=0)
     assert agent.head_keys() == {f"{net}.{head}.{p}" for net, head in (("actor", "mu"), ("actor", "log_std"),
                                                                        ("critic1", "q"), ("critic2", "q"))
                                  for p in ("weight", "bias")}

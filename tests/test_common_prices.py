@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from repo_paths import REPO
 
 from common.calibrate_prices import calibrate
 from common.ev_config import PriceConfig
@@ -22,7 +23,6 @@ from common.prices import (
     station_price_table,
 )
 
-REPO = Path(__file__).resolve().parents[1]
 PACKAGED_DIR = REPO / "common" / "data" / "isone"  # the trimmed EIA file shipped with the project
 EIA_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"  # the EIA's own files
 

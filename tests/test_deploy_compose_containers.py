@@ -10,7 +10,7 @@ way, which the grid container's restart policy recovers), `down -v`. TLS and Sup
 are on (the stack's default). Needs root, podman, debootstrap (apt-get install podman runc
 debootstrap uidmap fuse-overlayfs slirp4netns); skipped with the reason where they are missing.
 
-    .venv/bin/python -m pytest -q tests/test_compose_containers.py
+    .venv/bin/python -m pytest -q tests/test_deploy_compose_containers.py
 """
 
 from __future__ import annotations
@@ -25,12 +25,11 @@ import sys
 import threading
 import time
 import uuid
-from pathlib import Path
 
 import numpy as np
 import pytest
+from repo_paths import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 # The fleet (FEDV2G_COMPOSE_TEST_EVS=30 brings up the default 30-EV stack; its figures are in the README).
 EVS = int(os.environ.get("FEDV2G_COMPOSE_TEST_EVS", "3"))
 # Four episodes in the round: the grid is killed once episode 0 has closed (kill_the_grid_in_round_0),
@@ -219,12 +218,12 @@ def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
 
 
 def test_the_global_model_differs_from_the_initial_one(stack):
-    from client.rounds import agent_config_for
+    from client.agents.config import run_agent_config
     from client.training import first_global_model
     from common.run_spec import RunSpec
 
     run = RunSpec.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
-    initial = first_global_model(agent_config_for(run), run.seed)
+    initial = first_global_model(run_agent_config(run), run.seed)
     with np.load(stack["out"] / "global-round-000.npz") as data:
         trained = {k: data[k] for k in data.files}
     assert sorted(trained) == sorted(initial)

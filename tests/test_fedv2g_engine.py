@@ -12,10 +12,11 @@ import pytest
 import torch
 from pydantic import ValidationError
 
+from client.agents.config import run_agent_config
 from common.algorithms import ALGOS, algorithm
 from common.ev_config import world_config
 from common.run_spec import RunSpec, build_spec, world_text
-from fedv2g.engine import LocalEngine, agent_config, agent_from_checkpoint, load_checkpoint
+from fedv2g.engine import LocalEngine, agent_from_checkpoint, load_checkpoint
 from fedv2g.results import read_eval
 
 SMALL = {"learning_starts": 24, "gradient_steps": 2, "batch_size": 16}
@@ -136,7 +137,7 @@ def test_cli_errors_are_clear(tmp_path):
 
 def test_the_agent_is_the_algorithms_and_no_setting_contradicts_it():
     for name in ALGOS:
-        assert agent_config(small_config(algo=name)).algo == algorithm(name).agent
+        assert run_agent_config(small_config(algo=name)).algo == algorithm(name).agent
     # the agent's algorithm is no run setting: only the top-level algo decides it
     with pytest.raises(ValidationError, match="agent\n  Extra inputs are not permitted"):
         small_config(agent={"algo": "td3", "batch_size": 16})
@@ -185,7 +186,7 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
 def test_every_algorithm_builds_on_every_profile(algo):
     # SAC's temperature in a profile is left out of DDPG's and TD3's agents; a field of no agent is an error
     for profile in ("quick", "paper"):
-        agent = agent_config(build_spec(profile, {"algo": algo}))
+        agent = run_agent_config(build_spec(profile, {"algo": algo}))
         assert agent.batch_size == (128 if profile == "quick" else 512)
         assert hasattr(agent, "init_alpha") == (algo in ("sac", "sac-marl", "fedsac"))
     with pytest.raises(ValueError, match="bogus\n  Extra inputs are not permitted"):
@@ -196,7 +197,7 @@ def test_the_agents_shapes_come_from_the_worlds_spaces(tmp_path):
     """A shorter price history and another discharge bound reach the agent without any other change."""
     world = {"preset": "table-i", "prices": {"history_hours": 24}, "battery": {"a_min": -0.1}}
     cfg = build_spec("quick", {"algo": "fedsac", "world": world, "num_evs": 2})
-    agent_cfg = agent_config(cfg)
+    agent_cfg = run_agent_config(cfg)
     assert (agent_cfg.obs_dim, agent_cfg.act_dim, agent_cfg.action_low, agent_cfg.action_high) == (29, 1, -0.1, 1.0)
     engine = LocalEngine(cfg, tmp_path / "run", progress=False)
     assert engine.agent.nets["actor"].trunk.layers[0].weight.shape == (2, 29, 128)
