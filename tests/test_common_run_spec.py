@@ -12,12 +12,12 @@ from __future__ import annotations
 import re
 import sys
 import tomllib
-import typing
-from typing import Any, Literal
+from typing import Any
 
 import pytest
 from flwr.common.config import fuse_dicts
 from repo_paths import REPO
+from tests_values import other_value
 
 from common.ev_config import EVWorldConfig
 from common.run_spec import (
@@ -36,27 +36,6 @@ from fedv2g.commands.launch import LAUNCH_SETTINGS
 
 # Settings whose other value needs another setting beside it (the spec's cross-field checks).
 NEEDS = {"episode_wire": {"episode_batching": True}}
-
-
-def other_value(name: str) -> Any:
-    """A valid value of field `name` other than its default."""
-    f = RunSpec.model_fields[name]
-    default = f.default
-    if name == "world":
-        return "table-i"
-    if name == "device":
-        return "cuda"
-    if name == "algo":
-        return "sac"
-    if typing.get_origin(f.annotation) is Literal:
-        return next(c for c in typing.get_args(f.annotation) if c != default)
-    if f.annotation is bool:
-        return not default
-    if f.annotation is int:
-        return default + 1
-    if f.annotation is float:
-        return default / 2 if default else 0.125
-    return f"/some/{name}"
 
 
 def as_options(values: dict[str, Any]) -> list[str]:

@@ -48,3 +48,23 @@ def test_the_run_config_text_round_trips() -> None:
     assert RunSpec.from_text(run.to_text()) == run
     with pytest.raises(ValueError, match="not a key=value pair"):
         RunSpec.from_text("num-evs=3 stray")
+
+
+def test_every_run_setting_of_an_agent_field_reaches_the_agents_and_the_loop() -> None:
+    """A RunSpec field named as a field of the agent's config or of the training loop's is what the agent or
+    the loop gets, in every form of run (they all assemble through common.task)."""
+    from tests_values import other_value
+
+    from client.agents import DDPGConfig, SACConfig
+
+    for cls in (SACConfig, DDPGConfig):
+        shared = sorted(set(RunSpec.model_fields) & set(cls.model_fields) - {"algo"})  # algo: the agent's tag
+        assert {"batch_size", "gamma", "idle_band"} <= set(shared)
+        for name in shared:
+            run = RunSpec(algo="fedsac" if cls is SACConfig else "ddpg-marl", **{name: other_value(name)})
+            assert getattr(parse_agent_config(task.agent_settings(run)), name) == getattr(run, name), name
+    loop_fields = {"gradient_steps": "gradient_steps_per_episode"} | {
+        n: n for n in set(RunSpec.model_fields) & set(LoopConfig.model_fields)}
+    for name, field in loop_fields.items():
+        run = RunSpec(**{name: other_value(name)})
+        assert getattr(LoopConfig(**task.loop_settings(run)), field) == getattr(run, name), name
