@@ -106,6 +106,7 @@ class RunSpec(BaseModel):
                                "(beyond the paper)", identity=True, ge=0.0, lt=0.2)
     critic_layer_norm: bool = setting(False, "LayerNorm in the critics' hidden layers (beyond the paper)",
                                       identity=True)
+    critic_lr: float = setting(3e-4, "critics' Adam learning rate delta_Q (paper: 3e-4)", identity=True, gt=0.0)
     reward_scale: float = setting(1.0, "factor on the reward the EVs learn from; reported rewards keep eq. (17)'s "
                                   "scale (client.training.LoopConfig.reward_scale)", identity=True, gt=0.0, le=1.0)
     n_step: int = setting(1, "n-step transitions (client.training.LoopConfig.n_step)", identity=True, ge=1, le=24)
