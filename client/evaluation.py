@@ -17,7 +17,7 @@ import numpy as np
 
 from client.envs.fleet_env import FleetEnv
 from common.scenarios import OneDay
-from common.spaces import OBS_DIM_EXTRA
+from common.spaces import OBS_DIM_EXTRA, ObservationLayout
 
 
 class Policy(Protocol):
@@ -117,12 +117,12 @@ class RuleBasedPolicy:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.ndim != 2 or obs.shape[1] <= OBS_DIM_EXTRA:
             raise ValueError(f"observations must be (N, history + {OBS_DIM_EXTRA}), got {obs.shape}")
-        h = obs.shape[1] - OBS_DIM_EXTRA if self.history_hours is None else self.history_hours
-        window = obs[:, max(0, h - self.window_hours):h]
-        price = obs[:, h - 1]
-        hours_to_onset = np.round(24.0 * obs[:, h + 1], 6)  # float32's round-off off whole hours
+        at = ObservationLayout(obs.shape[1] - OBS_DIM_EXTRA if self.history_hours is None else self.history_hours)
+        window = obs[:, max(0, at.prices.stop - self.window_hours):at.prices.stop]
+        price = obs[:, at.price_now]
+        hours_to_onset = np.round(24.0 * obs[:, at.onset], 6)  # float32's round-off off whole hours
         hours_left = np.maximum(hours_to_onset - self.slot_hours, 0.0)  # to t_x after this slot
-        soc, soc_d = obs[:, h + 2], obs[:, h + 4]
+        soc, soc_d = obs[:, at.soc], obs[:, at.soc_d]
         need = soc_d - self.a_max * hours_left
         charge = (soc < need) | (price < np.median(window, axis=1))
         discharge = ~charge & (price > np.percentile(window, 75, axis=1)) & (soc + self.a_min * self.slot_hours > need)
