@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from flwr.common.config import fuse_dicts
 from repo_paths import REPO
-from tests_values import other_value
+from spec_helpers import other_value
 
 from common.ev_config import EVWorldConfig
 from common.run_spec import (

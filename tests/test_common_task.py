@@ -53,7 +53,7 @@ def test_the_run_config_text_round_trips() -> None:
 def test_every_run_setting_of_an_agent_field_reaches_the_agents_and_the_loop() -> None:
     """A RunSpec field named as a field of the agent's config or of the training loop's is what the agent or
     the loop gets, in every form of run (they all assemble through common.task)."""
-    from tests_values import other_value
+    from spec_helpers import other_value
 
     from client.agents import DDPGConfig, SACConfig
 
