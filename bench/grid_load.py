@@ -735,7 +735,7 @@ def grid_sources() -> str:
     import hashlib
 
     files = ("grid/world.py", "grid/service.py", "grid/admission.py", "grid/wire.py", "grid/bootstrap.py",
-             "grid/physics/power_change.py", "grid/physics/sweep.py")
+             "grid/cli.py", "grid/spawn.py", "grid/physics/power_change.py", "grid/physics/sweep.py")
     return hashlib.sha1(b"".join((ROOT / f).read_bytes() for f in files)).hexdigest()[:12]
 
 

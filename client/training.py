@@ -37,7 +37,7 @@ def first_global_model(config: SACConfig | DDPGConfig | TD3Config, seed: int) ->
 
 class LoopConfig(BaseModel):
     """How episodes turn into gradient steps: the run's loop settings (common.task.loop_settings; each
-    default and its meaning is the RunSpec field's of the same name)."""
+    default is the RunSpec field's: gradient_steps for gradient_steps_per_episode, the others by name)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 

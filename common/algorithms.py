@@ -1,9 +1,9 @@
 """The algorithms by name: the five of §IV.D-E and FedSAC with personalised heads; what each learns from
 and whether it federates.
 
-The one list of algorithm names. The run config validates against it, the ServerApp reads
-`federated` from it without loading any learning code, and `client.training` pairs each name with
-its agent's config model.
+The one list of algorithm names and what each means. The run spec validates against it, the ServerApp
+reads `federated` from it without loading any learning code, and common.task gives each name its
+agent (`agent`: the config model client.agents parses).
 """
 
 from __future__ import annotations

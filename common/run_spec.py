@@ -106,7 +106,10 @@ class RunSpec(BaseModel):
                                "(beyond the paper)", identity=True, ge=0.0, lt=0.2)
     critic_layer_norm: bool = setting(False, "LayerNorm in the critics' hidden layers (beyond the paper)",
                                       identity=True)
+    actor_lr: float = setting(1e-4, "actor's Adam learning rate delta_pi (paper: 1e-4)", identity=True, gt=0.0)
     critic_lr: float = setting(3e-4, "critics' Adam learning rate delta_Q (paper: 3e-4)", identity=True, gt=0.0)
+    tau: float = setting(0.005, "soft target update rate tau (target <- tau online + (1 - tau) target)",
+                         identity=True, gt=0.0, le=1.0)
     reward_scale: float = setting(1.0, "factor on the reward the EVs learn from; reported rewards keep eq. (17)'s "
                                   "scale (client.training.LoopConfig.reward_scale)", identity=True, gt=0.0, le=1.0)
     n_step: int = setting(1, "n-step transitions (client.training.LoopConfig.n_step)", identity=True, ge=1, le=24)
@@ -285,11 +288,40 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 
 
+def from_train_config(old: Mapping[str, Any]) -> dict[str, Any]:
+    """RunSpec fields of the local engine's earlier config layout (its checkpoints' and experiment files'
+    "train_config": rounds, a loop and an agent section, a whole world that held the fleet and prices);
+    agent fields that are not run settings are left out. A mapping without those sections is returned as is."""
+    if not {"rounds", "loop", "agent"} & set(old):
+        return dict(old)
+    rest = {k: v for k, v in old.items() if k not in ("rounds", "loop", "agent", "world")}
+    out: dict[str, Any] = {**rest, **({"num_server_rounds": old["rounds"]} if "rounds" in old else {})}
+    out.update({"gradient_steps" if k == "gradient_steps_per_episode" else k: v
+                for k, v in old.get("loop", {}).items()})
+    out.update({k: v for k, v in old.get("agent", {}).items() if k in RunSpec.model_fields and k != "algo"})
+    world = old.get("world")
+    if isinstance(world, Mapping):
+        world = json.loads(json.dumps(world))
+        for path, key in _WORLD_FROM_RUN.items():
+            *parents, leaf = path
+            section = world
+            for name in parents:
+                section = section.get(name, {})
+            if leaf in section:
+                value = section.pop(leaf)
+                out[key.replace("-", "_")] = "" if value is None and key == "price-dir" else value
+    if world is not None:
+        out["world"] = world
+    return out
+
+
 def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = None) -> RunSpec:
     """The run of a profile with `overrides` (field names or run-config keys); ValueError naming a bad one."""
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    data = {**PROFILES[profile], **{k.replace("-", "_"): v for k, v in (overrides or {}).items()}}
+    # by run-config key, so that an error names the setting as the user gave it (batch-size)
+    data = {_kebab(k): v for k, v in {**PROFILES[profile], **{k.replace("-", "_"): v
+                                                               for k, v in (overrides or {}).items()}}.items()}
     try:
         return RunSpec.model_validate(data)
     except ValidationError as exc:

@@ -33,7 +33,7 @@ def agent_settings(run: RunSpec) -> dict[str, Any]:
     agent = algorithm(run.algo).agent
     fields: dict[str, Any] = {"algo": agent, "batch_size": run.batch_size, "gamma": run.gamma,
                               "idle_band": run.idle_band, "critic_layer_norm": run.critic_layer_norm,
-                              "critic_lr": run.critic_lr,
+                              "actor_lr": run.actor_lr, "critic_lr": run.critic_lr, "tau": run.tau,
                               **space_fields(*world_spaces(run.world_config()))}
     if agent == "sac":  # DDPG and TD3 have no temperature
         fields["init_alpha"] = run.init_alpha

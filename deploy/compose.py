@@ -1,4 +1,4 @@
-"""Write docker-compose.yml for a fleet of N EVs: `python deploy/compose.py --evs N [--out docker-compose.yml]`.
+"""Write docker-compose.yml for N EVs: `.venv/bin/python deploy/compose.py --evs N [--out docker-compose.yml]`.
 
 Services (one image, deploy/Dockerfile):
   credentials   one-shot (deploy/credentials.py): the stack's CA and the SuperLink's and grid's TLS
@@ -230,7 +230,8 @@ def loopback_override(evs: int, secure: bool = True) -> str:
             override["command"] = command
         out[name] = override
     flag = "" if secure else " --insecure"
-    header = f"# Written by `python deploy/compose.py --evs {evs}{flag} --loopback-override FILE`: host networking.\n"
+    header = (f"# Written by `.venv/bin/python deploy/compose.py --evs {evs}{flag} --loopback-override FILE`: "
+              "host networking.\n")
     return header + _dump({"services": out})
 
 
@@ -241,7 +242,7 @@ def compose(evs: int, secure: bool = True) -> str:
     flag = "" if secure else " --insecure"
     security = ("# TLS and SuperNode authentication on" if secure else
                 "# INSECURE: plaintext, and the SuperLink admits any node (--insecure)")
-    header = (f"# Written by `python deploy/compose.py --evs {evs}{flag}`: edit that script, not this file.\n"
+    header = (f"# Written by `.venv/bin/python deploy/compose.py --evs {evs}{flag}`: edit that script, not this file.\n"
               f"{security}\n"
               "# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.\n"
               "#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)\n")

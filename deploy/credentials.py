@@ -33,9 +33,11 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from common.files import atomic_write
-
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # a script of the repository: the project's modules from its root
+
+from common.files import atomic_write  # noqa: E402
+
 VALID_DAYS = 825  # the longest validity TLS clients accept for a server certificate
 NODE_CURVE = ec.SECP384R1()  # Flower's SuperNode authentication takes NIST curves
 
@@ -115,7 +117,6 @@ def node_key(ev_dir: Path, keys_dir: Path, k: int) -> None:
 
 def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
     """The grid's secret (made once) and each EV's token in that EV's folder."""
-    sys.path.insert(0, str(REPO))
     from grid.bootstrap import read_secret
     from grid.world import ev_token
 

@@ -30,10 +30,10 @@ from common.algorithms import algorithm
 from common.drivers import Carry
 from common.fedavg import fedavg_agent_axis
 from common.files import replacing
-from common.run_spec import RunSpec, numbered_files
+from common.run_spec import RunSpec, from_train_config, numbered_files
 from common.tracking import WandbRun, add_scalars, tensorboard
 
-CHECKPOINT_FORMAT = 2  # 2: the run's RunSpec under "run_spec"
+CHECKPOINT_FORMAT = 2  # 2: the run's RunSpec under "run_spec"; 1 (read too): the earlier "train_config" layout
 METRIC_FIELDS = ("round", "episode", "date", "sum", "power", "anxiety", "grid", "learn", "g_mean_mw", "g_std_mw",
                  "v_min_pu", "seconds")
 
@@ -54,8 +54,7 @@ class LocalEngine:
             raise ValueError(f"strategy {config.strategy!r} / dp-clipping-norm {config.dp_clipping_norm:g}: the local "
                              "engine averages with FedAvg (common.fedavg); robust rules and central DP are the "
                              "distributed run's (fedv2g launch, flwr run .)")
-        if config.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ValueError(f"device {config.device!r}: torch sees no CUDA GPU on this machine")
+        check_device(config.device)
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
         self.spec = algorithm(config.algo)
@@ -172,12 +171,22 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unreadable file gets the same clear message
         raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint: {exc}") from None
+    if isinstance(state, dict) and state.get("version") == 1 and "train_config" in state:  # format 1
+        state = {**state, "format": CHECKPOINT_FORMAT,
+                 "run_spec": RunSpec.model_validate(from_train_config(state["train_config"])).to_flower()}
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "agent" not in state:
         raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint (format {CHECKPOINT_FORMAT})")
     return state
 
 
+def check_device(device: str) -> None:
+    """ValueError for a CUDA device where torch sees none."""
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch sees no CUDA GPU on this machine")
+
+
 def agent_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, RunSpec]:
+    check_device(device)
     state = load_checkpoint(path)
     cfg = RunSpec.from_flower({**state["run_spec"], "device": device})
     agent = make_agent(run_agent_config(cfg), state["ev_indices"], cfg.seed, device)

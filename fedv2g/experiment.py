@@ -26,7 +26,7 @@ from typing import Any
 from client.evaluation import REFERENCES
 from common.algorithms import ALGOS
 from common.files import atomic_write
-from common.run_spec import RunSpec, build_spec
+from common.run_spec import RunSpec, build_spec, from_train_config
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
@@ -53,16 +53,7 @@ def _recorded(saved: dict[str, Any]) -> dict[str, Any]:
     layout ("train": rounds, loop, agent and a whole world) is read into the run spec's fields."""
     if "train" not in saved:
         return saved
-    old = saved["train"]
-    world = json.loads(json.dumps(old.get("world", {})))
-    fleet, prices = world.get("fleet", {}), world.get("prices", {})
-    spec = {"num_server_rounds": old["rounds"], "episodes_per_round": old["episodes_per_round"],
-            **{"gradient_steps" if k == "gradient_steps_per_episode" else k: v for k, v in old["loop"].items()},
-            **old["agent"], "sync_targets": old["sync_targets"], "episode_batching": old["episode_batching"],
-            "eval_days": old["eval_days"], "num_evs": fleet.pop("n_evs", 30), "fleet_seed": fleet.pop("fleet_seed", 0),
-            "price_source": prices.pop("source", "auto"), "price_dir": prices.pop("data_dir", None) or "",
-            "observe_grid": world.pop("observe_grid", False), "world": world}
-    flower = RunSpec.model_validate(spec).to_flower()
+    flower = RunSpec.model_validate(from_train_config(saved["train"])).to_flower()
     return {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from common import task
 from common.ev_config import EVWorldConfig
-from common.run_spec import GRID_PORT, RunSpec, add_spec_options, spec_options
+from common.run_spec import GRID_PORT, RunSpec, add_spec_options, build_spec, parse_run_config_text, spec_options
 from grid.world import GridServiceConfig, recorded_episode
 
 # The run settings a grid alone takes as options (common.run_spec.add_spec_options: --num-evs or --evs, ...);
@@ -71,7 +71,8 @@ def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorld
         given += [flag for flag, value in (("--config", args.config), ("--wire", args.wire)) if value is not None]
         if given:
             raise ValueError(f"{', '.join(given)}: the run config (--run-config) sets these; give one or the other")
-        run = RunSpec.from_text(args.run_config)
+        # what the text leaves out is pyproject's, as Flower gives every process of a run (`flwr run .`)
+        run = RunSpec.from_flower({**build_spec("simulation").to_flower(), **parse_run_config_text(args.run_config)})
         if args.restart_marker is not None and args.restart_marker.exists():
             run = run.model_copy(update={"resume": True})  # as grid.spawn.kept_grid starts it again
         config = GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots,

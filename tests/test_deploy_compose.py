@@ -105,7 +105,7 @@ def test_our_interpolation_is_docker_compose_s(tmp_path):
 
 
 def test_committed_file_is_the_script_s_output_for_30_evs():
-    assert COMPOSE_FILE.read_text() == compose.compose(30), "run: python deploy/compose.py --evs 30"
+    assert COMPOSE_FILE.read_text() == compose.compose(30), "run: .venv/bin/python deploy/compose.py --evs 30"
 
 
 def test_script_writes_n_supernodes(tmp_path):

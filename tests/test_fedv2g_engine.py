@@ -263,3 +263,30 @@ def test_wandb_offline_records_the_run(tmp_path, monkeypatch):
     assert len(runs) == 1 and list(runs[0].glob("*.wandb")), sorted(p.name for p in (out / "wandb").iterdir())
     with pytest.raises(ValueError, match="choose off, offline or online"):
         LocalEngine(small_config(num_server_rounds=1), out, progress=False, wandb="cloud")
+
+
+def test_a_checkpoint_of_the_earlier_layout_is_read_as_its_run(uninterrupted, tmp_path):
+    """Format 1 held the local engine's earlier config ("train_config": rounds, loop and agent sections, a
+    whole world with the fleet); it is read as the same run, evaluated and resumed as before."""
+    state = load_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")
+    spec = RunSpec.from_flower(state["run_spec"])
+    world = spec.world_config().model_dump(mode="json")
+    old = {"algo": spec.algo, "seed": spec.seed, "rounds": spec.num_server_rounds,
+           "episodes_per_round": spec.episodes_per_round,
+           "loop": {"gradient_steps_per_episode": spec.gradient_steps, "day_end": spec.day_end,
+                    "reward_scale": spec.reward_scale, "n_step": spec.n_step, "learning_starts": spec.learning_starts},
+           "agent": {"batch_size": spec.batch_size, "init_alpha": spec.init_alpha, "idle_band": spec.idle_band,
+                     "gamma": spec.gamma},
+           "world": world, "sync_targets": False, "episode_batching": False, "eval_days": spec.eval_days,
+           "device": "cpu", "torch_threads": 0}
+    earlier = {k: v for k, v in state.items() if k not in ("format", "run_spec")}
+    path = tmp_path / "checkpoints" / "round-002.pt"
+    path.parent.mkdir()
+    torch.save({**earlier, "version": 1, "train_config": old}, path)
+    agent, cfg = agent_from_checkpoint(path)
+    assert cfg == spec
+    mine, _ = agent_from_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")
+    assert all(np.array_equal(a, mine.federated_arrays()[k]) for k, a in agent.federated_arrays().items())
+    assert LocalEngine(spec, tmp_path, progress=False).resume() == 3
+    with pytest.raises(ValueError, match="seed = 3 in the run, 4 now"):
+        LocalEngine(spec.model_copy(update={"seed": 4}), tmp_path, progress=False).resume()

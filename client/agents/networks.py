@@ -4,8 +4,8 @@ A layer's weight has shape (N, in, out) and its bias (N, 1, out); the input has 
 the output is ``torch.baddbmm(bias, x, weight)`` of shape (N, B, out). Agent i only ever touches row i,
 so N agents batched together compute exactly what N single agents (N = 1) compute one by one.
 
-Why baddbmm and not ``torch.func.stack_module_state`` + ``vmap``: on this machine's CPU (2 shared cores,
-30 agents, batch 512, the paper's networks) the two measured the same within noise -- actor
+Why baddbmm and not ``torch.func.stack_module_state`` + ``vmap``: with 2 shared CPU cores, 30 agents,
+batch 512 and the paper's networks, the two measured the same within noise -- actor
 forward+backward 31-36 ms with baddbmm vs 33-39 ms with vmap over ``functional_call``, critic 20-30 ms vs
 26-27 ms -- because vmap lowers ``nn.Linear`` to the same bmm kernels. baddbmm wins on everything else:
 the bias add is fused into the product (vmap adds a separate elementwise pass), the parameters are plain

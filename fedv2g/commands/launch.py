@@ -44,7 +44,8 @@ def run_of(args: argparse.Namespace) -> RunSpec:
     flags = spec_options(args, LAUNCH_SETTINGS)
     both = sorted(set(given) & set(flags))
     if both:
-        raise ValueError(f"{', '.join(both)}: given in --run-config and as an option; give one")
+        raise ValueError(f"{', '.join(n.replace('_', '-') for n in both)}: given in --run-config and as an option; "
+                         "give one")
     return build_spec("launch", {**given, **flags})
 
 

@@ -8,7 +8,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from common.run_spec import PROFILES, RunSpec, add_spec_options, build_spec, spec_names, spec_options
+from common.run_spec import (
+    PROFILES,
+    RunSpec,
+    add_spec_options,
+    build_spec,
+    from_train_config,
+    spec_names,
+    spec_options,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -64,10 +72,12 @@ def run_train(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     try:
         if args.config is not None:
-            overrides.update(json.loads(args.config.read_text()))
+            overrides.update(from_train_config(json.loads(args.config.read_text())))  # earlier layout too
         flags = spec_options(args, spec_names("local"))
-        if "world" in flags and isinstance(overrides.get("world"), dict):  # the preset, under the file's readings
-            flags["world"] = {**overrides["world"], "preset": flags["world"]}
+        if "world" in flags and isinstance(overrides.get("world"), dict):  # over the file's readings
+            given = flags["world"]
+            flags["world"] = {**overrides["world"], **(json.loads(given) if given.lstrip().startswith("{")
+                                                       else {"preset": given})}
         config = build_spec(args.profile, {**overrides, **flags})
         if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not config.resume:
             raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
