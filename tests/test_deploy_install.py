@@ -32,7 +32,7 @@ def test_a_plain_pip_install_trains_and_evaluates_without_ipopt(tmp_path, backgr
     assert made.returncode == 0 and "(53,)" in made.stdout, made.stderr[-3000:]
 
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps({"rounds": 1, "episodes_per_round": 8}))
+    config.write_text(json.dumps({"num_server_rounds": 1, "episodes_per_round": 8}))
     trained = run(str(home / "bin" / "fedv2g"), "train", "--algo", "fedsac", "--profile", "quick", "--config",
                   str(config), "--eval-days", "5", "--out", str(tmp_path / "run"), "--no-progress")
     assert trained.returncode == 0, trained.stdout[-3000:] + trained.stderr[-3000:]
