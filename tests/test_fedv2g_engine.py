@@ -130,7 +130,7 @@ def test_cli_errors_are_clear(tmp_path):
     assert out.returncode == 2 and "invalid choice: 'huge'" in out.stderr and "'quick'" in out.stderr
     (tmp_path / "cfg.json").write_text(json.dumps({"num_server_rounds": -2}))
     out = fedv2g("train", "--config", str(tmp_path / "cfg.json"), "--out", str(tmp_path / "x"))
-    assert out.returncode == 2 and "num_server_rounds" in out.stderr and "greater than or equal to 1" in out.stderr
+    assert out.returncode == 2 and "num-server-rounds" in out.stderr and "greater than or equal to 1" in out.stderr
     out = fedv2g("evaluate", "--checkpoint", str(tmp_path / "missing.pt"))
     assert out.returncode == 2 and "does not exist" in out.stderr
 
