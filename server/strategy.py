@@ -74,7 +74,7 @@ class FleetStrategy(Strategy):
         nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s, simulation=in_simulation(grid))
         for gone in set(self.bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
             del self.bound[gone]
-        if self.federated and len(arrays):
+        if self.federated and self.global_arrays is None and len(arrays):  # a resumed run's last model
             self.global_arrays = named_arrays(arrays)
         if self.federated and self.global_arrays is None and needs_reference(cfg):
             self.global_arrays = first_model(grid, nodes, cfg.round_timeout_s)
