@@ -1,9 +1,10 @@
 """Evaluation on the held-out weekdays (§IV.E, Table I): rewards per component, sigma_g, voltages.
 
 A policy here is anything with `act(obs (N, 53), deterministic) -> actions (N, 1)`: a trained
-agent (its deterministic, squashed-mean action), or one of the reference policies below (random,
-always-charge, and a rule-based charger of the kind the field's simulators ship; `reference_reports`
-evaluates them by name, REFERENCES).
+agent (its deterministic, squashed-mean action unless `evaluate(..., deterministic=False)` asks for its
+sampled one), or one of the reference policies below: random, always-charge, a rule-based charger of
+the kind the field's simulators ship, ACN-Sim's least-laxity-first charger, and a randomised spread of
+that charger over each EV's slack (`reference_reports` evaluates them by name, REFERENCES).
 """
 
 from __future__ import annotations
@@ -16,20 +17,20 @@ import gymnasium as gym
 import numpy as np
 
 from client.envs.fleet_env import FleetEnv
+from common.deadline import read_need
 from common.scenarios import OneDay
-from common.spaces import OBS_DIM_EXTRA, ObservationLayout
 
 
 class Policy(Protocol):
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray: ...
 
 
-def requested(policy: Policy, obs: np.ndarray) -> np.ndarray:
-    """The policy's deterministic action as the EV requests it: an agent's idle band applied
-    (BatchedAgent.request); any other policy's action as it is."""
-    a = policy.act(obs, deterministic=True)
+def requested(policy: Policy, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+    """The policy's action (its deterministic one unless `deterministic` is False) as the EV requests it:
+    an agent's idle band and deadline guard applied (BatchedAgent.request); any other policy's action as it is."""
+    a = policy.act(obs, deterministic=deterministic)
     request = getattr(policy, "request", None)
-    return request(a) if request is not None else a
+    return request(a, obs) if request is not None else a
 
 
 @dataclass
@@ -71,8 +72,8 @@ class RuleBasedPolicy:
 
     Per slot, with H past prices (`history_hours`; None: the observation's width less the 5 EV values),
     xi_t = obs[:, H - 1] the slot's own price, the
-    window the last `window_hours` (24) prices xi_{t-23..t}, and the need: the least SoC the EV may hold
-    at the end of this slot and still reach its SoC^d by its anxiety onset t_x charging at a_max,
+    window the last `window_hours` (24) prices xi_{t-23..t}, and the need (read_need): the least SoC the EV
+    may hold at the end of this slot and still reach its SoC^d by its anxiety onset t_x charging at a_max,
 
         need_t = SoC^d - a_max * max(hours until t_x - slot_hours, 0),   hours until t_x = 24 * obs[:, H + 1]
 
@@ -114,19 +115,114 @@ class RuleBasedPolicy:
                         history_hours=env.config.prices.history_hours)
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.ndim != 2 or obs.shape[1] <= OBS_DIM_EXTRA:
-            raise ValueError(f"observations must be (N, history + {OBS_DIM_EXTRA}), got {obs.shape}")
-        at = ObservationLayout(obs.shape[1] - OBS_DIM_EXTRA if self.history_hours is None else self.history_hours)
-        window = obs[:, max(0, at.prices.stop - self.window_hours):at.prices.stop]
-        price = obs[:, at.price_now]
-        hours_to_onset = np.round(24.0 * obs[:, at.onset], 6)  # float32's round-off off whole hours
-        hours_left = np.maximum(hours_to_onset - self.slot_hours, 0.0)  # to t_x after this slot
-        soc, soc_d = obs[:, at.soc], obs[:, at.soc_d]
-        need = soc_d - self.a_max * hours_left
+        seen = read_need(obs, self.a_max, self.slot_hours, self.history_hours)
+        at, soc, need = seen.at, seen.soc, seen.need
+        window = seen.obs[:, max(0, at.prices.stop - self.window_hours):at.prices.stop]
+        price = seen.obs[:, at.price_now]
         charge = (soc < need) | (price < np.median(window, axis=1))
         discharge = ~charge & (price > np.percentile(window, 75, axis=1)) & (soc + self.a_min * self.slot_hours > need)
         rate = np.where(charge, self.a_max, np.where(discharge, self.a_min, 0.0))
+        return rate.astype(np.float32).reshape(-1, 1)
+
+
+@dataclass
+class LeastLaxityPolicy:
+    """Least laxity first, after ACN-Sim's LLF scheduler, each EV on its own observation: an EV charges as
+    late as it can and still reach its SoC^d by its anxiety onset t_x.
+
+    An EV's laxity is how many hours it may still wait: (hours until t_x) - (SoC^d - SoC_t) / a_max. ACN-Sim's
+    LLF orders the EVs by it to share a station's capacity; with no limit shared here, each EV waits until its
+    laxity runs out. The test that it may not wait this slot is RuleBasedPolicy's need (read_need), so per
+    slot an EV
+      * charges at a_max when SoC_t < need_t = SoC^d - a_max * max(hours until t_x - slot_hours, 0);
+      * else requests exactly 0.
+    It never discharges, and ignores prices: it is the deadline part of RuleBasedPolicy alone. A driving
+    EV's action is ignored by the environment. Deterministic: `deterministic` is accepted for the Policy
+    interface and changes nothing.
+    """
+
+    a_max: float
+    slot_hours: float = 1.0
+    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
+
+    def __post_init__(self) -> None:
+        if not self.a_max > 0.0:
+            raise ValueError(f"LeastLaxityPolicy needs a_max > 0, got {self.a_max}")
+
+    @classmethod
+    def over(cls, action_space: gym.spaces.Box, slot_hours: float = 1.0,
+             history_hours: int | None = None) -> LeastLaxityPolicy:
+        """The charger with an environment's maximum rate (and its state's price history)."""
+        return cls(float(action_space.high.max()), slot_hours, history_hours)
+
+    @classmethod
+    def for_env(cls, env: FleetEnv) -> LeastLaxityPolicy:
+        """The charger for an environment: its action bounds, slot length and state layout."""
+        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
+                        history_hours=env.config.prices.history_hours)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        seen = read_need(obs, self.a_max, self.slot_hours, self.history_hours)
+        rate = np.where(seen.must_charge, self.a_max, 0.0)
+        return rate.astype(np.float32).reshape(-1, 1)
+
+
+@dataclass
+class SpreadPolicy:
+    """Least laxity first randomised (LeastLaxityPolicy): each EV spreads the charging it still needs over
+    the slack it has left, at random slots, so that EVs with the same deadline do not all charge in the same
+    last slots (least laxity first de-synchronised, the fleet's g_t spread out).
+
+    Per slot an EV draws u_t ~ U[0, 1) and charges at a_max when u_t < p_t, else requests exactly 0, with
+
+        p_t = clip(slots still needed / slots left until t_x, 0, 1),
+        slots still needed = max(SoC^d - SoC_t, 0) / (a_max * slot_hours),
+        slots left until t_x = (hours until t_x) / slot_hours,
+
+    and p_t = 1 where SoC_t < need_t (read_need: the need cannot wait; from t_x on need_t = SoC^d, so there
+    p_t = 1 while SoC_t < SoC^d and 0 once it holds SoC^d), so an EV never charges later than least laxity
+    would. It never discharges and ignores prices. Seeded: a numpy Generator from `seed` draws one uniform
+    per EV per slot (every EV, whatever its p_t); `deterministic` is accepted for the Policy interface and
+    changes nothing (the draws are the policy, as RandomPolicy's).
+    """
+
+    a_max: float
+    slot_hours: float = 1.0
+    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
+    seed: int = 0
+    rng: np.random.Generator = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.a_max > 0.0:
+            raise ValueError(f"SpreadPolicy needs a_max > 0, got {self.a_max}")
+        self.rng = np.random.default_rng(self.seed)
+
+    @classmethod
+    def over(cls, action_space: gym.spaces.Box, slot_hours: float = 1.0, history_hours: int | None = None,
+             seed: int = 0) -> SpreadPolicy:
+        """The charger with an environment's maximum rate (and its state's price history), seeded."""
+        return cls(float(action_space.high.max()), slot_hours, history_hours, seed)
+
+    @classmethod
+    def for_env(cls, env: FleetEnv, seed: int = 0) -> SpreadPolicy:
+        """The charger for an environment: its action bounds, slot length and state layout, seeded."""
+        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
+                        history_hours=env.config.prices.history_hours, seed=seed)
+
+    def probability(self, obs: np.ndarray) -> np.ndarray:
+        """p_t per EV, (N,) float64, without drawing."""
+        seen = read_need(obs, self.a_max, self.slot_hours, self.history_hours)
+        needed = np.maximum(seen.soc_d - seen.soc, 0.0) / (self.a_max * self.slot_hours)
+        left = seen.hours_to_onset / self.slot_hours
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.where(left > 0.0, np.clip(needed / np.where(left > 0.0, left, 1.0), 0.0, 1.0),
+                         np.where(needed > 0.0, 1.0, 0.0))
+        return np.where(seen.must_charge, 1.0, p)
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        p = self.probability(obs)
+        u = self.rng.random(len(p))
+        rate = np.where(u < p, self.a_max, 0.0)
         return rate.astype(np.float32).reshape(-1, 1)
 
 
@@ -170,13 +266,15 @@ def test_days(env: FleetEnv, days: int) -> list[dt.date]:
 
 
 def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
-             trace: list[float] | None = None) -> EvalReport:
+             trace: list[float] | None = None, deterministic: bool = True) -> EvalReport:
     """Run `policy` on the first `days` held-out weekdays, one one-day episode each (no learning).
 
     With the world's test_protocol 'continuous' the days run as one simulation: each day starts with
     the SoC and the overnight home session the day before ended with (weekends are skipped: Friday
     night's stay goes on into Monday); 'independent-days' draws each day afresh. EV world seeds are
-    `seed + k` for day k either way. `trace`, when given, receives g_t of every slot in order (for plots)."""
+    `seed + k` for day k either way. `trace`, when given, receives g_t of every slot in order (for plots).
+    `deterministic` is passed to `policy.act` (True: a trained agent's deterministic action; False: its
+    sampled one; the reference policies act the same either way)."""
     w = env.config.reward
     totals = {k: np.zeros(env.n) for k in ("sum", "power", "anxiety", "grid")}
     g: list[float] = []
@@ -192,7 +290,7 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
         obs = env.reset(seed=seed + k, options={"scenario": OneDay("test", date=day), "carry": continuous and k > 0})
         day_sum = np.zeros(env.n)
         for _ in range(env.n_slots):
-            a = requested(policy, obs)
+            a = requested(policy, obs, deterministic=deterministic)
             obs, r, _, _, info = env.step(np.asarray(a).reshape(-1))
             day_sum += r
             totals["sum"] += r
@@ -218,26 +316,51 @@ def evaluate(env: FleetEnv, policy: Policy, days: int = 100, seed: int = 10_000,
     )
 
 
+# The seed of a sampled test's action streams (BatchedAgent.seed_test_actions): fixed, so that a sampled
+# policy's place depends on its training alone and is reproduced from its checkpoint.
+SAMPLED_TEST_SEED = 10_000
+
+
+def evaluate_trained(env: FleetEnv, agent: Policy, days: int, mode: str = "mean",
+                     trace: list[float] | None = None) -> EvalReport:
+    """A trained agent's test (`evaluate`) with its test action's mode (RunSpec.test_action): 'mean' its
+    deterministic action (the squashed Gaussian's mean, the categorical head's argmax level), 'sample' a
+    draw of its policy from action streams seeded with SAMPLED_TEST_SEED and each EV's id alone."""
+    if mode not in ("mean", "sample"):
+        raise ValueError(f"test action {mode!r}: 'mean' or 'sample'")
+    if mode == "sample":
+        seed_streams = getattr(agent, "seed_test_actions", None)
+        if seed_streams is None:
+            raise ValueError("a sampled test needs a trained agent (BatchedAgent)")
+        seed_streams(SAMPLED_TEST_SEED)
+    return evaluate(env, agent, days, trace=trace, deterministic=mode == "mean")
+
+
 # The reference policies beside every learned one, in table order.
-REFERENCES = ("random", "always-max", "rule-based")
+REFERENCES = ("random", "always-max", "rule-based", "least-laxity", "spread")
 
 
 def reference_policy(name: str, env: FleetEnv, seed: int) -> Policy:
     """A reference policy by name for an environment: `random` (uniform over its action space, seeded with
-    `seed`), `always-max` (every EV charges at the maximum rate) or `rule-based` (RuleBasedPolicy)."""
+    `seed`), `always-max` (every EV charges at the maximum rate), `rule-based` (RuleBasedPolicy),
+    `least-laxity` (LeastLaxityPolicy) or `spread` (SpreadPolicy, seeded with `seed`)."""
     if name == "random":
         return RandomPolicy.over(env.action_space, seed)
     if name == "always-max":
         return ConstantPolicy(1.0)
     if name == "rule-based":
         return RuleBasedPolicy.for_env(env)
+    if name == "least-laxity":
+        return LeastLaxityPolicy.for_env(env)
+    if name == "spread":
+        return SpreadPolicy.for_env(env, seed)
     raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(REFERENCES)}")
 
 
 def reference_reports(env: FleetEnv, days: int, seed: int,
                       names: tuple[str, ...] | list[str] = REFERENCES) -> dict[str, EvalReport]:
     """The reference policies `names` (REFERENCES by default) evaluated on the first `days` test days of
-    `env`, one after the other in that order; `seed` seeds the random policy."""
+    `env`, one after the other in that order; `seed` seeds the random and spread policies."""
     return {name: evaluate(env, reference_policy(name, env, seed), days) for name in names}
 
 

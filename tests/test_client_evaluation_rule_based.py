@@ -149,7 +149,7 @@ def test_a_references_file_without_the_rule_is_completed_not_redone(tmp_path: Pa
     from fedv2g.experiment import write_references
     from fedv2g.results import read_eval
 
-    assert REFERENCES == ("random", "always-max", "rule-based")
+    assert REFERENCES[:3] == ("random", "always-max", "rule-based")  # the rule, then the deadline references
     path = tmp_path / "runs" / "references-seed0.json"
     path.parent.mkdir(parents=True)
     old = {"random": {"sum": -1.0, "marker": "kept"}, "always-max": {"sum": -2.0, "marker": "kept"}}
