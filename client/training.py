@@ -19,8 +19,9 @@ from typing import Literal, NamedTuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from client.agents import BatchedAgent, DDPGConfig, SACConfig, TD3Config, make_agent
+from client.agents import AnyAgentConfig, BatchedAgent, make_agent
 from client.envs.fleet_env import FleetEnv
+from client.evaluation import LeastLaxityPolicy, Policy
 from common.run_spec import RunSpec
 from common.scenarios import episode_seed
 
@@ -28,7 +29,7 @@ _SPEC = RunSpec.model_fields
 _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams
 
 
-def first_global_model(config: SACConfig | DDPGConfig | TD3Config, seed: int) -> dict[str, np.ndarray]:
+def first_global_model(config: AnyAgentConfig, seed: int) -> dict[str, np.ndarray]:
     """Algorithm 2, line 1: the global model every EV starts from, EV 0's initial actor and critics
     (one agent's arrays, leading axis 1). Agent 0's weights depend on (seed, 0) alone, so the local
     engine and each EV's ClientApp compute the same arrays."""
@@ -65,8 +66,14 @@ class LoopConfig(BaseModel):
     )
     learning_starts: int = Field(
         _SPEC["learning_starts"].default, ge=1, le=1_000_000,
-        description="transitions per EV before learning starts; until then actions are uniform random "
-        "(exploration, as SB3 and CleanRL do); at least the batch size",
+        description="transitions per EV before learning starts; until then actions are the warm-up's "
+        "(uniform random: exploration, as SB3 and CleanRL do); at least the batch size",
+    )
+    warmup: Literal["uniform", "least-laxity"] = Field(
+        _SPEC["warmup_policy"].default,
+        description="the warm-up's actions: uniform random, or a prior each EV computes from its own "
+        "observation alone, least laxity (client.evaluation.LeastLaxityPolicy), whose transitions then fill "
+        "the start of the EV's replay",
     )
 
     def ends_day(self, train_protocol: str) -> bool:
@@ -153,17 +160,20 @@ def n_step_transitions(steps: list[SlotStep], rewards: list[np.ndarray], n: int,
 
 
 def _step_episode(env: FleetEnv, agent: BatchedAgent, obs: np.ndarray, actions: list[np.ndarray] | None,
-                  deterministic: bool) -> SteppedEpisode:
-    """Step every slot from `obs`, with the given (N, 1) actions or the agent's: each slot's step, the
-    reward components summed, and per slot g_t, the lowest voltage and whether the grid counted each EV."""
+                  deterministic: bool, prior: Policy | None = None) -> SteppedEpisode:
+    """Step every slot from `obs`, with the given (N, 1) actions, the prior's or the agent's: each slot's step,
+    the reward components summed, and per slot g_t, the lowest voltage and whether the grid counted each EV."""
     slots = env.n_slots
     steps: list[SlotStep] = []
     g, v_min, counted = np.empty(slots), np.full(slots, np.inf), np.ones((slots, env.n), dtype=bool)
     comps = {k: np.zeros(env.n) for k in ("r_power", "r_anxiety")}
     w = env.config.reward
     for t in range(slots):
-        a = actions[t] if actions is not None else agent.act(obs, deterministic=deterministic)
-        next_obs, _, terminated, _, info = env.step(agent.request(a)[:, 0])
+        if actions is not None:
+            a = actions[t]
+        else:
+            a = prior.act(obs) if prior is not None else agent.act(obs, deterministic=deterministic)
+        next_obs, _, terminated, _, info = env.step(agent.request(a, obs)[:, 0])
         r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
         comps["r_power"] += r_power
         comps["r_anxiety"] += r_anxiety
@@ -195,11 +205,14 @@ def run_episode(
                     options={"episode": episode, "carry": carry, **(options or {})})
     slots = env.n_slots
     exploring = learn and len(agent.replay) < loop.learning_starts
-    if exploring:
+    actions, prior = None, None
+    if exploring and loop.warmup == "uniform":
         cfg = agent.config
         random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
-    actions = [random_a[t][:, None] for t in range(slots)] if exploring else None
-    stepped = _step_episode(env, agent, obs, actions, deterministic)
+        actions = [agent.from_uniform(random_a[t][:, None]) for t in range(slots)]
+    elif exploring:
+        prior = LeastLaxityPolicy.for_env(env)
+    stepped = _step_episode(env, agent, obs, actions, deterministic, prior)
     steps, comps, g, v_min, counted = stepped.steps, stepped.comps, stepped.g_mw, stepped.v_min_pu, stepped.counted
     if env.episode_batching:
         # One grid call for the whole episode; the rewards are complete before any gradient step.

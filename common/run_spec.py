@@ -98,12 +98,17 @@ class RunSpec(BaseModel):
                                   ge=0, le=10_000)
     learning_starts: int = setting(128, "transitions per EV of uniform random actions before learning starts",
                                    identity=True, ge=1, le=1_000_000)
+    warmup_policy: Literal["uniform", "least-laxity"] = setting(
+        "uniform", "the warm-up's actions: uniform random, or least laxity, a prior each EV computes from its own "
+        "observation (beyond the paper)", identity=True)
     batch_size: int = setting(128, "mini-batch per EV and update (paper: 512)", identity=True, ge=1)
     init_alpha: float = setting(0.02, "SAC's initial temperature (algorithms on SAC only; paper: 1.0); "
                                 "docs/modeling-choices.md says why 0.02", identity=True, gt=0.0)
     gamma: float = setting(0.9, "agents' discount factor (paper: 0.99)", identity=True, ge=0.0, le=1.0)
     idle_band: float = setting(0.05, "EVs request 0 where the policy's action lies within this distance of 0 "
                                "(beyond the paper)", identity=True, ge=0.0, lt=0.2)
+    deadline_guard: bool = setting(False, "EVs request a_max where they cannot wait and still reach SoC^d by t_x, "
+                                   "whatever the policy chose (least laxity's test; beyond the paper)", identity=True)
     critic_layer_norm: bool = setting(False, "LayerNorm in the critics' hidden layers (beyond the paper)",
                                       identity=True)
     actor_lr: float = setting(1e-4, "actor's Adam learning rate delta_pi (paper: 1e-4)", identity=True, gt=0.0)
@@ -118,6 +123,17 @@ class RunSpec(BaseModel):
         identity=True)
     sync_targets: bool = setting(False, "fedsac: also copy the averaged critics into the target critics",
                                  identity=True)
+    # --- the discrete head's (algorithms *-discrete, client.agents.discrete_sac; beyond the paper)
+    action_levels: str = setting("-0.2 0 0.5 1", "the charging rates a discrete head chooses from: increasing "
+                                 "numbers within the action bounds, 0 among them", identity=True)
+    target_entropy_scale: float = setting(0.3, "a discrete head's target entropy as a fraction of log K, the "
+                                          "uniform policy's over its K levels", identity=True, gt=0.0, le=1.0)
+    ev_phase: bool = setting(False, "a discrete head's EVs each see their own fixed random phase beside the state "
+                             "(client.agents.config.DiscreteSACConfig.ev_phase)", identity=True)
+    # --- the held-out test
+    test_action: Literal["mean", "sample"] = setting(
+        "mean", "the trained policy's test action: its mean (a Gaussian's squashed mean, a discrete head's most "
+        "probable level) or a draw from it, seeded by the evaluation seed")
     # --- how EVs meet the grid's clock (the same rewards either way)
     episode_batching: bool = setting(False, "EVs choose an episode's actions first (g_t is not in the state; same "
                                      "rewards) and send them as episode-wire says")
@@ -175,6 +191,12 @@ class RunSpec(BaseModel):
                 raise ValueError(f"world sets {'.'.join(path)}: the run's {key} sets it")
         return world
 
+    @field_validator("action_levels")
+    @classmethod
+    def _levels_are_numbers(cls, value: str) -> str:
+        _levels(value)
+        return value
+
     @field_validator("algo")
     @classmethod
     def _known_algorithm(cls, value: str) -> str:
@@ -208,6 +230,10 @@ class RunSpec(BaseModel):
         return self
 
     # --- what the run's pieces read
+    def levels(self) -> tuple[float, ...]:
+        """`action_levels` as numbers."""
+        return _levels(self.action_levels)
+
     def world_config(self) -> EVWorldConfig:
         """The EVs' world: `world` with the run's fleet, fleet seed, prices and grid signal."""
         world = self.world.with_prices(source=self.price_source, **({"data_dir": self.price_dir} if self.price_dir
@@ -245,6 +271,16 @@ class RunSpec(BaseModel):
             return cls.model_validate(dict(run_config))
         except ValidationError as exc:
             raise ValueError(f"run spec (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
+
+
+def _levels(text: str) -> tuple[float, ...]:
+    try:
+        levels = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        raise ValueError(f"action-levels {text!r}: numbers separated by spaces, e.g. '-0.2 0 0.5 1'") from None
+    if len(levels) < 2 or 0.0 not in levels or list(levels) != sorted(set(levels)):
+        raise ValueError(f"action-levels {text!r}: at least two increasing numbers, 0 among them")
+    return levels
 
 
 def _at(model: Any, path: tuple[str, ...]) -> Any:

@@ -35,15 +35,22 @@ def agent_settings(run: RunSpec) -> dict[str, Any]:
                               "idle_band": run.idle_band, "critic_layer_norm": run.critic_layer_norm,
                               "actor_lr": run.actor_lr, "critic_lr": run.critic_lr, "tau": run.tau,
                               **space_fields(*world_spaces(run.world_config()))}
-    if agent == "sac":  # DDPG and TD3 have no temperature
+    if run.deadline_guard:  # where the guard reads the state
+        world = run.world_config()
+        fields.update(deadline_guard=True, history_hours=world.prices.history_hours,
+                      slot_hours=world.battery.slot_hours)
+    if agent in ("sac", "sac-discrete"):  # DDPG and TD3 have no temperature
         fields["init_alpha"] = run.init_alpha
+    if agent == "sac-discrete":
+        fields.update(levels=run.levels(), target_entropy_scale=run.target_entropy_scale, ev_phase=run.ev_phase)
     return fields
 
 
 def loop_settings(run: RunSpec) -> dict[str, Any]:
     """The training loop's settings (client.training.LoopConfig fields)."""
     return {"gradient_steps_per_episode": run.gradient_steps, "learning_starts": run.learning_starts,
-            "reward_scale": run.reward_scale, "n_step": run.n_step, "day_end": run.day_end}
+            "reward_scale": run.reward_scale, "n_step": run.n_step, "day_end": run.day_end,
+            "warmup": run.warmup_policy}
 
 
 def grid_settings(run: RunSpec) -> dict[str, Any]:

@@ -18,6 +18,8 @@ def other_value(name: str) -> Any:
         return "cuda"
     if name == "algo":
         return "sac"
+    if name == "action_levels":
+        return "-0.2 0 0.25 0.5 1"
     if typing.get_origin(f.annotation) is Literal:
         return next(c for c in typing.get_args(f.annotation) if c != default)
     if f.annotation is bool:

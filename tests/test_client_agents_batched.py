@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from client.agents import DDPGConfig, SACConfig, TD3Config, make_agent
+from client.agents import DDPGConfig, DiscreteSACConfig, SACConfig, TD3Config, make_agent
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 N, STEPS, UPDATES = 4, 40, 3
-CONFIGS = [SACConfig(batch_size=64, buffer_size=64), DDPGConfig(batch_size=64), TD3Config(batch_size=64)]
+CONFIGS = [SACConfig(batch_size=64, buffer_size=64), DiscreteSACConfig(batch_size=64, buffer_size=64),
+           DDPGConfig(batch_size=64), TD3Config(batch_size=64)]
 
 
 def transitions(seed: int = 0) -> list[tuple[np.ndarray, ...]]:

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from client.agents import CheckpointMismatchError, DDPGConfig, SACConfig, TD3Config, make_agent
+from client.agents import CheckpointMismatchError, DDPGConfig, DiscreteSACConfig, SACConfig, TD3Config, make_agent
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-CONFIGS = [SACConfig(batch_size=16, buffer_size=50), DDPGConfig(batch_size=16), TD3Config(batch_size=16)]
+CONFIGS = [SACConfig(batch_size=16, buffer_size=50), DiscreteSACConfig(batch_size=16, buffer_size=50),
+           DDPGConfig(batch_size=16), TD3Config(batch_size=16)]
 
 
 def step(agent, rng: np.random.Generator, n_steps: int = 12, n_updates: int = 3) -> np.ndarray:

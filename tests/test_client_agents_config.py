@@ -57,7 +57,7 @@ def test_action_bounds_must_be_ordered() -> None:
 def test_parse_picks_the_model_by_algo_and_rejects_unknown_algo() -> None:
     assert isinstance(parse_agent_config({"algo": "td3", "policy_delay": 3}), TD3Config)
     assert isinstance(parse_agent_config({"algo": "sac"}), SACConfig)
-    with pytest.raises(ValidationError, match=r"'ppo'.*'sac', 'ddpg', 'td3'"):
+    with pytest.raises(ValidationError, match=r"'ppo'.*'sac', 'sac-discrete', 'ddpg', 'td3'"):
         parse_agent_config({"algo": "ppo"})
     with pytest.raises(ValidationError, match="policy_delay"):
         parse_agent_config({"algo": "sac", "policy_delay": 2})  # a TD3 field on SAC

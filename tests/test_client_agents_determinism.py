@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from client.agents import DDPGConfig, SACConfig, TD3Config, make_agent
+from client.agents import DDPGConfig, DiscreteSACConfig, SACConfig, TD3Config, make_agent
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-CONFIGS = [SACConfig(batch_size=32), DDPGConfig(batch_size=32), TD3Config(batch_size=32)]
+CONFIGS = [SACConfig(batch_size=32), DiscreteSACConfig(batch_size=32), DDPGConfig(batch_size=32),
+           TD3Config(batch_size=32)]
 
 
 def train(config, seed: int, k: int = 4) -> dict[str, torch.Tensor]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from client.agents import DDPGConfig, SACAgent, SACConfig, TD3Config, make_agent
+from client.agents import DDPGConfig, DiscreteSACConfig, SACAgent, SACConfig, TD3Config, make_agent
 from client.agents.base import squash_to_bounds
 from client.agents.sac import gaussian_log_prob, reparameterised_sample, tanh_log_det
 
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 LOW, HIGH = -0.2, 1.0
-CONFIGS = [SACConfig(), DDPGConfig(), TD3Config()]
+CONFIGS = [SACConfig(), DiscreteSACConfig(), DDPGConfig(), TD3Config()]
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda c: c.algo)

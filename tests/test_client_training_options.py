@@ -13,6 +13,7 @@ from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
 from common.ev_config import world_config
 from common.run_spec import RunSpec
+from common.spaces import ObservationLayout
 
 
 def test_observe_grid_puts_the_last_broadcast_in_the_state():
@@ -45,7 +46,8 @@ def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
     cfg = RunSpec(algo="sac-marl", world="table-i", num_evs=2, idle_band=0.05, batch_size=16)
     assert cfg.world_config() == world
     agent = make_agent(run_agent_config(cfg), [0, 1], seed=0)
-    np.testing.assert_array_equal(agent.request(np.array([[0.04], [-0.049], [0.05], [-0.2]], dtype=np.float32)),
+    np.testing.assert_array_equal(agent.request(np.array([[0.04], [-0.049], [0.05], [-0.2]], dtype=np.float32),
+                                                np.zeros((4, 53), np.float32)),
                                   np.array([[0.0], [0.0], [0.05], [-0.2]], dtype=np.float32))
     env = FleetEnv(world, InProcessGridLink())
     sent: list[np.ndarray] = []
@@ -66,3 +68,16 @@ def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
 def test_day_end_auto_follows_the_training_protocol(protocol, ends):
     assert LoopConfig().ends_day(protocol) is ends
     assert LoopConfig(day_end="terminate").ends_day(protocol) and not LoopConfig(day_end="truncate").ends_day(protocol)
+
+
+def test_the_deadline_guard_requests_the_maximum_where_the_ev_cannot_wait():
+    """In the slot before its anxiety onset an EV at SoC 0.2 of SoC^d 0.9 must charge now (need = SoC^d: no slot is
+    left after this one), one at SoC 0.95 may wait: the guard overrides the first EV's idle choice, not the second's."""
+    cfg = RunSpec(algo="sac-marl-discrete", num_evs=2, deadline_guard=True)
+    agent = make_agent(run_agent_config(cfg), [0, 1], seed=0)
+    at = ObservationLayout(cfg.world_config().prices.history_hours)
+    obs = np.zeros((2, at.dim), np.float32)
+    obs[:, at.onset], obs[:, at.soc_d], obs[:, at.soc] = 1 / 24, 0.9, (0.2, 0.95)
+    np.testing.assert_array_equal(agent.request(np.zeros((2, 1), np.float32), obs), [[1.0], [0.0]])
+    unguarded = make_agent(run_agent_config(cfg.model_copy(update={"deadline_guard": False})), [0, 1], seed=0)
+    np.testing.assert_array_equal(unguarded.request(np.zeros((2, 1), np.float32), obs), [[0.0], [0.0]])

@@ -26,13 +26,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from client.agents.config import DDPGConfig, SACConfig, TD3Config
+from client.agents.config import AnyAgentConfig
 from client.agents.replay import Batch, ReplayBuffer
+from common.deadline import read_need
 
 CHECKPOINT_FORMAT = 1
 
 # Stream numbers of agent_seed(): one independent RNG stream per purpose.
-STREAM_INIT, STREAM_ACT, STREAM_UPDATE, STREAM_REPLAY = 0, 1, 2, 3
+STREAM_INIT, STREAM_ACT, STREAM_UPDATE, STREAM_REPLAY, STREAM_TEST, STREAM_PHASE = 0, 1, 2, 3, 4, 5
 # Agents per update chunk on CPU (see module docstring); measured best 6-8 with 2 CPU cores (2 MB L2 each) on
 # the 30-agent, batch-512 update that bench/train.py times.
 CPU_CHUNK_SIZE = 6
@@ -68,7 +69,7 @@ class Agent(Protocol):
     def set_federated_arrays(self, arrays: Mapping[str, np.ndarray], sync_targets: bool = False) -> None: ...
 
 
-HEAD_MODULES = ("mu", "log_std", "q")  # the output layers of the actors and critics (client.agents.networks)
+HEAD_MODULES = ("mu", "log_std", "logits", "q")  # the output layers of the actors and critics (client.agents.networks)
 
 
 def agent_seed(seed: int, agent_id: int, stream: int) -> int:
@@ -122,7 +123,7 @@ class BatchedAgent:
 
     def __init__(
         self,
-        config: SACConfig | DDPGConfig | TD3Config,
+        config: AnyAgentConfig,
         agent_ids: Sequence[int] | int,
         seed: int,
         device: torch.device | str = "cpu",
@@ -164,6 +165,16 @@ class BatchedAgent:
         if _shape(obs) != want:
             raise ValueError(f"obs: shape {_shape(obs)}, expected {want} (n_agents, obs_dim)")
         return torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(1)
+
+    def seed_test_actions(self, seed: int) -> None:
+        """Draw the sampled test actions that follow from (`seed`, agent id) alone: a sampled policy's test
+        is reproducible whatever the training drew before it (the training's own streams are replaced)."""
+        self.act_generators = torch_generators(seed, self.agent_ids, STREAM_TEST)
+
+    def from_uniform(self, actions: np.ndarray) -> np.ndarray:
+        """The agent's action for a warm-up draw uniform over [action_low, action_high]: the draw itself for
+        a continuous policy (a discrete one maps it onto its levels)."""
+        return actions
 
     def sample_batch(self) -> Batch:
         """A mini-batch of ``config.batch_size`` per agent from this agent's replay buffer."""
@@ -292,10 +303,16 @@ class BatchedAgent:
             self.nets[target].load_state_dict(self.nets[online].state_dict())
             self.nets[target].requires_grad_(False)
 
-    def request(self, actions: np.ndarray) -> np.ndarray:
-        """What the EV asks the pile for, given the policy's actions: 0 within the idle band (config.idle_band)."""
-        band = self.config.idle_band
-        return np.where(np.abs(actions) < band, np.zeros_like(actions), actions) if band > 0 else actions
+    def request(self, actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """What the EV asks the pile for in state `obs`, given the policy's actions: 0 within the idle band
+        (config.idle_band); a_max where the deadline guard finds that the EV cannot wait (config.deadline_guard)."""
+        c = self.config
+        band = c.idle_band
+        out = np.where(np.abs(actions) < band, np.zeros_like(actions), actions) if band > 0 else actions
+        if c.deadline_guard:
+            must = read_need(obs, c.action_high, c.slot_hours, c.history_hours).must_charge
+            out = np.where(must[:, None], np.asarray(c.action_high, dtype=out.dtype), out)
+        return out
 
     def head_keys(self) -> frozenset[str]:
         """The federated arrays of the networks' output layers (actor mu / log sigma, critics' q): what a

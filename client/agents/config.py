@@ -10,6 +10,7 @@ value and the limit (pydantic's messages), and unknown fields are rejected.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
@@ -49,6 +50,14 @@ class _AgentConfigBase(BaseModel):
         description="The EV's controller requests no power (a = 0, eq. (16)'s idle case) when the policy's action "
         "lies within this distance of 0; beyond the paper. A squashed Gaussian never outputs 0 exactly, and any "
         "other request pays eq. (16)'s full charger's or discharger's penalty; replay keeps the policy's action.")
+    deadline_guard: bool = Field(
+        False, description="The EV's controller requests a_max whatever the policy chose where it cannot wait this "
+        "slot and still reach SoC^d by its anxiety onset (least laxity's test, common.deadline): a shield an EV "
+        "computes from its own observation, beyond the paper. The learner then chooses only where there is slack; "
+        "replay keeps the policy's action, as for the idle band (the guard is part of the EV's response to it).")
+    history_hours: int | None = Field(None, ge=1, description="The state's price history, where the guard reads "
+                                      "it (None: the state's width less its 5 EV values).")
+    slot_hours: float = Field(1.0, gt=0.0, description="The slot's length in hours, where the guard reads it.")
     critic_layer_norm: bool = Field(
         False, description="LayerNorm (no affine parameters) before each hidden ReLU of the critics: a regularised "
         "critic (RLPD, CrossQ), beyond the paper; the federated weights are the same arrays either way.")
@@ -119,16 +128,64 @@ class TD3Config(_AgentConfigBase):
     policy_delay: int = Field(2, ge=1, description="Critic updates per actor (and target) update.")
 
 
-AgentConfig = Annotated[SACConfig | DDPGConfig | TD3Config, Field(discriminator="algo")]
-_ADAPTER: TypeAdapter[SACConfig | DDPGConfig | TD3Config] = TypeAdapter(AgentConfig)
+PAPER_LEVELS: tuple[float, ...] = (-0.2, 0.0, 0.5, 1.0)  # a_min, idle, half and full charge of §IV.A's range
 
 
-def parse_agent_config(data: Mapping[str, Any]) -> SACConfig | DDPGConfig | TD3Config:
-    """Validate a mapping with an ``algo`` key ('sac', 'ddpg', 'td3') into its config model."""
+class DiscreteSACConfig(_AgentConfigBase):
+    """SAC-Discrete (Christodoulou 2019) over a set of charging levels that holds exactly 0 (beyond the paper).
+
+    The policy chooses one of ``levels`` each slot, so idling (a = 0, eq. (16)'s free case) is a choice the
+    policy can make with certainty, where a squashed Gaussian never outputs 0 exactly."""
+
+    algo: Literal["sac-discrete"] = Field("sac-discrete", description="Algorithm tag.")
+    levels: tuple[float, ...] = Field(PAPER_LEVELS, min_length=2,
+                                      description="The charging rates the policy chooses from, increasing, 0 among "
+                                      "them, within [action_low, action_high].")
+    alpha_lr: float = Field(2e-4, gt=0.0, description="Temperature Adam learning rate delta_alpha (2e-4).")
+    init_alpha: float = Field(1.0, gt=0.0, description="Initial temperature alpha.")
+    target_entropy_scale: float = Field(
+        0.3, gt=0.0, le=1.0, description="Target entropy H of Eq. (23) as a fraction of the uniform policy's, "
+        "log K (CleanRL's sac_atari: 0.89)")
+
+    ev_phase: bool = Field(
+        False, description="Each agent's own fixed random phase, a number in [0, 1) from (seed, agent id), as one "
+        "more input of its actor and critics: one averaged policy can then put EVs in the same state into "
+        "different slots (beyond the paper).")
+
+    @property
+    def net_obs_dim(self) -> int:
+        """The networks' input: the state, and the phase where there is one."""
+        return self.obs_dim + int(self.ev_phase)
+
+    @model_validator(mode="after")
+    def _levels_hold_idle(self) -> DiscreteSACConfig:
+        lv = self.levels
+        if any(b <= a for a, b in zip(lv[:-1], lv[1:], strict=False)):
+            raise ValueError(f"levels {lv}: must be strictly increasing")
+        if 0.0 not in lv:
+            raise ValueError(f"levels {lv}: must hold 0 (idle)")
+        if lv[0] < self.action_low or lv[-1] > self.action_high:
+            raise ValueError(f"levels {lv}: must lie within [{self.action_low}, {self.action_high}]")
+        if self.act_dim != 1:
+            raise ValueError(f"levels: one charging rate per EV (act_dim 1), got act_dim {self.act_dim}")
+        return self
+
+    @property
+    def resolved_target_entropy(self) -> float:
+        return self.target_entropy_scale * math.log(len(self.levels))
+
+
+AnyAgentConfig = SACConfig | DiscreteSACConfig | DDPGConfig | TD3Config
+AgentConfig = Annotated[AnyAgentConfig, Field(discriminator="algo")]
+_ADAPTER: TypeAdapter[AnyAgentConfig] = TypeAdapter(AgentConfig)
+
+
+def parse_agent_config(data: Mapping[str, Any]) -> AnyAgentConfig:
+    """Validate a mapping with an ``algo`` key ('sac', 'sac-discrete', 'ddpg', 'td3') into its config model."""
     return _ADAPTER.validate_python(dict(data))
 
 
-def run_agent_config(run: RunSpec) -> SACConfig | DDPGConfig | TD3Config:
+def run_agent_config(run: RunSpec) -> AnyAgentConfig:
     """Every EV's agent config in run `run`: the run's assembly (common.task.agent_settings), the same in the
     local engine and in each EV's ClientApp."""
     return parse_agent_config(task.agent_settings(run))

@@ -132,3 +132,31 @@ class DeterministicActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """obs (N, B, obs_dim) -> pre-squash action (N, B, act_dim)."""
         return self.mu(self.trunk(obs))
+
+
+class CategoricalActor(nn.Module):
+    """SAC-Discrete actor: hidden ReLU layers and one linear head of K logits, one per charging level."""
+
+    def __init__(self, obs_dim: int, n_levels: int, hidden: Sequence[int],
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        self.trunk = BatchedMLP(obs_dim, hidden, generators)
+        self.logits = BatchedLinear(hidden[-1], n_levels, generators)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (N, B, obs_dim) -> logits (N, B, K)."""
+        return self.logits(self.trunk(obs))
+
+
+class LevelCritic(nn.Module):
+    """SAC-Discrete critic: Q(s, .) of every level at once, hidden ReLU layers on s and K linear outputs."""
+
+    def __init__(self, obs_dim: int, n_levels: int, hidden: Sequence[int], generators: Sequence[torch.Generator],
+                 layer_norm: bool = False) -> None:
+        super().__init__()
+        self.trunk = BatchedMLP(obs_dim, hidden, generators, layer_norm)
+        self.q = BatchedLinear(hidden[-1], n_levels, generators)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (N, B, obs_dim) -> Q (N, B, K)."""
+        return self.q(self.trunk(obs))
