@@ -10,9 +10,9 @@ its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eva
 fedv2g.results); a finished run (one with eval.json) is never redone, a stopped one resumes from its last
 round, and a changed setting is refused naming it (the experiment's settings are recorded in
 `<out>/experiment.json`). The reference policies (client.evaluation.REFERENCES: random, always-charge,
-rule-based) are evaluated once per seed on the same days, the clairvoyant reference (fedv2g.clairvoyant)
-once, since the test days do not depend on the seed. The tables over seeds are fedv2g.tables', the
-figures fedv2g.plots'.
+rule-based, least-laxity, spread) are evaluated once per seed on the same days, the clairvoyant reference
+(fedv2g.clairvoyant) once, since the test days do not depend on the seed. The tables over seeds are
+fedv2g.tables', the figures fedv2g.plots'.
 """
 
 from __future__ import annotations
@@ -83,8 +83,8 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
     (fedv2g.tables.collect's rows)."""
     from tqdm.auto import tqdm
 
-    from client.evaluation import evaluate
-    from fedv2g.tables import collect
+    from client.evaluation import SAMPLED_TEST_SEED, evaluate_trained
+    from fedv2g.tables import SAMPLED, collect
 
     unknown = [a for a in algos if a not in ALGOS]
     if unknown:
@@ -108,11 +108,14 @@ def run_experiment(profile: str, seeds: Sequence[int], algos: Sequence[str], out
             t0 = time.perf_counter()
             engine.train(on_episode=lambda _m: bar.update(1))
             trace: list[float] = []
-            report = evaluate(engine.env, engine.agent, cfg.eval_days, trace=trace).as_dict()
+            report = evaluate_trained(engine.env, engine.agent, cfg.eval_days, "mean", trace=trace).as_dict()
+            # the same policy tested by its seeded draws: a row of its own (fedv2g.tables.SAMPLED)
+            sampled = {**evaluate_trained(engine.env, engine.agent, cfg.eval_days, "sample").as_dict(),
+                       "test_seed": SAMPLED_TEST_SEED}
             atomic_write(folder / "g_test.json", json.dumps([round(g, 7) for g in trace]))  # Fig. 10
             atomic_write(folder / "trip.json", json.dumps(trip_trace(engine.env, engine.agent)))  # Figs. 7-9
             # eval.json last: its presence marks the run finished
-            write_eval(folder / EVAL_FILE, {algo: report},
+            write_eval(folder / EVAL_FILE, {algo: report, algo + SAMPLED: sampled},
                        {"algo": algo, "seed": seed, "train_s": round(time.perf_counter() - t0, 1)})
     finally:
         bar.close()
@@ -157,8 +160,9 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
 
 
 def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 10) -> Path:
-    """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of a reference: `random`,
-    `always-max` or `rule-based`) on the first `days` test days: <out>/runs/deviation-<algo>-seed<S>.json."""
+    """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of a reference, one of REFERENCES:
+    `random`, `always-max`, `rule-based`, `least-laxity` or `spread`) on the first `days` test days:
+    <out>/runs/deviation-<algo>-seed<S>.json."""
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
     from client.evaluation import reference_policy

@@ -16,7 +16,6 @@ import numpy as np
 from client.agents import BatchedAgent, make_agent
 from client.agents.config import run_agent_config
 from common.algorithms import algorithm
-from common.ev_config import EVWorldConfig
 from common.run_spec import RUN_CONFIG_FILE, RunSpec
 
 
@@ -24,8 +23,8 @@ def is_global_round(path: Path) -> bool:
     return path.suffix == ".npz" and path.name.startswith("global-round-")
 
 
-def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, EVWorldConfig, str, int]:
-    """(fleet agent, world, algorithm, seed) of a fedsac run's global model after one round.
+def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, RunSpec]:
+    """(fleet agent, the run's spec) of a federated run's global model after one round.
 
     Every EV gets the global actor and critics (what each EV starts its next round from); the
     temperature and target critics are not part of the global model and are not needed to act.
@@ -55,4 +54,4 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
         raise ValueError(f"{path}: arrays must hold one model (a leading axis of 1), got shapes "
                          f"{ {k: a.shape for k, a in arrays.items()} }")
     agent.set_federated_arrays({k: np.repeat(a, cfg.num_evs, axis=0) for k, a in arrays.items()}, sync_targets=True)
-    return agent, cfg.world_config(), cfg.algo, cfg.seed
+    return agent, cfg

@@ -2,10 +2,14 @@
 summarised and written as table.md and table.json.
 
 The table gives mean ± 95 % confidence interval over seeds (Student's t with n - 1 degrees of freedom)
-for every reward component and sigma_g, sigma_g's decline against `sac` (Table I (b)), Welch's t test
-of fedsac against sac-marl on the seeds' test sums, each algorithm's place between the random fleet
-(0) and the clairvoyant schedule (1), and the sum per EV and test day with the seed-days pooled (IQM
-and mean, stratified bootstrap intervals). The paper's own numbers (PAPER_TABLE_I) stand beside them.
+for every reward component and sigma_g, sigma_g's decline against SAC without the grid reward of the
+same head (`sac`, `sac-discrete`; Table I (b)), Welch's t test of each federated learner against the same
+learner without federation on the seeds' test sums (FEDERATED_PAIRS; two-sided p, and one-sided for
+federated >= not), each row's place between the random fleet (0) and the clairvoyant schedule (1) with its
+value per seed, and the sum per EV and test day with the seed-days pooled (IQM and mean, stratified
+bootstrap intervals). Each row names its policy head and test action (`row_kind`): a trained policy's
+row tested by its mean action and, as `<algo>:sample`, by its seeded draws. The paper's own numbers
+(PAPER_TABLE_I) stand beside them.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from client.evaluation import REFERENCES, sigma_g_decline
+from common.algorithms import ALGORITHMS, head
 from common.files import atomic_write
 from common.stats import iqm, mean_ci, stratified_bootstrap
 from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval
@@ -56,14 +61,14 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     by: dict[str, dict[int, dict[str, Any]]] = {}
     for r in rows:
         by.setdefault(r["algo"], {})[int(r["seed"])] = r
-    sac = by.get("sac", {})
     table: dict[str, Any] = {}
     for algo, runs in by.items():
         seeds = sorted(runs)
-        entry: dict[str, Any] = {"seeds": seeds}
+        entry: dict[str, Any] = {"seeds": seeds, **row_kind(algo)}
         for k in COMPONENTS:
             m, h = mean_ci([runs[s][k] for s in seeds])
             entry[k] = {"mean": m, "ci95": h}
+        sac = by.get(no_grid_twin(algo, by), {})
         paired = [s for s in seeds if s in sac]
         if paired:
             m, h = mean_ci([100.0 * sigma_g_decline(runs[s]["sigma_g_mw"], sac[s]["sigma_g_mw"]) for s in paired])
@@ -77,8 +82,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         for algo, runs in by.items():
             paired = [s for s in sorted(runs) if s in random]
             if paired and algo != "random":
-                m, h = mean_ci([place(runs[s]["sum"], random[s]["sum"], ref["sum"]) for s in paired])
-                table[algo]["place"] = {"mean": m, "ci95": h, "seeds": paired}
+                values = [place(runs[s]["sum"], random[s]["sum"], ref["sum"]) for s in paired]
+                m, h = mean_ci(values)
+                table[algo]["place"] = {"mean": m, "ci95": h, "seeds": paired, "values": values}
         table["clairvoyant"]["upper_bound_sum"] = ref["upper_bound_sum"]
         m, h = mean_ci([place(ref["upper_bound_sum"], random[s]["sum"], ref["sum"]) for s in sorted(random)])
         table["clairvoyant"]["upper_bound_place"] = {"mean": m, "ci95": h}
@@ -90,17 +96,52 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             middle, mlo, mhi = stratified_bootstrap(days, iqm)
             table[algo]["per_day"] = {"mean": mean, "mean_ci95": [lo, hi], "iqm": middle, "iqm_ci95": [mlo, mhi],
                                       "seed_days": sum(len(d) for d in days)}
-    test = None
-    if len(by.get("fedsac", {})) >= 2 and len(by.get("sac-marl", {})) >= 2:
-        a = [r["sum"] for r in by["fedsac"].values()]
-        b = [r["sum"] for r in by["sac-marl"].values()]
-        t, p = stats.ttest_ind(a, b, equal_var=False)
-        test = {"test": "Welch's t on the seeds' test sums, fedsac vs sac-marl", "t": float(t), "p": float(p),
-                "n": [len(a), len(b)]}
-    return {"algorithms": table, "fedsac_vs_sac_marl": test}
+    tests = []
+    for fed, alone in FEDERATED_PAIRS:
+        for suffix in ("", SAMPLED):
+            a_runs, b_runs = by.get(fed + suffix, {}), by.get(alone + suffix, {})
+            if len(a_runs) >= 2 and len(b_runs) >= 2:
+                a, b = [r["sum"] for r in a_runs.values()], [r["sum"] for r in b_runs.values()]
+                t, p = stats.ttest_ind(a, b, equal_var=False)
+                # one-sided: the federated fleet's sum at least the other's (H1: greater), as the paper claims
+                p_greater = float(stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue)
+                tests.append({"test": f"Welch's t on the seeds' test sums, {fed + suffix} vs {alone + suffix}",
+                              "t": float(t), "p": float(p), "p_greater": p_greater, "n": [len(a), len(b)]})
+    first = next((t for t in tests if t["test"].endswith("fedsac vs sac-marl")), None)
+    return {"algorithms": table, "fedsac_vs_sac_marl": first, "federated_vs_not": tests}
 
 
-ORDER = ("fedsac", "fedsac-per", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES, "clairvoyant")
+# Each federated algorithm and the same learner without federation, for Welch's test.
+FEDERATED_PAIRS = (("fedsac", "sac-marl"), ("fedsac-discrete", "sac-marl-discrete"))
+SAMPLED = ":sample"  # a row of a trained policy tested by seeded draws (RunSpec.test_action 'sample')
+
+
+def row_kind(name: str) -> dict[str, str]:
+    """A table row's policy head (the algorithm's, common.algorithms.head; a hand-written reference's 'rule',
+    the clairvoyant's 'plan') and its test action: 'mean', 'sample' (a `:sample` row), or the reference's own."""
+    base = name.removesuffix(SAMPLED)
+    if base in ALGORITHMS:
+        return {"head": head(base), "test_action": "sample" if name.endswith(SAMPLED) else "mean"}
+    if base == "clairvoyant":
+        return {"head": "plan", "test_action": "schedule"}
+    return {"head": "rule", "test_action": "random draws" if base in ("random", "spread") else "rule"}
+
+
+def no_grid_twin(name: str, by: dict[str, Any]) -> str:
+    """The row Table I (b)'s decline compares with: SAC without the grid reward of the same head (and the
+    same test action where that row exists)."""
+    twin = "sac-discrete" if head_of(name) == "discrete" else "sac"
+    sampled = twin + SAMPLED
+    return sampled if name.endswith(SAMPLED) and sampled in by else twin
+
+
+def head_of(name: str) -> str:
+    return row_kind(name)["head"]
+
+
+ORDER = ("fedsac-discrete", "fedsac-discrete:sample", "sac-marl-discrete", "sac-marl-discrete:sample", "sac-discrete",
+         "sac-discrete:sample", "fedsac", "fedsac-per", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES,
+         "clairvoyant")
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -112,14 +153,17 @@ def markdown(summary: dict[str, Any]) -> str:
 
     lines = ["(a) Cumulative test rewards per EV (mean ± 95 % CI over seeds; the paper's Table I in brackets); "
              "place: the test sum between the random fleet (0) and the clairvoyant schedule (1)", "",
-             "| | seeds | sum | power | anxiety | grid | place |", "|---|---|---|---|---|---|---|"]
+             "| | head | test action | seeds | sum | power | anxiety | grid | place | place per seed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for a in algos:
         e, p = summary["algorithms"][a], PAPER_TABLE_I.get(a, {})
+        kind = row_kind(a)
         paper = {k: f" ({p[k]})" if k in p else "" for k in ("sum", "power", "anxiety", "grid")}
         where = cell(e["place"], ".3f") if "place" in e else ""
-        lines.append(f"| {a} | {len(e['seeds'])} | " + " | ".join(cell(e[k]) + paper[k] for k in
-                                                                   ("sum", "power", "anxiety", "grid"))
-                     + f" | {where} |")
+        each = ", ".join(f"{v:.3f}" for v in e["place"].get("values", [])) if "place" in e else ""
+        lines.append(f"| {a} | {kind['head']} | {kind['test_action']} | {len(e['seeds'])} | "
+                     + " | ".join(cell(e[k]) + paper[k] for k in ("sum", "power", "anxiety", "grid"))
+                     + f" | {where} | {each} |")
     ref = summary["algorithms"].get("clairvoyant")
     if ref and "upper_bound_sum" in ref:
         lines += ["", f"clairvoyant: a feasible schedule scored exactly (a lower bound on the best sum); no schedule "
@@ -142,9 +186,14 @@ def markdown(summary: dict[str, Any]) -> str:
             (lo, hi), (ilo, ihi) = d["mean_ci95"], d["iqm_ci95"]
             lines.append(f"| {a} | {d['seed_days']} | {d['mean']:.2f} | [{lo:.2f}, {hi:.2f}] | {d['iqm']:.2f} | "
                          f"[{ilo:.2f}, {ihi:.2f}] |")
-    test = summary["fedsac_vs_sac_marl"]
-    if test:
-        lines += ["", f"{test['test']}: t = {test['t']:.2f}, p = {test['p']:.3g} (n = {test['n'][0]}, {test['n'][1]})."]
+    first = summary["fedsac_vs_sac_marl"]
+    tests = summary.get("federated_vs_not") or ([first] if first else [])
+    if tests:
+        lines.append("")
+    for test in tests:
+        greater = f", one-sided p (federated greater) = {test['p_greater']:.3g}" if "p_greater" in test else ""
+        lines.append(f"{test['test']}: t = {test['t']:.2f}, p = {test['p']:.3g}{greater} "
+                     f"(n = {test['n'][0]}, {test['n'][1]}).")
     return "\n".join(lines)
 
 

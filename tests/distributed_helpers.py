@@ -50,17 +50,17 @@ class ReferenceLaunch:
         return self.out
 
 
-def local_rewards(folder: Path) -> np.ndarray:
-    """The local engine's per-episode rewards (mean over EVs) of the small run: fedsac, seed 0, EVS EVs,
-    ROUNDS rounds of EPISODES episodes, the default world. Its run is the one `launch_cmd` launches, as
-    the launcher reads that command line (fedv2g.commands.launch.run_of)."""
+def local_rewards(folder: Path, algo: str = "fedsac") -> np.ndarray:
+    """The local engine's per-episode rewards (mean over EVs) of the small run: `algo` (fedsac), seed 0, EVS
+    EVs, ROUNDS rounds of EPISODES episodes, the default world. Its run is the one `launch_cmd` launches
+    (with `--algo algo`), as the launcher reads that command line (fedv2g.commands.launch.run_of)."""
     from fedv2g.cli import build_parser
     from fedv2g.commands.launch import run_of
     from fedv2g.engine import LocalEngine
 
-    cfg = run_of(build_parser().parse_args(launch_cmd(folder / "distributed")[3:]))
+    cfg = run_of(build_parser().parse_args(launch_cmd(folder / "distributed", "--algo", algo)[3:]))
     assert (cfg.algo, cfg.seed, cfg.num_evs, cfg.num_server_rounds, cfg.episodes_per_round, cfg.world) == (
-        "fedsac", 0, EVS, ROUNDS, EPISODES, EVWorldConfig())
+        algo, 0, EVS, ROUNDS, EPISODES, EVWorldConfig())
     assert (cfg.gradient_steps, cfg.learning_starts, cfg.batch_size) == (
         LOOP["gradient_steps_per_episode"], LOOP["learning_starts"], BATCH)
     LocalEngine(cfg, folder / "local", progress=False).train()

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
+from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd, local_rewards
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
@@ -61,4 +61,17 @@ def test_distributed_equals_local(local_engine_rewards, distributed, schedule):
     assert local.shape == dist.shape == (ROUNDS * EPISODES,)
     np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     # and the episodes differ from one another (the check is not between constants)
+    assert len(set(np.round(local, 6))) == ROUNDS * EPISODES
+
+
+def test_the_discrete_head_distributed_equals_local(tmp_path):
+    """fedsac-discrete (SAC-Discrete, FedAvg of its categorical actor and Q(s, .) critics) through
+    `fedv2g launch --local --evs 3 --rounds 2` computes the local engine's rewards."""
+    done = subprocess.run(launch_cmd(tmp_path / "launch", "--algo", "fedsac-discrete"), cwd=REPO,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    local = local_rewards(tmp_path, "fedsac-discrete")
+    dist = distributed_rewards(tmp_path / "launch")
+    assert local.shape == dist.shape == (ROUNDS * EPISODES,)
+    np.testing.assert_allclose(dist, local, rtol=1e-5, atol=1e-5)
     assert len(set(np.round(local, 6))) == ROUNDS * EPISODES

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 from repo_paths import REPO
 
+from client.evaluation import REFERENCES, SAMPLED_TEST_SEED
 from common.stats import mean_ci
 from fedv2g.results import SCHEMA, read_eval, write_eval
-from fedv2g.tables import summarise
+from fedv2g.tables import SAMPLED, summarise
 
 CMD = [sys.executable, "-m", "fedv2g", "experiment", "run", "--profile", "tiny", "--seeds", "0", "1",
        "--algos", "sac-marl", "fedsac", "--no-progress"]
@@ -46,7 +47,11 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
             assert read_eval(run / "eval.json").policies[algo]["days"] == 3
             assert sorted(p.name for p in (run / "checkpoints").glob("*.pt")) == ["round-000.pt", "round-001.pt"]
     table = json.loads((out / "table.json").read_text())
-    assert set(table["algorithms"]) == {"sac-marl", "fedsac", "random", "always-max", "rule-based", "clairvoyant"}
+    learned = {"sac-marl", "fedsac"}
+    assert set(table["algorithms"]) == {*learned, *(a + SAMPLED for a in learned), *REFERENCES, "clairvoyant"}
+    sampled = read_eval(out / "runs" / "fedsac-seed0" / "eval.json").policies["fedsac" + SAMPLED]
+    assert sampled["test_seed"] == SAMPLED_TEST_SEED
+    assert table["algorithms"]["fedsac" + SAMPLED]["test_action"] == "sample"
     assert "place" in table["algorithms"]["rule-based"] and "| rule-based |" in (out / "table.md").read_text()
     ref = table["algorithms"]["clairvoyant"]
     assert ref["place"]["mean"] == 1.0 and ref["upper_bound_place"]["mean"] >= 1.0

@@ -55,6 +55,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="a `sac` run's checkpoint (no grid reward): Table I (b)'s decline of sigma_g against it")
     ev.add_argument("--test-protocol", choices=["continuous", "independent-days"], default=None,
                     help="test the policy under this protocol instead of its world's (docs/modeling-choices.md)")
+    ev.add_argument("--test-action", choices=["mean", "sample"], default=None,
+                    help="the trained policy's test action: its mean or a seeded draw (default: the run's test-action)")
     ev.add_argument("--device", default="cpu")
     ev.set_defaults(func=run_evaluate)
 
@@ -101,15 +103,21 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device,
-                     against=args.against, test_protocol=args.test_protocol)
+                     against=args.against, test_protocol=args.test_protocol, test_action=args.test_action)
 
 
 def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str,
-              against: Path | None = None, test_protocol: str | None = None) -> int:
+              against: Path | None = None, test_protocol: str | None = None, test_action: str | None = None) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
-    from client.evaluation import evaluate, markdown_table, reference_reports, sigma_g_decline
+    from client.evaluation import (
+        SAMPLED_TEST_SEED,
+        evaluate_trained,
+        markdown_table,
+        reference_reports,
+        sigma_g_decline,
+    )
     from common.files import atomic_write
     from fedv2g.engine import agent_from_checkpoint
     from fedv2g.global_model import agent_from_global_round, is_global_round
@@ -118,12 +126,13 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
 
     try:
         if is_global_round(checkpoint):  # a distributed run's global model (the ServerApp's)
-            agent, world, algo, seed = agent_from_global_round(checkpoint, device)
+            agent, cfg = agent_from_global_round(checkpoint, device)
             out = out or checkpoint.parent
         else:
             agent, cfg = agent_from_checkpoint(checkpoint, device)
-            world, algo, seed = cfg.world_config(), cfg.algo, cfg.seed
             out = out or checkpoint.parent.parent
+        world, algo, seed = cfg.world_config(), cfg.algo, cfg.seed
+        mode = test_action or cfg.test_action
         if test_protocol is not None:
             world = world.model_copy(update={"test_protocol": test_protocol})
         env = FleetEnv(world, InProcessGridLink(world.fleet.case))
@@ -131,7 +140,7 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
                                           f"the world has {env.ev_indices.tolist()}")
         trace: list[float] = []
-        reports = {algo: evaluate(env, agent, days, trace=trace)}
+        reports = {algo: evaluate_trained(env, agent, days, mode, trace=trace)}
         reference = None
         if against is not None:
             ref_agent, ref_cfg = agent_from_checkpoint(against, device)
@@ -141,13 +150,16 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
             if ref_cfg.world_config().model_copy(update={"test_protocol": world.test_protocol}) != world:
                 raise ValueError(f"--against {against} was trained in another world than {checkpoint}")
             reference = "sac (--against)"
-            reports[reference] = evaluate(env, ref_agent, days)
+            reports[reference] = evaluate_trained(env, ref_agent, days, mode)
     except (ValueError, OSError, CheckpointMismatchError) as exc:
         return _fail("evaluate", exc)
     if baselines:
         reports.update(reference_reports(env, days, seed))
     out.mkdir(parents=True, exist_ok=True)
     doc: dict[str, dict[str, object]] = {name: r.as_dict() for name, r in reports.items()}
+    doc[algo]["test_action"] = mode  # the trained policy's: its mean, or its draws from SAMPLED_TEST_SEED
+    if mode == "sample":
+        doc[algo]["test_seed"] = SAMPLED_TEST_SEED
     if reference is not None:
         for name, r in reports.items():
             doc[name]["sigma_g_decline"] = sigma_g_decline(r.sigma_g_mw, reports[reference].sigma_g_mw)
