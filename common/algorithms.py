@@ -32,6 +32,7 @@ ALGORITHMS: dict[str, Algorithm] = {
     # Beyond the paper: the same three SAC algorithms with a discrete head (SAC-Discrete) over charging levels
     # that hold exactly 0, so that idling, eq. (16)'s free case, is a choice (client.agents.discrete_sac).
     "fedsac-discrete": Algorithm("sac-discrete", grid_reward=True, federated=True),
+    "fedsac-discrete-per": Algorithm("sac-discrete", grid_reward=True, federated=True, personal_heads=True),
     "sac-marl-discrete": Algorithm("sac-discrete", grid_reward=True, federated=False),
     "sac-discrete": Algorithm("sac-discrete", grid_reward=False, federated=False),
 }

@@ -112,7 +112,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 # Each federated algorithm and the same learner without federation, for Welch's test.
-FEDERATED_PAIRS = (("fedsac", "sac-marl"), ("fedsac-discrete", "sac-marl-discrete"))
+FEDERATED_PAIRS = (("fedsac", "sac-marl"), ("fedsac-discrete", "sac-marl-discrete"),
+                   ("fedsac-discrete-per", "sac-marl-discrete"))
 SAMPLED = ":sample"  # a row of a trained policy tested by seeded draws (RunSpec.test_action 'sample')
 
 
@@ -139,9 +140,10 @@ def head_of(name: str) -> str:
     return row_kind(name)["head"]
 
 
-ORDER = ("fedsac-discrete", "fedsac-discrete:sample", "sac-marl-discrete", "sac-marl-discrete:sample", "sac-discrete",
-         "sac-discrete:sample", "fedsac", "fedsac-per", "sac-marl", "td3-marl", "ddpg-marl", "sac", *REFERENCES,
-         "clairvoyant")
+# The learned rows in table order, each followed by its sampled test's row; then the references.
+LEARNED_ORDER = ("fedsac-discrete", "fedsac-discrete-per", "sac-marl-discrete", "sac-discrete", "fedsac", "fedsac-per",
+                 "sac-marl", "td3-marl", "ddpg-marl", "sac")
+ORDER = (*(row for a in LEARNED_ORDER for row in (a, a + SAMPLED)), *REFERENCES, "clairvoyant")
 
 
 def markdown(summary: dict[str, Any]) -> str:
