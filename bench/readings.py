@@ -1,4 +1,4 @@
-"""Sensitivity of Table I (a) to each reading of the paper: random, always-max and quick fedsac per world.
+"""Sensitivity of Table I (a) to each reading of the paper: the hand-written fleets and quick fedsac per world.
 
     python -m bench.readings [--worlds NAME ...] [--seeds 0] [--no-train] [--out docs/sensitivity]
 
@@ -7,7 +7,8 @@ preset, the default, with every reading on the paper's side, and `table-i`, whic
 independent days (common.ev_config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
 `centre-rolling` with the z-score price scale (prices.normalisation), and `train-continuous` changes
 only training, so its random and always-max rows equal `alternative`'s. For each world: the
-random policy, always-charge-at-maximum and the README's main job (fedsac, quick profile) per seed,
+random policy, always-charge-at-maximum, least laxity and the spread rule (REFERENCES; a world's file
+written before a reference was added gains only the missing rows) and quick fedsac per seed,
 evaluated on the world's 100 held-out weekdays with its own test protocol. One JSON file per world
 and seed goes into --out (a world already there is not run again, so a stopped run resumes, and two
 processes may share the work with disjoint --worlds); then the Markdown table of everything present
@@ -56,6 +57,8 @@ WORLDS: list[tuple[str, str, dict[str, Any]]] = [
 # The paper's Table I (a) rows (values: fedv2g.tables.PAPER_TABLE_I), under the paper's names.
 PAPER_NAMES = {"ddpg-marl": "DDPG-MARL", "td3-marl": "TD3-MARL", "sac-marl": "SAC-MARL", "fedsac": "FedSAC"}
 COMPONENTS = ("sum", "power", "anxiety", "grid")
+# The hand-written fleets of every world's rows (client.evaluation.REFERENCES' names).
+REFERENCES = ("random", "always-max", "least-laxity", "spread")
 
 
 def world_of(name: str) -> Any:
@@ -64,11 +67,16 @@ def world_of(name: str) -> Any:
     return world_config(preset, **{k: v for k, v in overrides.items() if k != "preset"})
 
 
-def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
+def references(name: str, seed: int, which: tuple[str, ...] = REFERENCES) -> dict[str, Any]:
+    """The hand-written fleets `which` in world `name` on its 100 test days (the seeded ones with `seed`)."""
     world = world_of(name)
     env = FleetEnv(world, InProcessGridLink(world.fleet.case))
-    refs = reference_reports(env, 100, seed, ("random", "always-max"))
-    rows: dict[str, Any] = {policy: r.as_dict() for policy, r in refs.items()}
+    return {policy: r.as_dict() for policy, r in reference_reports(env, 100, seed, which).items()}
+
+
+def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
+    world = world_of(name)
+    rows: dict[str, Any] = references(name, seed)
     if train:
         from common.run_spec import build_spec
         from fedv2g.engine import LocalEngine
@@ -101,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.readings", description=__doc__.splitlines()[0])
     p.add_argument("--worlds", nargs="*", default=[n for n, _, _ in WORLDS], help="which worlds (default: all)")
     p.add_argument("--seeds", nargs="*", type=int, default=[0])
-    p.add_argument("--no-train", action="store_true", help="only the random and always-max rows")
+    p.add_argument("--no-train", action="store_true", help="only the hand-written fleets' rows (REFERENCES)")
     p.add_argument("--out", type=Path, default=Path("docs/sensitivity"))
     args = p.parse_args(argv)
     unknown = [w for w in args.worlds if w not in {n for n, _, _ in WORLDS}]
@@ -112,6 +120,13 @@ def main(argv: list[str] | None = None) -> int:
         for seed in args.seeds:
             path = args.out / f"{name}-seed{seed}.json"
             if path.exists() and (args.no_train or "fedsac (quick)" in json.loads(path.read_text())["rows"]):
+                res = json.loads(path.read_text())
+                missing = tuple(r for r in REFERENCES if r not in res["rows"])
+                if missing:  # a world written before a reference was added: only the missing ones are run
+                    rows = {**references(name, seed, missing), **res["rows"]}
+                    res["rows"] = {**{r: rows[r] for r in REFERENCES}, **rows}
+                    path.write_text(json.dumps(res, indent=1))
+                    print(f"{name} seed {seed}: " + ", ".join(f"{k} {rows[k]['sum']:.1f}" for k in missing), flush=True)
                 continue
             res = run_world(name, seed, not args.no_train, args.out)
             path.write_text(json.dumps(res, indent=1))
