@@ -69,6 +69,22 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "fedsac-discrete-guard-ent6": ("fedsac-discrete", {"deadline_guard": True, "target_entropy_scale": 0.6}),
     "fedsac-discrete-guard-01-ent6": ("fedsac-discrete", {"deadline_guard": True, "action_levels": "0 1",
                                                           "target_entropy_scale": 0.6}),
+    # the temperature against the critics' scale: rewards / 10 (the same objective with alpha 10x larger)
+    "fedsac-discrete-rs01": ("fedsac-discrete", {"reward_scale": 0.1}),
+    "sac-marl-discrete-rs01": ("sac-marl-discrete", {"reward_scale": 0.1}),
+    "fedsac-discrete-rs01-guard": ("fedsac-discrete", {"reward_scale": 0.1, "deadline_guard": True}),
+    "fedsac-discrete-rs01-phase": ("fedsac-discrete", {"reward_scale": 0.1, "ev_phase": True}),
+    "fedsac-discrete-alpha02": ("fedsac-discrete", {"init_alpha": 0.2}),
+    "fedsac-discrete-rs005": ("fedsac-discrete", {"reward_scale": 0.05}),
+    "fedsac-discrete-rs01-g99": ("fedsac-discrete", {"reward_scale": 0.1, "gamma": 0.99}),
+    "fedsac-discrete-rs01-ent5": ("fedsac-discrete", {"reward_scale": 0.1, "target_entropy_scale": 0.5}),
+    "fedsac-discrete-rs01-levels3": ("fedsac-discrete", {"reward_scale": 0.1, "action_levels": "-0.2 0 1"}),
+    "fedsac-discrete-rs01-r12": ("fedsac-discrete", {"reward_scale": 0.1, "num_server_rounds": 12,
+                                                     "episodes_per_round": 10}),
+    "fedsac-discrete-rs01-llf": ("fedsac-discrete", {"reward_scale": 0.1, "warmup_policy": "least-laxity"}),
+    # a larger update budget: 24 gradient steps per episode, or batches of 256
+    "fedsac-discrete-rs01-gs24": ("fedsac-discrete", {"reward_scale": 0.1, "gradient_steps": 24}),
+    "fedsac-discrete-rs01-b256": ("fedsac-discrete", {"reward_scale": 0.1, "batch_size": 256}),
     "fedsac-discrete-guard-levels": ("fedsac-discrete", {"deadline_guard": True, "action_levels": "-0.2 0 1"}),
 }
 
@@ -110,8 +126,8 @@ def run_one(name: str, world: str, seed: int) -> dict[str, Any]:
     return {"variant": name, "algo": algo, "overrides": overrides, "world": world, "seed": seed,
             "place_mean": round(_place(mean.sum, random, clairvoyant), 4),
             "place_sample": round(_place(sample.sum, random, clairvoyant), 4), "test_seed": SAMPLED_TEST_SEED,
-            "mean": {k: round(getattr(mean, k), 3) for k in ("sum", "power", "anxiety", "grid", "sigma_g_mw")},
-            "sample": {k: round(getattr(sample, k), 3) for k in ("sum", "power", "anxiety", "grid", "sigma_g_mw")},
+            "mean": {k: round(getattr(mean, k), 5) for k in ("sum", "power", "anxiety", "grid", "sigma_g_mw")},
+            "sample": {k: round(getattr(sample, k), 5) for k in ("sum", "power", "anxiety", "grid", "sigma_g_mw")},
             "train_s": round(train_s, 1), "test_s": round(test_s, 1), "episode_sums": sums}
 
 

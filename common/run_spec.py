@@ -9,10 +9,10 @@ field's default is written here once. Its names are Flower's run-config keys in 
 with the older spellings (`--evs`, `--rounds`, `--episodes`) kept as aliases. `world` is a preset
 name, or the whole EV world as JSON text where single readings differ from the preset's.
 
-Profiles (`PROFILES`) are named sets of overrides of the defaults: `quick` (the README's main job:
-the defaults), `paper` (§IV.B's budget), `simulation` (the Simulation Engine's run, pyproject's),
-`launch` (a small run on loopback), and the studies'. A field marked `identity` decides what a run
-computes: a resumed run must keep it (`resume_conflicts`).
+Profiles (`PROFILES`) are named sets of overrides of the defaults: `quick` (the defaults),
+`quick-discrete` (the README's main job: quick for the discrete head), `paper` (§IV.B's budget),
+`simulation` (the Simulation Engine's run, pyproject's), `launch` (a small run on loopback), and the studies'.
+A field marked `identity` decides what a run computes: a resumed run must keep it (`resume_conflicts`).
 """
 
 from __future__ import annotations
@@ -304,9 +304,15 @@ def identity_keys() -> tuple[str, ...]:
 
 # The named runs: overrides of RunSpec's defaults (field names), each written once.
 PROFILES: dict[str, dict[str, Any]] = {
-    # The README's main job, about 3 minutes on 2 CPU cores with its evaluation: the defaults. Every departure
-    # from the paper's settings is measured in docs/modeling-choices.md ("Learning on the quick budget").
+    # The defaults: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's settings
+    # is measured in docs/modeling-choices.md ("Learning on the quick budget").
     "quick": {},
+    # The README's main job: quick's budget for the discrete head (fedsac-discrete), its learned reward scaled by 0.1
+    # so that the temperature keeps the policy stochastic, tested by its seeded draws (docs/modeling-choices.md,
+    # "The discrete head, priors and a fleet out of lockstep, measured").
+    # One torch thread: these small networks gain nothing from a second one on 2 cores, and the run computes the same
+    # numbers on a machine of any core count.
+    "quick-discrete": {"reward_scale": 0.1, "test_action": "sample", "torch_threads": 1},
     # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
     "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
               "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},

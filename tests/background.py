@@ -45,15 +45,15 @@ class Job:
 
 
 def main_job() -> Job:
-    """`fedv2g train --algo fedsac --profile quick --seed S` for each seed: procs[S] = (its output folder
-    with train.log beside it, its process), on the prices shipped with the project (no folder named)."""
+    """`fedv2g train --algo fedsac-discrete --profile quick-discrete --seed S` for each seed: procs[S] = (its output
+    folder with train.log beside it, its process), on the prices shipped with the project (no folder named)."""
     env = {k: v for k, v in os.environ.items() if k != "FEDV2G_PRICE_DIR"}
     job = Job(Path(tempfile.mkdtemp(prefix="fedv2g-main-job-")))
     for seed in SEEDS:
-        out = job.base / f"seed-{seed}" / "fedsac-quick"
+        out = job.base / f"seed-{seed}" / "fedsac-discrete-quick"
         out.parent.mkdir(parents=True)
-        cmd = [sys.executable, "-m", "fedv2g.cli", "train", "--algo", "fedsac", "--profile", "quick", "--seed",
-               str(seed), "--out", str(out), "--no-progress"]
+        cmd = [sys.executable, "-m", "fedv2g.cli", "train", "--algo", "fedsac-discrete", "--profile", "quick-discrete",
+               "--seed", str(seed), "--out", str(out), "--no-progress"]
         with (out.parent / "train.log").open("w") as log:
             job.procs[seed] = out, subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
                                                     preexec_fn=_lowest_priority)

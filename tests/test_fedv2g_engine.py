@@ -104,7 +104,7 @@ def test_bad_config_names_the_field(kwargs, field):
 
 
 def test_unknown_profile():
-    with pytest.raises(ValueError, match="unknown profile 'huge'; choose one of quick, paper"):
+    with pytest.raises(ValueError, match="unknown profile 'huge'; choose one of quick, quick-discrete, paper"):
         build_spec("huge")
 
 
