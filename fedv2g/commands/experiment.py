@@ -37,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                          "by its best response to the others' recorded powers (fedv2g.clairvoyant.unilateral_gains).")
     dev.add_argument("--profile", default="study")
     dev.add_argument("--out", type=Path, default=Path("results/study"))
-    dev.add_argument("--algo", required=True, help="a finished run's algorithm, or random / always-max / rule-based")
+    dev.add_argument("--algo", required=True, help="a finished run's algorithm, or a reference: random, "
+                     "always-max, rule-based, least-laxity, spread")
     dev.add_argument("--seed", type=int, default=0)
     dev.add_argument("--days", type=int, default=10)
     dev.set_defaults(func=run_deviation)

@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev = subparsers.add_parser(
         "evaluate", help="evaluate a checkpoint on the held-out weekdays (Table I)",
         description="Run a checkpoint's policy on held-out weekdays: rewards per component, sigma_g, voltages; "
-        "with the random, always-charge-at-maximum and rule-based policies beside it.",
+        "with the hand-written fleets beside it (random, always-charge-at-maximum, rule-based, least laxity, spread).",
     )
     ev.add_argument("--checkpoint", type=Path, required=True,
                     help="a local run's checkpoints/round-NNN.pt, or a distributed run's server/global-round-NNN.npz")
