@@ -152,7 +152,9 @@ def test_every_committed_evaluation_file_reads_in_the_one_layout(tmp_path: Path)
             assert isinstance(report["sum"], float) and "algo" not in report and "seed" not in report
         if path.parent.parent.name == "runs" and path.name == "eval.json":  # an experiment run's
             algo, seed = path.parent.name.rsplit("-seed", 1)
-            assert list(found.policies) == [algo] and (found.run["algo"], found.run["seed"]) == (algo, int(seed))
+            # its mean test, and its sampled test where the run was made with both (fedv2g.experiment)
+            assert list(found.policies) in ([algo], [algo, algo + SAMPLED])
+            assert (found.run["algo"], found.run["seed"]) == (algo, int(seed))
         if path.name == "clairvoyant.json":
             assert list(found.policies) == ["clairvoyant"] and "upper_bound_sum" in found.policies["clairvoyant"]
         again = write_eval(tmp_path / path.name, found.policies, found.run)
