@@ -164,7 +164,11 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
         for name, r in reports.items():
             doc[name]["sigma_g_decline"] = sigma_g_decline(r.sigma_g_mw, reports[reference].sigma_g_mw)
     write_eval(out / EVAL_FILE, doc, {"algo": algo, "seed": seed})
-    table = markdown_table(reports, reference=reference)
+    from common.algorithms import head
+
+    drawn = f"its seeded draws (seed {SAMPLED_TEST_SEED})" if mode == "sample" else "its mean action"
+    table = (markdown_table(reports, reference=reference)
+             + f"\n{algo}: the {head(algo)} policy head, tested by {drawn}")
     atomic_write(out / "table.md", table + "\n")
     plot_power_change(trace, out / "power_change.png", f"{algo}: g_t on {days} held-out weekdays")
     if as_json:
