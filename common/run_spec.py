@@ -308,11 +308,11 @@ PROFILES: dict[str, dict[str, Any]] = {
     # is measured in docs/modeling-choices.md ("Learning on the quick budget").
     "quick": {},
     # The README's main job: quick's budget for the discrete head (fedsac-discrete), its learned reward scaled by 0.1
-    # so that the temperature keeps the policy stochastic, tested by its seeded draws (docs/modeling-choices.md,
-    # "The discrete head, priors and a fleet out of lockstep, measured").
+    # so that the temperature keeps the policy stochastic, each EV's own phase in its state, tested by its seeded
+    # draws (docs/modeling-choices.md, "The discrete head, priors and a fleet out of lockstep, measured").
     # One torch thread: these small networks gain nothing from a second one on 2 cores, and the run computes the same
     # numbers on a machine of any core count.
-    "quick-discrete": {"reward_scale": 0.1, "test_action": "sample", "torch_threads": 1},
+    "quick-discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
     # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
     "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
               "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},

@@ -24,7 +24,7 @@ from background import REPO, SEEDS
 from common.run_spec import build_spec
 from fedv2g.results import read_eval
 
-PLACE = 0.6  # the main job's least place between random (0) and the clairvoyant schedule (1)
+PLACE = 0.62  # the main job's least place between random (0) and the clairvoyant schedule (1)
 ALGO = "fedsac-discrete"
 BEATS = ("always-max", "least-laxity", "spread")  # the hand-written fleets it must stand above on every seed
 CLAIRVOYANT = REPO / "results" / "study" / "runs" / "clairvoyant.json"
