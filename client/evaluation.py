@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import asdict, dataclass, field
-from typing import Protocol
+from typing import Any, Protocol, Self
 
 import gymnasium as gym
 import numpy as np
@@ -111,8 +111,7 @@ class RuleBasedPolicy:
     @classmethod
     def for_env(cls, env: FleetEnv) -> RuleBasedPolicy:
         """The rule for an environment: its action bounds, slot length and state layout."""
-        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
-                        history_hours=env.config.prices.history_hours)
+        return cls.over(env.action_space, **_layout(env))
 
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         seen = read_need(obs, self.a_max, self.slot_hours, self.history_hours)
@@ -125,8 +124,39 @@ class RuleBasedPolicy:
         return rate.astype(np.float32).reshape(-1, 1)
 
 
+def _layout(env: FleetEnv) -> dict[str, Any]:
+    """An environment's slot length and its state's price history, as the rules take them."""
+    return {"slot_hours": env.config.battery.slot_hours, "history_hours": env.config.prices.history_hours}
+
+
 @dataclass
-class LeastLaxityPolicy:
+class DeadlineCharger:
+    """What the chargers that read only the deadline share (LeastLaxityPolicy, SpreadPolicy): the maximum rate
+    a_max they charge at, and the slot length and state layout read_need reads the need with."""
+
+    a_max: float
+    slot_hours: float = 1.0
+    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
+
+    def __post_init__(self) -> None:
+        if not self.a_max > 0.0:
+            raise ValueError(f"{type(self).__name__} needs a_max > 0, got {self.a_max}")
+
+    @classmethod
+    def over(cls, action_space: gym.spaces.Box, slot_hours: float = 1.0, history_hours: int | None = None,
+             **extra: Any) -> Self:
+        """The charger with an environment's maximum rate (and its state's price history); `extra`: its own
+        fields (SpreadPolicy's seed)."""
+        return cls(float(action_space.high.max()), slot_hours, history_hours, **extra)
+
+    @classmethod
+    def for_env(cls, env: FleetEnv, **extra: Any) -> Self:
+        """The charger for an environment: its action bounds, slot length and state layout."""
+        return cls.over(env.action_space, **_layout(env), **extra)
+
+
+@dataclass
+class LeastLaxityPolicy(DeadlineCharger):
     """Least laxity first, after ACN-Sim's LLF scheduler, each EV on its own observation: an EV charges as
     late as it can and still reach its SoC^d by its anxiety onset t_x.
 
@@ -141,26 +171,6 @@ class LeastLaxityPolicy:
     interface and changes nothing.
     """
 
-    a_max: float
-    slot_hours: float = 1.0
-    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
-
-    def __post_init__(self) -> None:
-        if not self.a_max > 0.0:
-            raise ValueError(f"LeastLaxityPolicy needs a_max > 0, got {self.a_max}")
-
-    @classmethod
-    def over(cls, action_space: gym.spaces.Box, slot_hours: float = 1.0,
-             history_hours: int | None = None) -> LeastLaxityPolicy:
-        """The charger with an environment's maximum rate (and its state's price history)."""
-        return cls(float(action_space.high.max()), slot_hours, history_hours)
-
-    @classmethod
-    def for_env(cls, env: FleetEnv) -> LeastLaxityPolicy:
-        """The charger for an environment: its action bounds, slot length and state layout."""
-        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
-                        history_hours=env.config.prices.history_hours)
-
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         seen = read_need(obs, self.a_max, self.slot_hours, self.history_hours)
         rate = np.where(seen.must_charge, self.a_max, 0.0)
@@ -168,7 +178,7 @@ class LeastLaxityPolicy:
 
 
 @dataclass
-class SpreadPolicy:
+class SpreadPolicy(DeadlineCharger):
     """Least laxity first randomised (LeastLaxityPolicy): each EV spreads the charging it still needs over
     the slack it has left, at random slots, so that EVs with the same deadline do not all charge in the same
     last slots (least laxity first de-synchronised, the fleet's g_t spread out).
@@ -186,28 +196,12 @@ class SpreadPolicy:
     changes nothing (the draws are the policy, as RandomPolicy's).
     """
 
-    a_max: float
-    slot_hours: float = 1.0
-    history_hours: int | None = None  # the state's price history; set it where the state has more (observe_grid)
     seed: int = 0
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
-        if not self.a_max > 0.0:
-            raise ValueError(f"SpreadPolicy needs a_max > 0, got {self.a_max}")
+        super().__post_init__()
         self.rng = np.random.default_rng(self.seed)
-
-    @classmethod
-    def over(cls, action_space: gym.spaces.Box, slot_hours: float = 1.0, history_hours: int | None = None,
-             seed: int = 0) -> SpreadPolicy:
-        """The charger with an environment's maximum rate (and its state's price history), seeded."""
-        return cls(float(action_space.high.max()), slot_hours, history_hours, seed)
-
-    @classmethod
-    def for_env(cls, env: FleetEnv, seed: int = 0) -> SpreadPolicy:
-        """The charger for an environment: its action bounds, slot length and state layout, seeded."""
-        return cls.over(env.action_space, slot_hours=env.config.battery.slot_hours,
-                        history_hours=env.config.prices.history_hours, seed=seed)
 
     def probability(self, obs: np.ndarray) -> np.ndarray:
         """p_t per EV, (N,) float64, without drawing."""
@@ -353,7 +347,7 @@ def reference_policy(name: str, env: FleetEnv, seed: int) -> Policy:
     if name == "least-laxity":
         return LeastLaxityPolicy.for_env(env)
     if name == "spread":
-        return SpreadPolicy.for_env(env, seed)
+        return SpreadPolicy.for_env(env, seed=seed)
     raise ValueError(f"unknown reference {name!r}; choose one of {', '.join(REFERENCES)}")
 
 

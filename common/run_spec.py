@@ -302,17 +302,23 @@ def identity_keys() -> tuple[str, ...]:
                  if (f.json_schema_extra or {}).get("identity"))  # type: ignore[union-attr]
 
 
+# The settings a policy head (common.algorithms.head) learns with, over any budget: `quick-discrete` is quick with
+# the discrete head's, and the studies (`fedv2g experiment run`) run every algorithm of a head with its own. The
+# discrete head's learned reward is scaled by 0.1 so that the temperature keeps the policy stochastic, each EV has its
+# own phase in its state, and the policy is tested by its seeded draws (docs/modeling-choices.md, "The discrete head,
+# priors and a fleet out of lockstep, measured"). One torch thread: these small networks gain nothing from a second
+# one on 2 cores, and the run computes the same numbers on a machine of any core count.
+HEAD_TUNING: dict[str, dict[str, Any]] = {
+    "discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
+}
+
 # The named runs: overrides of RunSpec's defaults (field names), each written once.
 PROFILES: dict[str, dict[str, Any]] = {
     # The defaults: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's settings
     # is measured in docs/modeling-choices.md ("Learning on the quick budget").
     "quick": {},
-    # The README's main job: quick's budget for the discrete head (fedsac-discrete), its learned reward scaled by 0.1
-    # so that the temperature keeps the policy stochastic, each EV's own phase in its state, tested by its seeded
-    # draws (docs/modeling-choices.md, "The discrete head, priors and a fleet out of lockstep, measured").
-    # One torch thread: these small networks gain nothing from a second one on 2 cores, and the run computes the same
-    # numbers on a machine of any core count.
-    "quick-discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
+    # The README's main job: quick's budget with the discrete head's tuning (fedsac-discrete).
+    "quick-discrete": HEAD_TUNING["discrete"],
     # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
     "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
               "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},

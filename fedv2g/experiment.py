@@ -4,8 +4,9 @@
     fedv2g experiment table --out results/study        (run writes the tables and figures too)
     fedv2g experiment figures --out results/study
 
-A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the profile's settings, then the
-held-out evaluation of its last round (deterministic policy, the world's test protocol). Every run keeps
+A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the profile's settings and its policy
+head's tuning (common.run_spec.HEAD_TUNING), then the held-out evaluation of its last round on the world's test
+protocol, by its mean action and by its seeded draws. Every run keeps
 its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eval.json in the layout of
 fedv2g.results); a finished run (one with eval.json) is never redone, a stopped one resumes from its last
 round, and a changed setting is refused naming it (the experiment's settings are recorded in
@@ -24,9 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from client.evaluation import REFERENCES
-from common.algorithms import ALGOS
+from common.algorithms import ALGOS, head
 from common.files import atomic_write
-from common.run_spec import RunSpec, build_spec, from_train_config
+from common.run_spec import HEAD_TUNING, RunSpec, build_spec, from_train_config
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
@@ -37,24 +38,33 @@ PER_RUN = ("algo", "seed", "device", "torch-threads")
 
 
 def run_config(profile: str, algo: str, seed: int, device: str = "cpu") -> RunSpec:
+    """One run's settings: the profile's, with the tuning of the algorithm's policy head (HEAD_TUNING)."""
     if profile not in PROFILES:
         raise ValueError(f"unknown experiment profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    return build_spec(profile, {"algo": algo, "seed": seed, "device": device})
+    return build_spec(profile, {**HEAD_TUNING.get(head(algo), {}), "algo": algo, "seed": seed, "device": device})
+
+
+def _tuning() -> dict[str, dict[str, Any]]:
+    """HEAD_TUNING in run-config spelling, less what a run may differ in (PER_RUN)."""
+    return {name: {k.replace("_", "-"): v for k, v in tuned.items() if k.replace("_", "-") not in PER_RUN}
+            for name, tuned in HEAD_TUNING.items()}
 
 
 def _settings(profile: str) -> dict[str, Any]:
     """What an experiment's runs are made of: a resumed experiment must keep it."""
     spec = run_config(profile, "fedsac", 0).to_flower()
-    return {"profile": profile, "spec": {k: v for k, v in spec.items() if k not in PER_RUN}}
+    return {"profile": profile, "spec": {k: v for k, v in spec.items() if k not in PER_RUN}, "tuning": _tuning()}
 
 
 def _recorded(saved: dict[str, Any]) -> dict[str, Any]:
     """An experiment file's settings as _settings gives them; a file of the local engine's earlier config
-    layout ("train": rounds, loop, agent and a whole world) is read into the run spec's fields."""
-    if "train" not in saved:
-        return saved
-    flower = RunSpec.model_validate(from_train_config(saved["train"])).to_flower()
-    return {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
+    layout ("train": rounds, loop, agent and a whole world) is read into the run spec's fields. A file written
+    before the heads' tuning was recorded holds only Gaussian and deterministic runs, which no tuning touches: it
+    is read as holding today's (a discrete run of other settings is still refused, by its own checkpoint)."""
+    if "train" in saved:
+        flower = RunSpec.model_validate(from_train_config(saved["train"])).to_flower()
+        saved = {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
+    return {"tuning": _tuning(), **saved}
 
 
 def check_settings(out: Path, profile: str) -> None:

@@ -95,9 +95,29 @@ def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_pa
     path.write_text(json.dumps({"profile": "tiny", "quick": quick, "train": train}))
     check_settings(tmp_path, "tiny")
     recorded = json.loads(path.read_text())
-    assert set(recorded) == {"profile", "spec"} and recorded["spec"]["num-evs"] == 4
+    assert set(recorded) == {"profile", "spec", "tuning"} and recorded["spec"]["num-evs"] == 4
     path.write_text(json.dumps({"profile": "tiny", "quick": quick, "train": {**train, "episodes_per_round": 7}}))
     with pytest.raises(ValueError, match="spec.episodes-per-round = 7 in the experiment, 1 now"):
+        check_settings(tmp_path, "tiny")
+
+
+def test_each_head_runs_with_its_tuning_and_a_changed_tuning_is_refused(tmp_path: Path) -> None:
+    """A study runs the discrete head with HEAD_TUNING's settings over the profile's and the Gaussian as the profile
+    sets it; experiment.json records the tuning, and a folder whose tuning differs is refused, naming it."""
+    from common.run_spec import HEAD_TUNING, build_spec
+    from fedv2g.experiment import EXPERIMENT_FILE, check_settings, run_config
+
+    discrete, gaussian = run_config("study", "fedsac-discrete", 1), run_config("study", "fedsac", 1)
+    assert discrete == build_spec("study", {**HEAD_TUNING["discrete"], "algo": "fedsac-discrete", "seed": 1})
+    assert (discrete.reward_scale, discrete.ev_phase, discrete.test_action) == (0.1, True, "sample")
+    assert gaussian == build_spec("study", {"algo": "fedsac", "seed": 1}) and gaussian.reward_scale == 1.0
+    assert build_spec("quick-discrete") == build_spec("quick", HEAD_TUNING["discrete"])  # the main job's
+    check_settings(tmp_path, "tiny")
+    settings = json.loads((tmp_path / EXPERIMENT_FILE).read_text())
+    assert settings["tuning"]["discrete"] == {"reward-scale": 0.1, "ev-phase": True, "test-action": "sample"}
+    settings["tuning"]["discrete"]["reward-scale"] = 1.0
+    (tmp_path / EXPERIMENT_FILE).write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match="tuning.discrete.reward-scale = 1.0 in the experiment, 0.1 now"):
         check_settings(tmp_path, "tiny")
 
 

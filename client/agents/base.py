@@ -120,6 +120,7 @@ class BatchedAgent:
 
     FEDERATED: tuple[str, ...] = ()
     TARGETS: tuple[tuple[str, str], ...] = ()
+    CRITICS: tuple[str, ...] = ()
 
     def __init__(
         self,
@@ -234,6 +235,10 @@ class BatchedAgent:
         # kernel (one pass per tensor) measured 1.8 ms for SAC's three optimisers at N=30 vs 9.3 ms
         # with foreach on this CPU.
         return torch.optim.Adam(list(params), lr=lr, fused=True)
+
+    def _critic_optimizer(self, lr: float) -> torch.optim.Optimizer:
+        """One Adam over every critic in CRITICS, in that order."""
+        return self._optimizer(iter([p for name in self.CRITICS for p in self.nets[name].parameters()]), lr)
 
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -24,16 +24,17 @@ client.agents.sac: means over each agent's batch, sums over agents.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable
 
 import numpy as np
 import torch
+from torch import nn
 
-from client.agents.base import STREAM_PHASE, BatchedAgent, agent_seed, soft_update
+from client.agents.base import STREAM_PHASE, agent_seed
 from client.agents.config import DiscreteSACConfig
 from client.agents.networks import CategoricalActor, LevelCritic
 from client.agents.replay import Batch
-from client.agents.sac import Temperature, critic_loss
+from client.agents.sac import SoftActorCritic, critic_loss
 
 
 def discrete_soft_value(probs: torch.Tensor, log_probs: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor,
@@ -55,49 +56,20 @@ def discrete_temperature_loss(log_alpha: torch.Tensor, probs: torch.Tensor, log_
     return (-log_alpha.exp()[:, None] * inner).mean(-1)
 
 
-class DiscreteSACAgent(BatchedAgent):
+class DiscreteSACAgent(SoftActorCritic):
     """N independent SAC-Discrete agents (categorical actor, twin Q(s, .) critics, targets, alpha_i)."""
 
-    FEDERATED = ("actor", "critic1", "critic2")
-    TARGETS = (("critic1", "critic1_target"), ("critic2", "critic2_target"))
-    CRITICS = ("critic1", "critic2")
-    TARGET_CRITICS = ("critic1_target", "critic2_target")
+    config: DiscreteSACConfig
 
-    def __init__(
-        self,
-        config: DiscreteSACConfig,
-        agent_ids: Sequence[int] | int,
-        seed: int,
-        device: torch.device | str = "cpu",
-        chunk_size: int | None = None,
-    ) -> None:
-        super().__init__(config, agent_ids, seed, device, chunk_size)
-        self.config: DiscreteSACConfig = config
-        c, g = config, self.init_generators
+    def _networks(self) -> tuple[nn.Module, Callable[[], nn.Module]]:
+        c, g = self.config, self.init_generators
         k = len(c.levels)
         self.levels = torch.tensor(c.levels, dtype=torch.float32, device=self.device)
-        self._levels_np = np.asarray(c.levels, dtype=np.float32)
-
-        def critic() -> LevelCritic:
-            return LevelCritic(c.net_obs_dim, k, c.critic_hidden, g, c.critic_layer_norm)
-
-        self.nets.update(dict(actor=CategoricalActor(c.net_obs_dim, k, c.actor_hidden, g), critic1=critic(),
-                              critic2=critic(), critic1_target=critic(), critic2_target=critic(),
-                              temperature=Temperature(self.n_agents, c.init_alpha)))
-        self.nets.to(self.device)
-        self.copy_online_to_targets()
         # (N, 1, 1): agent i's phase from its own (seed, id) stream, so it does not depend on its neighbours
         phases = [np.random.default_rng(agent_seed(self.seed, i, STREAM_PHASE)).random() for i in self.agent_ids]
         self.phase = torch.tensor(phases, dtype=torch.float32, device=self.device)[:, None, None]
-        self.actor = self.nets["actor"]
-        self.temperature: Temperature = self.nets["temperature"]  # type: ignore[assignment]
-        self.target_entropy = c.resolved_target_entropy
-        critic_params = [p for name in self.CRITICS for p in self.nets[name].parameters()]
-        self.optimizers = {
-            "actor": self._optimizer(self.actor.parameters(), c.actor_lr),
-            "critic": self._optimizer(iter(critic_params), c.critic_lr),
-            "temperature": self._optimizer(self.temperature.parameters(), c.alpha_lr),
-        }
+        return (CategoricalActor(c.net_obs_dim, k, c.actor_hidden, g),
+                lambda: LevelCritic(c.net_obs_dim, k, c.critic_hidden, g, c.critic_layer_norm))
 
     # ---------------------------------------------------------------- levels
     def level_index(self, actions: torch.Tensor) -> torch.Tensor:
@@ -108,7 +80,7 @@ class DiscreteSACAgent(BatchedAgent):
         """The level of a warm-up draw uniform over [action_low, action_high]: uniform over the K levels."""
         c, k = self.config, len(self.config.levels)
         u = (np.asarray(actions, dtype=np.float64) - c.action_low) / (c.action_high - c.action_low)
-        return self._levels_np[np.clip(np.floor(u * k).astype(np.int64), 0, k - 1)]
+        return np.asarray(c.levels, dtype=np.float32)[np.clip(np.floor(u * k).astype(np.int64), 0, k - 1)]
 
     def inputs(self, obs: torch.Tensor, sl: slice = slice(None)) -> torch.Tensor:
         """The networks' input for agents `sl`: the state, and each agent's phase beside it (config.ev_phase)."""
@@ -180,17 +152,5 @@ class DiscreteSACAgent(BatchedAgent):
 
         # Temperature, Eq. (23), with the actor step's policy.
         a_loss = discrete_temperature_loss(self.temperature.log_alpha, probs_all, log_probs_all, self.target_entropy)
-        self.optimizers["temperature"].zero_grad(set_to_none=True)
-        a_loss.sum().backward()
-        self.optimizers["temperature"].step()
-
-        for online, target_net in self.TARGETS:
-            soft_update(self.nets[target_net], self.nets[online], c.tau)
-        self.n_updates += 1
-        return {
-            "critic_loss": q_loss.cpu().numpy(),
-            "actor_loss": pi_loss.cpu().numpy(),
-            "alpha_loss": a_loss.detach().cpu().numpy(),
-            "alpha": alpha.cpu().numpy(),
-            "entropy": (-(probs_all * log_probs_all).sum(-1).mean(-1)).cpu().numpy(),
-        }
+        return self._close_update(a_loss, {"critic_loss": q_loss, "actor_loss": pi_loss, "alpha": alpha,
+                                           "entropy": -(probs_all * log_probs_all).sum(-1).mean(-1)})

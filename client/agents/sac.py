@@ -24,14 +24,14 @@ agent's gradient is exactly its single-agent gradient (a mean over agents would 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from client.agents.base import BatchedAgent, ChunkParams, per_agent_noise, soft_update, squash_to_bounds
-from client.agents.config import SACConfig
+from client.agents.config import DiscreteSACConfig, SACConfig
 from client.agents.networks import Critic, GaussianActor
 from client.agents.replay import Batch
 
@@ -104,55 +104,67 @@ class Temperature(nn.Module):
         return self.log_alpha.exp()
 
 
-class SACAgent(BatchedAgent):
-    """N independent SAC agents (actor phi_i, twin critics theta_i^k, targets, alpha_i) on one agent axis."""
+class SoftActorCritic(BatchedAgent):
+    """What both SAC heads share (SACAgent's Gaussian, client.agents.discrete_sac's levels): an actor, twin
+    critics and their targets (built in that order from each agent's init stream), a per-agent temperature
+    alpha_i, their optimisers, and the update's last steps."""
 
-    FEDERATED = ("actor", "critic1", "critic2")
-    TARGETS = (("critic1", "critic1_target"), ("critic2", "critic2_target"))
-    CRITICS = ("critic1", "critic2")
-    TARGET_CRITICS = ("critic1_target", "critic2_target")
+    CRITICS: tuple[str, ...] = ("critic1", "critic2")
+    TARGET_CRITICS: tuple[str, ...] = ("critic1_target", "critic2_target")
+    FEDERATED: tuple[str, ...] = ("actor", *CRITICS)
+    TARGETS: tuple[tuple[str, str], ...] = tuple(zip(CRITICS, TARGET_CRITICS, strict=True))
 
     def __init__(
         self,
-        config: SACConfig,
+        config: SACConfig | DiscreteSACConfig,
         agent_ids: Sequence[int] | int,
         seed: int,
         device: torch.device | str = "cpu",
         chunk_size: int | None = None,
     ) -> None:
         super().__init__(config, agent_ids, seed, device, chunk_size)
-        self.config: SACConfig = config
-        c, g = config, self.init_generators
-        self.low, self.high = c.action_low, c.action_high
-        self.scale = (c.action_high - c.action_low) / 2.0
-        actor = GaussianActor(c.obs_dim, c.act_dim, c.actor_hidden, g, c.log_std_min, c.log_std_max)
-        critic1 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm)
-        critic2 = Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm)
-        self.nets.update(
-            dict(
-                actor=actor,
-                critic1=critic1,
-                critic2=critic2,
-                critic1_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm),
-                critic2_target=Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm),
-                temperature=Temperature(self.n_agents, c.init_alpha),
-            )
-        )
+        c = config
+        actor, critic = self._networks()
+        nets = {"actor": actor, **{name: critic() for name in (*self.CRITICS, *self.TARGET_CRITICS)}}
+        self.nets.update({**nets, "temperature": Temperature(self.n_agents, c.init_alpha)})
         self.nets.to(self.device)
         self.copy_online_to_targets()
-        self.actor, self.critic1, self.critic2 = (
-            self.nets["actor"],
-            self.nets["critic1"],
-            self.nets["critic2"],
-        )
-        self.critic1_target, self.critic2_target = self.nets["critic1_target"], self.nets["critic2_target"]
+        self.actor = self.nets["actor"]
         self.temperature: Temperature = self.nets["temperature"]  # type: ignore[assignment]
         self.target_entropy = c.resolved_target_entropy
         self.optimizers = {
-            "actor": self._optimizer(actor.parameters(), c.actor_lr),
-            "critic": self._optimizer(iter([*critic1.parameters(), *critic2.parameters()]), c.critic_lr),
+            "actor": self._optimizer(self.actor.parameters(), c.actor_lr),
+            "critic": self._critic_optimizer(c.critic_lr),
             "temperature": self._optimizer(self.temperature.parameters(), c.alpha_lr),
         }
+
+    def _networks(self) -> tuple[nn.Module, Callable[[], nn.Module]]:
+        """The head's actor and a maker of one (batched) critic, from the agent's init streams."""
+        raise NotImplementedError
+
+    def _close_update(self, a_loss: torch.Tensor, stats: dict[str, torch.Tensor]) -> dict[str, np.ndarray]:
+        """The update's last steps: alpha by its loss `a_loss` (N,), the targets' Polyak step; `stats` and the
+        temperature's as arrays."""
+        self.optimizers["temperature"].zero_grad(set_to_none=True)
+        a_loss.sum().backward()
+        self.optimizers["temperature"].step()
+        for online, target in self.TARGETS:
+            soft_update(self.nets[target], self.nets[online], self.config.tau)
+        self.n_updates += 1
+        return {name: value.detach().cpu().numpy() for name, value in {**stats, "alpha_loss": a_loss}.items()}
+
+
+class SACAgent(SoftActorCritic):
+    """N independent SAC agents (actor phi_i, twin critics theta_i^k, targets, alpha_i) on one agent axis."""
+
+    config: SACConfig
+
+    def _networks(self) -> tuple[nn.Module, Callable[[], nn.Module]]:
+        c, g = self.config, self.init_generators
+        self.low, self.high = c.action_low, c.action_high
+        self.scale = (c.action_high - c.action_low) / 2.0
+        return (GaussianActor(c.obs_dim, c.act_dim, c.actor_hidden, g, c.log_std_min, c.log_std_max),
+                lambda: Critic(c.obs_dim, c.act_dim, c.critic_hidden, g, c.critic_layer_norm))
 
     # ---------------------------------------------------------------- policy
     def sample_action(
@@ -232,17 +244,5 @@ class SACAgent(BatchedAgent):
 
         # Temperature, Eq. (23), with the log-probs of the actor step.
         a_loss = temperature_loss(self.temperature.log_alpha, log_prob, self.target_entropy)
-        self.optimizers["temperature"].zero_grad(set_to_none=True)
-        a_loss.sum().backward()
-        self.optimizers["temperature"].step()
-
-        soft_update(self.critic1_target, self.critic1, c.tau)
-        soft_update(self.critic2_target, self.critic2, c.tau)
-        self.n_updates += 1
-        return {
-            "critic_loss": q_loss.cpu().numpy(),
-            "actor_loss": pi_loss.cpu().numpy(),
-            "alpha_loss": a_loss.detach().cpu().numpy(),
-            "alpha": alpha.cpu().numpy(),
-            "entropy": (-log_prob.mean(-1)).cpu().numpy(),
-        }
+        return self._close_update(a_loss, {"critic_loss": q_loss, "actor_loss": pi_loss, "alpha": alpha,
+                                           "entropy": -log_prob.mean(-1)})

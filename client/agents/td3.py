@@ -52,10 +52,9 @@ class TD3Agent(BatchedAgent):
         self.nets.to(self.device)
         self.copy_online_to_targets()
         self.actor, self.actor_target = self.nets["actor"], self.nets["actor_target"]
-        critic_params = [p for k in self.CRITICS for p in self.nets[k].parameters()]
         self.optimizers = {
             "actor": self._optimizer(self.actor.parameters(), c.actor_lr),
-            "critic": self._optimizer(iter(critic_params), c.critic_lr),
+            "critic": self._critic_optimizer(c.critic_lr),
         }
 
     # What sets DDPG apart (DDPGAgent overrides these three).
