@@ -4,7 +4,7 @@ Each round, the EV loads its local state from disk (replay buffer, optimizers, t
 RNG states, one file per round in `state-dir`/ev-K/; Flower starts a fresh ClientApp process per
 message), takes the global actor and critics from the server's message (fedsac), runs the round's
 episodes (client.rounds: the whole round again from that state if the grid goes away), and replies
-with its actor and critics and its per-episode rewards. Its driving data
+with its actor and critics, its per-episode rewards and idle slots, and its replay buffer's size. Its driving data
 never leaves it: the grid sees its power, the server its weights.
 
 Node config (per SuperNode): `partition-id` (the EV's index in the fleet), `num-partitions`
@@ -81,7 +81,8 @@ def train(msg: Message, context: Context) -> Message:
         ARRAYS: packed, layout_key(ARRAYS): layout,
         METRICS: MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,
                                  "anxiety": done.anxiety, "grid": done.grid, "mean-sum": float(np.mean(done.sum)),
-                                 "tries": done.tries, "updates": agent.n_updates}),
+                                 "tries": done.tries, "updates": agent.n_updates, "idle": done.idle,
+                                 "replay": len(agent.replay)}),
     })
     return Message(content=content, reply_to=msg)
 

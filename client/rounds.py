@@ -54,6 +54,7 @@ class RoundResult:
     power: list[float] = field(default_factory=list)
     anxiety: list[float] = field(default_factory=list)
     grid: list[float] = field(default_factory=list)
+    idle: list[int] = field(default_factory=list)  # per episode: slots the grid did not count for the EV
     tries: int = 1
     carry: Carry | None = None  # where the EV's continuous training simulation stands (train_protocol)
 
@@ -114,6 +115,7 @@ def train_round(cfg: RunSpec, k: int, first: int, episodes: int, start_state: Pa
                     result.power.append(m.power)
                     result.anxiety.append(m.anxiety)
                     result.grid.append(m.grid)
+                    result.idle.append(m.idle)
                 result.carry = env.carry_state() if env.can_carry else None
             return result
         except GridUnavailableError as exc:

@@ -96,9 +96,11 @@ class EpisodeMetrics:
     g_std_mw: float
     v_min_pu: float
     per_ev_sum: np.ndarray  # (N,)
+    idle: int = 0  # EV-slots the grid did not count (a late EV's); a distributed EV reports them
 
     def row(self) -> dict[str, float | int | str]:
-        return {k: v for k, v in self.__dict__.items() if k != "per_ev_sum"}
+        """The local engine's metrics.csv row (an in-process grid counts every slot: no idle column)."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("per_ev_sum", "idle")}
 
 
 def warmup_actions(run_seed: int, episode: int, ev_indices: np.ndarray, n_slots: int,
@@ -250,5 +252,5 @@ def run_episode(
         sum=float(comps["r_sum"].mean()), power=float(comps["r_power"].mean()),
         anxiety=float(comps["r_anxiety"].mean()), grid=float(comps["r_grid"].mean()),
         learn=float(comps["learn"].mean()), g_mean_mw=float(g.mean()), g_std_mw=float(g.std()),
-        v_min_pu=float(np.min(v_min)), per_ev_sum=comps["r_sum"].copy(),
+        v_min_pu=float(np.min(v_min)), per_ev_sum=comps["r_sum"].copy(), idle=int((~counted).sum()),
     )

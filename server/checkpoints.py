@@ -77,12 +77,14 @@ def rebuild_metrics(path: Path, last: int) -> None:
 
 
 def append_metrics(path: Path, rnd: int, rows: list[dict]) -> None:
-    """One metrics.csv row per EV and episode of round `rnd` (`rows`: the replies' RoundMetrics.row())."""
+    """One metrics.csv row per EV and episode of round `rnd` (`rows`: the replies' RoundMetrics.row()); `idle`
+    is the EV's slots the grid did not count in that episode (empty where its reply does not say)."""
     new = not path.exists()
     with path.open("a", newline="") as f:
         writer = csv.writer(f)
         if new:
-            writer.writerow(["round", "ev", "episode_in_round", "sum", "power", "anxiety", "grid"])
+            writer.writerow(["round", "ev", "episode_in_round", "sum", "power", "anxiety", "grid", "idle"])
         for r in rows:
+            idle = r.get("idle") or [""] * len(r["sum"])
             for j, s in enumerate(r["sum"]):
-                writer.writerow([rnd, r["ev"], j, s, r["power"][j], r["anxiety"][j], r["grid"][j]])
+                writer.writerow([rnd, r["ev"], j, s, r["power"][j], r["anxiety"][j], r["grid"][j], idle[j]])

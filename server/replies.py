@@ -42,6 +42,9 @@ class RoundMetrics(BaseModel):
     grid: list[float] = Field(description="per episode: grid reward, eq. (16)")
     mean_sum: float = Field(description="mean of `sum`")
     updates: int = Field(0, ge=0, description="gradient updates the EV's agent has made so far (0: still warming up)")
+    idle: list[int] = Field(default_factory=list, description="per episode: the EV's slots the grid did not count "
+                            "(empty in replies of ClientApps that do not report them)")
+    replay: int | None = Field(None, ge=0, description="transitions in the EV's replay buffer at the round's end")
 
     @model_validator(mode="after")
     def _one_value_per_episode(self) -> RoundMetrics:
@@ -51,6 +54,8 @@ class RoundMetrics(BaseModel):
                 raise ValueError(f"{name} has {len(values)} values for {self.episodes} episodes")
             if not all(np.isfinite(values)):
                 raise ValueError(f"{name} holds a non-finite value: {values}")
+        if self.idle and (len(self.idle) != self.episodes or min(self.idle) < 0):
+            raise ValueError(f"idle must hold one count >= 0 per episode, got {self.idle}")
         return self
 
     def row(self) -> dict[str, Any]:

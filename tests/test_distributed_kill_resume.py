@@ -32,6 +32,7 @@ from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd, process
 
 from common.processes import process_tree, start_time
 from fedv2g.launch import command_line
+from fedv2g.run_check import check_run
 from server.checkpoints import arrays_sha256
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
@@ -159,3 +160,6 @@ def test_resumed_run_ends_with_the_uninterrupted_runs_model(runs, victim):
         assert sorted(p.name for p in (killed.out / "ev-state" / f"ev-{k}").iterdir()) == ["round-000.pt",
                                                                                               "round-001.pt"]
     print(f"{victim}: the resumed run's final model equals the uninterrupted run's in all {len(model)} arrays")
+    # and every invariant of fedv2g.run_check holds, the uninterrupted run as its twin
+    found = check_run(killed.out, twin=reference)
+    assert found.ok and found.rounds_completed == ROUNDS, found.problems
