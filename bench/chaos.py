@@ -1,0 +1,366 @@
+"""A seeded fault schedule for a real run: `fedv2g launch --local` supervised on loopback, faults injected
+where the grid's clock stands, then every invariant of the run checked (fedv2g.run_check).
+
+    python -m bench.chaos --seed S [--evs 6 --rounds 10 --episodes 2] [--transparent] [--twin DIR]
+                          [--replay report.json] [--out runs/chaos]
+
+A fault is placed by a round, an episode of it and a slot (the grid's Health: the episode running and
+its first slot not yet closed), never by wall time, and lands only where its phase says (else it is
+reported as not landed, and counts as nothing). Processes are found in the launcher's tree by their
+command lines (the grid has a new pid after each restart). The faults of one schedule:
+
+* `ev-kill` (4 rounds): EV k's `flwr-clientapp` SIGKILLed after the round's first slot closed and
+  before its last; the EV's reply is missing from that round and present in the next;
+* `grid-kill-mid`, `grid-kill-between` (after an episode's last slot, before the next one opens) and
+  `grid-kill-late` (an EV's ClientApp stopped past its slot deadline and continued: once the grid logs
+  that EV late, before it has caught up); the launcher restarts the grid, the EVs replay their round;
+* `grid-freeze`: the grid SIGSTOPped for 15 s mid-episode (its deadlines do not count the pause);
+* `superlink-kill` and later `serverapp-kill` (in a round after a grid restart of the same launch),
+  each after an EV wrote its round state and before the round's checkpoint; the launcher exits 2 and the
+  supervisor runs the same command with `--resume`.
+
+`--transparent` keeps only the faults a run must not notice (grid kills mid-episode and between
+episodes, the freeze, the SuperLink and ServerApp resumes: no EV misses a deadline, the deadlines being
+long), whose run must equal its fault-free twin bit for bit (`--twin`, or `--fault-free` to make one).
+The report (last line, and `<out>/chaos-report.json`): the seed, each fault's intended and landed
+position and the recovery it took, `rounds_completed`, `lost_transitions`, `doubled_transitions`, the
+checker's `problems`, `left` (processes of the run alive after it), and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.processes import process_tree  # noqa: E402
+from fedv2g.launch import command_line  # noqa: E402
+from fedv2g.run_check import check_run, file_sha256  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SLOTS = 24
+FREEZE_S = 15.0
+# Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
+EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
+                       r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
+
+
+@dataclass
+class Fault:
+    kind: str
+    round: int
+    episode: int  # the episode of the round (0-based within it)
+    slot: int
+    ev: int = -1
+    landed: dict[str, Any] | None = None  # where it landed: (episode, slot) and what it found
+    recovery: str = ""
+    recovery_s: float | None = None
+
+    def position(self, episodes: int) -> tuple[int, int]:
+        return self.round * episodes + self.episode, self.slot
+
+
+@dataclass
+class Plan:
+    seed: int
+    evs: int
+    rounds: int
+    episodes: int
+    transparent: bool
+    faults: list[Fault] = field(default_factory=list)
+
+
+def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool = False) -> Plan:
+    """The seed's faults. Rounds 1.. are shuffled: four for EV kills, the rest (a < b < ...) hold the
+    SuperLink kill in a, then the grid faults, and the ServerApp kill in the round of the last grid kill
+    (after it), so that the ServerApp dies after a grid restart of the launch the SuperLink's resume began."""
+    rng = random.Random(seed)
+    order = list(range(1, rounds))
+    rng.shuffle(order)
+    plan = Plan(seed, evs, rounds, episodes, transparent)
+    grid_kinds = ["grid-kill-mid", "grid-kill-between", "grid-freeze"] + ([] if transparent else ["grid-kill-late"])
+    ev_rounds = [] if transparent else order[:4]
+    rest = sorted(order[len(ev_rounds):])
+    if len(rest) < len(grid_kinds) + 1:
+        raise ValueError(f"{rounds} rounds hold too few faults: at least {len(ev_rounds) + len(grid_kinds) + 2}")
+    for rnd in ev_rounds:
+        plan.faults.append(Fault("ev-kill", rnd, rng.randrange(episodes), rng.randrange(1, SLOTS - 2),
+                                 rng.randrange(evs)))
+    plan.faults.append(Fault("superlink-kill", rest[0], episodes - 1, SLOTS))
+    rng.shuffle(grid_kinds)
+    grid_rounds = rest[1:1 + len(grid_kinds)]
+    for kind, rnd in zip(grid_kinds, grid_rounds, strict=True):
+        episode = rng.randrange(episodes - 1) if kind == "grid-kill-between" else rng.randrange(episodes)
+        slot = SLOTS if kind == "grid-kill-between" else rng.randrange(3, SLOTS - 4)
+        plan.faults.append(Fault(kind, rnd, episode, slot, rng.randrange(evs) if kind == "grid-kill-late" else -1))
+    last_kill = max(r for k, r in zip(grid_kinds, grid_rounds, strict=True) if k != "grid-freeze")
+    plan.faults.append(Fault("serverapp-kill", last_kill, episodes - 1, SLOTS))
+    plan.faults.sort(key=lambda f: (f.position(episodes), f.kind == "serverapp-kill"))
+    return plan
+
+
+def replayed(report: dict[str, Any]) -> Plan:
+    """The plan a report records, to inject the same faults again."""
+    faults = [Fault(**{k: v for k, v in f.items() if k in ("kind", "round", "episode", "slot", "ev")})
+              for f in report["faults"]]
+    return Plan(report["seed"], report["evs"], report["rounds"], report["episodes"], report["transparent"], faults)
+
+
+class Run:
+    """One supervised `fedv2g launch --local` and the processes of its tree."""
+
+    def __init__(self, out: Path, plan: Plan, settings: str) -> None:
+        self.out, self.plan, self.settings = out, plan, settings
+        self.proc: subprocess.Popen | None = None
+        self.stub: Any = None
+        self.port = 0
+
+    def start(self, resume: bool) -> None:
+        cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(self.plan.evs), "--rounds",
+               str(self.plan.rounds), "--episodes", str(self.plan.episodes), "--seed", str(self.plan.seed),
+               "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else [])]
+        log = (self.out.parent / f"{self.out.name}-launcher.log").open("a")
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
+        self.port = 0
+
+    def processes(self, needle: str) -> list[int]:
+        assert self.proc is not None
+        return [pid for pid in process_tree([self.proc.pid]) if needle in command_line(pid)]
+
+    def grid_pid(self) -> int | None:
+        found = self.processes(" grid serve ")
+        return found[0] if found else None
+
+    def health(self) -> tuple[int, int] | None:
+        import grpc
+
+        from common.proto import grid_pb2 as pb
+        from common.proto import grid_pb2_grpc as pb_grpc
+
+        if not self.port:
+            pid = self.grid_pid()
+            match = re.search(r"--port (\d+)", command_line(pid)) if pid else None
+            if not match:
+                return None
+            self.port = int(match[1])
+            self.stub = pb_grpc.GridStub(grpc.insecure_channel(f"127.0.0.1:{self.port}"))
+        try:
+            h = self.stub.Health(pb.HealthRequest(), timeout=1)
+        except grpc.RpcError:
+            return None
+        return int(h.episode), int(h.slot)
+
+    def clientapp_of(self, ev: int) -> int | None:
+        nodes = [pid for pid in self.processes("flower-supernode") if f"partition-id={ev} " in command_line(pid)]
+        if not nodes:
+            return None
+        tree = process_tree(nodes)
+        apps = [pid for pid in tree if "flwr-clientapp" in command_line(pid)]
+        return apps[0] if apps else None
+
+
+def round_state_written(out: Path, rnd: int) -> bool:
+    return any((out / "ev-state").glob(f"ev-*/round-{rnd:03d}.pt"))
+
+
+def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
+    """Run the plan's launch to its end, injecting each fault where it is placed; the report."""
+    out.mkdir(parents=True, exist_ok=True)
+    run = Run(out / "run", plan, deadlines)
+    seen: dict[str, str] = {}
+    t0 = time.monotonic()
+    pending = list(plan.faults)
+    launches = 0
+    run.start(resume=False)
+    while True:
+        launches += 1
+        while run.proc is not None and run.proc.poll() is None:
+            for path in (run.out / "server").glob("round-*.json"):
+                seen.setdefault(path.name, file_sha256(path))
+            if pending:
+                _try_fault(run, pending, plan, t0)
+            time.sleep(0.02)
+        code = run.proc.returncode if run.proc is not None else None
+        if code == 0:
+            break
+        if code == 2 and launches < 6 and not (run.out / "server" / f"round-{plan.rounds - 1:03d}.json").exists():
+            killed = [f for f in plan.faults if f.kind.endswith("link-kill") or f.kind == "serverapp-kill"]
+            for f in killed:
+                if f.landed is not None and not f.recovery:
+                    f.recovery, f.landed["relaunched_s"] = "resume", round(time.monotonic() - t0, 1)
+            run.start(resume=True)
+            continue
+        raise RuntimeError(f"the launch exited {code}; its output: {out / 'run-launcher.log'}")
+    wall = time.monotonic() - t0
+    found = check_run(run.out, seen=seen, allow_traceback=[EXPECTED_TRACEBACKS])
+    left = [(pid, command_line(pid)) for pid in _processes_of(run.out)]
+    return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
+            "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
+            "landed": sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults),
+            "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left}
+
+
+def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
+    fault = pending[0]
+    e = plan.episodes
+    if fault.kind in ("superlink-kill", "serverapp-kill"):
+        if not round_state_written(run.out, fault.round):
+            return
+        if fault.kind == "serverapp-kill" and not any(
+                f.kind.startswith("grid-kill") and f.round == fault.round and f.recovery for f in plan.faults):
+            return
+        needle = "flower-superlink" if fault.kind == "superlink-kill" else "flwr-serverapp"
+        victims = run.processes(needle)
+        if not victims:
+            return
+        in_phase = not (run.out / "server" / f"round-{fault.round:03d}.json").exists()
+        os.kill(victims[0], signal.SIGKILL)
+        fault.landed = {"in_phase": in_phase, "at_s": round(time.monotonic() - t0, 1), "pid": victims[0]}
+        pending.pop(0)
+        return
+    where = run.health()
+    if where is None:
+        return
+    episode, slot = where
+    target = fault.position(e)
+    first, last = fault.round * e, fault.round * e + e - 1
+    if (episode, slot) < target or not first <= episode <= last:
+        return
+    if fault.kind == "ev-kill":
+        pid = run.clientapp_of(fault.ev)
+        if pid is None:
+            return
+        os.kill(pid, signal.SIGKILL)
+        after = run.health() or where
+        in_phase = (episode, slot) >= (first, 1) and after < (last, SLOTS)
+        fault.landed = {"episode": episode, "slot": slot, "after": after, "in_phase": in_phase}
+        fault.recovery = "reply next round"
+    elif fault.kind == "grid-kill-between":
+        if slot != SLOTS:
+            if episode > target[0]:  # passed its window: try the next episode end of the round
+                fault.episode = min(fault.episode + 1, e - 1)
+            return
+        _kill_grid(run, fault, episode, slot, t0, in_phase=True)
+    elif fault.kind == "grid-kill-mid":
+        _kill_grid(run, fault, episode, slot, t0, in_phase=1 <= slot <= SLOTS - 2)
+    elif fault.kind == "grid-freeze":
+        pid = run.grid_pid()
+        if pid is None:
+            return
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(FREEZE_S)
+        os.kill(pid, signal.SIGCONT)
+        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2, "frozen_s": FREEZE_S}
+        fault.recovery = "the grid's deadlines do not count the pause"
+    elif fault.kind == "grid-kill-late" and not _make_late_then_kill(run, fault, t0):
+        return
+    pending.pop(0)
+
+
+def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in_phase: bool) -> None:
+    pid = run.grid_pid()
+    if pid is None:
+        return
+    os.kill(pid, signal.SIGKILL)
+    killed_at = time.monotonic()
+    fault.landed = {"episode": episode, "slot": slot, "in_phase": in_phase, "pid": pid,
+                    "at_s": round(killed_at - t0, 1)}
+    fault.recovery = "replay"
+    run.port = 0
+    while run.proc is not None and run.proc.poll() is None:  # the launcher's restart: a new grid answers
+        new = run.grid_pid()
+        if new not in (None, pid) and run.health() is not None:
+            fault.recovery_s = round(time.monotonic() - killed_at, 1)
+            return
+        time.sleep(0.1)
+
+
+def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
+    """Stop EV `fault.ev`'s ClientApp past its slot deadline, continue it, and kill the grid once it logs the
+    EV late; False where the ClientApp is not there yet."""
+    pid = run.clientapp_of(fault.ev)
+    if pid is None:
+        return False
+    log = run.out / "logs" / "grid.log"
+    start = log.stat().st_size
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(_slot_deadline(run) + 2.0)
+    os.kill(pid, signal.SIGCONT)
+    late = re.compile(rf"EV 'ev-{fault.ev}' is late: .* it goes on from slot (\d+)")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        with log.open("rb") as f:
+            f.seek(start)
+            match = late.search(f.read().decode(errors="replace"))
+        if match:
+            where = run.health()
+            _kill_grid(run, fault, *(where or (-1, -1)), t0,
+                       in_phase=where is not None and where[1] == int(match[1]))
+            fault.landed = {**(fault.landed or {}), "late_from_slot": int(match[1])}
+            return True
+        time.sleep(0.01)
+    fault.landed = {"in_phase": False, "why": "the grid never logged the EV late"}
+    return True
+
+
+def _slot_deadline(run: Run) -> float:
+    match = re.search(r"slot-deadline-s=([\d.]+)", run.settings)
+    return float(match[1]) if match else 5.0
+
+
+def _processes_of(out: Path) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if str(out.resolve()) in command_line(int(entry.name)) or str(out.resolve()) in os.readlink(entry / "cwd"):
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.chaos", description=__doc__.splitlines()[0])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--evs", type=int, default=6)
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--transparent", action="store_true", help="only the faults a run must not notice")
+    p.add_argument("--fault-free", action="store_true", help="no fault: the twin of a transparent run")
+    p.add_argument("--twin", type=Path, help="a fault-free run's folder (its `run`), to compare bit for bit")
+    p.add_argument("--replay", type=Path, help="a report whose faults to inject again")
+    p.add_argument("--out", type=Path, default=Path("runs/chaos"))
+    args = p.parse_args(argv)
+    plan = replayed(json.loads(args.replay.read_text())) if args.replay else schedule(
+        args.seed, args.evs, args.rounds, args.episodes, args.transparent)
+    if args.fault_free:
+        plan.faults = []
+    # long deadlines where no EV may miss one (a transparent run, its twin); the defaults otherwise
+    deadlines = "slot-deadline-s=60 first-slot-deadline-s=600" if plan.transparent or args.fault_free else ""
+    out = args.out.resolve()
+    if (out / "run").exists():
+        raise SystemExit(f"{out / 'run'} holds a run: choose another --out")
+    report = supervise(plan, out, deadlines=deadlines)
+    if args.twin:
+        twin = check_run(out / "run", twin=args.twin.resolve(), allow_traceback=[EXPECTED_TRACEBACKS])
+        report["twin_problems"] = [p for p in twin.problems if "twin" in p]
+    (out / "chaos-report.json").write_text(json.dumps(report, indent=1))
+    print(json.dumps(report))
+    return 0 if report["ok"] and not report.get("twin_problems") and not report["left"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

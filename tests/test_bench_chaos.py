@@ -1,0 +1,43 @@
+"""bench.chaos's fault schedule: what each seed places where (the supervised runs themselves are the bench's,
+reported in docs/reliability.md)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import pytest
+
+from bench.chaos import SLOTS, replayed, schedule
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_seed_places_every_fault_in_its_phase(seed: int) -> None:
+    plan = schedule(seed, evs=6, rounds=10, episodes=2)
+    kinds = [f.kind for f in plan.faults]
+    assert sorted(kinds) == sorted(["ev-kill"] * 4 + ["grid-kill-mid", "grid-kill-between", "grid-kill-late",
+                                                      "grid-freeze", "superlink-kill", "serverapp-kill"])
+    by = {f.kind: f for f in plan.faults}
+    kills = [f for f in plan.faults if f.kind == "ev-kill"]
+    assert len({f.round for f in kills}) == 4 and all(0 <= f.ev < 6 and 1 <= f.slot < SLOTS - 1 for f in kills)
+    grid = [f for f in plan.faults if f.kind.startswith("grid-")]
+    # the SuperLink dies before every grid fault (they fall in the launch its resume began), the ServerApp
+    # in the round of the last grid kill, after it, and no round holds two faults otherwise
+    assert all(by["superlink-kill"].round < f.round for f in grid)
+    assert by["serverapp-kill"].round == max(f.round for f in grid if f.kind != "grid-freeze")
+    assert plan.faults.index(by["serverapp-kill"]) > max(plan.faults.index(f) for f in grid if "kill" in f.kind)
+    rounds = [f.round for f in plan.faults if f.kind != "serverapp-kill"]
+    assert len(set(rounds)) == len(rounds) and 0 not in rounds
+    assert by["grid-kill-between"].slot == SLOTS and by["grid-kill-between"].episode == 0
+    assert [f.position(2) for f in plan.faults] == sorted(f.position(2) for f in plan.faults)
+    assert schedule(seed, 6, 10, 2).faults == plan.faults  # the seed gives the schedule
+
+
+def test_transparent_schedules_and_replays() -> None:
+    plan = schedule(3, evs=6, rounds=10, episodes=2, transparent=True)
+    assert sorted(f.kind for f in plan.faults) == sorted(["grid-kill-mid", "grid-kill-between", "grid-freeze",
+                                                          "superlink-kill", "serverapp-kill"])
+    report = {"seed": 3, "evs": 6, "rounds": 10, "episodes": 2, "transparent": True,
+              "faults": [{**asdict(f), "landed": {"in_phase": True}} for f in plan.faults]}
+    assert replayed(report).faults == plan.faults  # a report's positions, injected again
+    with pytest.raises(ValueError, match="too few faults"):
+        schedule(0, evs=6, rounds=6, episodes=2)
