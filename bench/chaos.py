@@ -297,19 +297,21 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     os.kill(pid, signal.SIGSTOP)
     time.sleep(_slot_deadline(run) + 2.0)
     os.kill(pid, signal.SIGCONT)
-    late = re.compile(rf"EV 'ev-{fault.ev}' is late: .* it goes on from slot (\d+)")
+    late = re.compile(rf"EV 'ev-{fault.ev}' is late: slots (\d+)-(\d+) of episode (\d+) closed without it")
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         with log.open("rb") as f:
             f.seek(start)
             match = late.search(f.read().decode(errors="replace"))
         if match:
+            # caught up: the EV submits for the slot after the missed ones; the grid still at it is in phase
             where = run.health()
+            upto, episode = int(match[2]), int(match[3])
             _kill_grid(run, fault, *(where or (-1, -1)), t0,
-                       in_phase=where is not None and where[1] == int(match[1]))
-            fault.landed = {**(fault.landed or {}), "late_from_slot": int(match[1])}
+                       in_phase=where is not None and where[0] == episode and where[1] <= upto + 1)
+            fault.landed = {**(fault.landed or {}), "late_slots": [int(match[1]), upto], "late_episode": episode}
             return True
-        time.sleep(0.01)
+        time.sleep(0.005)
     fault.landed = {"in_phase": False, "why": "the grid never logged the EV late"}
     return True
 

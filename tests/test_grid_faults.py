@@ -81,6 +81,16 @@ def test_a_refusal_is_still_a_refusal(grid):
     assert not isinstance(err.value, GridUnavailableError)
 
 
+def test_a_repeat_of_a_closed_slot_is_a_refusal_not_the_grid_gone(grid):
+    """An EV that took the live grid for gone and replays its round meets its own counted slots again: the
+    grid refuses them (ALREADY_EXISTS), and the EV ends its round instead of waiting for a grid that is there."""
+    target, _ = grid
+    with in_episode_zero(target) as link, pytest.raises(
+            GridServiceError, match="refused slot 0 of episode 0: ALREADY_EXISTS") as err:
+        slot(link, 0)  # slot 0 closed with this EV's power counted
+    assert not isinstance(err.value, GridUnavailableError)
+
+
 def test_a_stalled_grid_does_not_count_the_stall_against_an_open_slot(net74):
     """The grid's event loop held for 1.5 s (a stall, as a SIGSTOP or a long solve is) while slot 1, of a
     0.2 s deadline, waits for ev-1, whose submission is read 0.05 s after the loop runs again: it is

@@ -79,10 +79,13 @@ class GridUnavailableError(GridServiceError):
 
 # The statuses the grid gives on purpose (grid.world.WorldError, gRPC's own size limit): a refusal.
 # Anything else, on any call (Join, Episode, the session stream: UNAVAILABLE, INTERNAL after a reset
-# connection, CANCELLED, ...), means the service is not there to answer.
+# connection, CANCELLED, ...), means the service is not there to answer. ALREADY_EXISTS (a slot the grid
+# closed with this EV's power counted) is one: a round replayed against a grid that did not die meets it,
+# and trying again would only meet it again.
 REFUSALS = frozenset({grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.FAILED_PRECONDITION,
                       grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNAUTHENTICATED,
-                      grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED})
+                      grpc.StatusCode.NOT_FOUND, grpc.StatusCode.RESOURCE_EXHAUSTED,
+                      grpc.StatusCode.ALREADY_EXISTS})
 # What a broadcast may take beyond the grid's own deadline for its slot: the solve and the network.
 READ_MARGIN_S = 30.0
 
