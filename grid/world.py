@@ -230,11 +230,12 @@ class GridWorld:
         self._starting_logged = 0.0
         # Catching up (the module's docstring): each kept episode's closed slots in slot order; for each
         # listening EV, the (episode, slot) from which its stream got every broadcast; late submissions
-        # per EV in the running episode (at most one per slot: a loop of them is refused).
+        # per EV and episode of the slots they are for (at most one per slot: a loop of them is refused;
+        # an EV that missed a whole episode makes as many for it while the next one runs).
         self._closed: dict[int, list[SlotResult]] = {}
         self._heard_from: dict[str, tuple[int, int]] = {}
         self._replayed: dict[str, set[tuple[int, int]]] = {}  # of them, sent to its stream since it opened
-        self._late: dict[str, int] = {}
+        self._late: dict[tuple[str, int], int] = {}
         self.joins = TokenBuckets(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)
 
     # ------------------------------------------------------------------ membership
@@ -422,10 +423,10 @@ class GridWorld:
         self._episode_idle = 0
         self._first_deadline_passed = False
         self._joined_first_slot = set()
-        self._late = {}
         self._closed[episode] = []
         while len(self._closed) > self.config.episodes_per_round + 1:
             del self._closed[min(self._closed)]
+        self._late = {key: n for key, n in self._late.items() if key[1] in self._closed}
 
     def _check_first_episode(self, episode: int) -> None:
         """One EV must not move the world's clock where the run never goes (2**62: every other EV's
@@ -510,11 +511,11 @@ class GridWorld:
         if slot < len(closed) and ev.ev_id in closed[slot].counted_set:
             raise WorldError("ALREADY_EXISTS", f"EV {ev.ev_id!r} already submitted slot {slot} of episode {episode}: "
                              f"it closed with this EV's power counted (the grid is at slot {self.slot})")
-        count = self._late.get(ev.ev_id, 0) + 1
+        count = self._late.get((ev.ev_id, episode), 0) + 1
         if count > self.config.slots_per_episode:
-            raise WorldError("RESOURCE_EXHAUSTED", f"EV {ev.ev_id!r}: {count} late submissions in episode "
-                             f"{self.episode}, more than its {self.config.slots_per_episode} slots")
-        self._late[ev.ev_id] = count
+            raise WorldError("RESOURCE_EXHAUSTED", f"EV {ev.ev_id!r}: {count} late submissions for episode "
+                             f"{episode}, more than its {self.config.slots_per_episode} slots")
+        self._late[(ev.ev_id, episode)] = count
         heard = self._heard_from.get(ev.ev_id)
         listener = self._listeners.get(ev.ev_id)
         replayed = self._replayed.setdefault(ev.ev_id, set())

@@ -384,9 +384,38 @@ def test_late_submissions_are_bounded_and_a_repeat_is_refused(net74):
         await until(lambda: world.slot == 1)
         for _ in range(world.config.slots_per_episode):
             assert world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)]) == 0
-        with pytest.raises(WorldError, match="late submissions in episode 0") as err:
+        with pytest.raises(WorldError, match="late submissions for episode 0") as err:
             world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)])
         assert err.value.code == "RESOURCE_EXHAUSTED"
+
+    run(scenario())
+
+
+def test_an_ev_that_missed_a_whole_episode_catches_up_on_it_while_the_next_runs(net74):
+    """ev-2 misses every slot of episode 0 (a ClientApp slower than the deadlines); the others open episode 1.
+    Its late submissions of episode 0's slots count for that episode, so catching up on all of them and then
+    on episode 1's closed slot leaves it inside the bound, and the open slot waits for it."""
+    async def scenario():
+        world = make_world(net74)
+        evs = joined(world, 3, connected=True)
+        slots = world.config.slots_per_episode
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
+        await until(lambda: world.slot == 1)
+        for t in range(1, slots):
+            for e, tok in evs[:2]:
+                world.submit(e, tok, 0, [(t, world.evs[e].bus_ids[0], 0.0)])
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 1, [(0, world.evs[e].bus_ids[0], 0.0)])
+        await until(lambda: world.episode == 1 and world.slot == 1)
+        for t in range(slots):  # ev-2 catches up on episode 0 while episode 1 runs
+            assert world.submit("ev-2", evs[2][1], 0, [(t, 6, 0.0)]) == 0
+        assert world.submit("ev-2", evs[2][1], 1, [(0, 6, 0.0)]) == 0  # and on episode 1's closed slot
+        for e, tok in evs[:2]:
+            world.submit(e, tok, 1, [(1, world.evs[e].bus_ids[0], 0.0)])
+        assert world.slot == 1  # the open slot waits for it again
+        world.submit("ev-2", evs[2][1], 1, [(1, 6, 0.0)])
+        assert world.slot == 2
 
     run(scenario())
 
