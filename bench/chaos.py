@@ -3,6 +3,7 @@ where the grid's clock stands, then every invariant of the run checked (fedv2g.r
 
     python -m bench.chaos --seed S [--evs 6 --rounds 10 --episodes 2] [--transparent] [--twin DIR]
                           [--replay report.json] [--out runs/chaos]
+    python -m bench.chaos --soak --rounds 40 [--out runs/soak]
 
 A fault is placed by a round, an episode of it and a slot (the grid's Health: the episode running and
 its first slot not yet closed), never by wall time, and lands only where its phase says (else it is
@@ -22,6 +23,10 @@ command lines (the grid has a new pid after each restart). The faults of one sch
 `--transparent` keeps only the faults a run must not notice (grid kills mid-episode and between
 episodes, the freeze, the SuperLink and ServerApp resumes: no EV misses a deadline, the deadlines being
 long), whose run must equal its fault-free twin bit for bit (`--twin`, or `--fault-free` to make one).
+`--soak` runs without faults and samples, as each round's file appears, the RSS, open fds and threads
+of the grid, SuperLink, SuperExecs, ServerApp, SuperNodes, `flwr run` and the launcher, and the run
+folder's disk use (`resources`); `growth` fits RSS over the last half of the rounds (bound: 5 % + 5 MB)
+and compares fds and threads at the end with their maximum over rounds 10-15.
 The report (last line, and `<out>/chaos-report.json`): the seed, each fault's intended and landed
 position and the recovery it took, `rounds_completed`, `lost_transitions`, `doubled_transitions`, the
 checker's `problems`, `left` (processes of the run alive after it), and the wall time.
@@ -182,12 +187,15 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
     t0 = time.monotonic()
     pending = list(plan.faults)
     launches = 0
+    samples: list[dict[str, Any]] = []
     run.start(resume=False)
     while True:
         launches += 1
         while run.proc is not None and run.proc.poll() is None:
-            for path in (run.out / "server").glob("round-*.json"):
-                seen.setdefault(path.name, file_sha256(path))
+            for path in sorted((run.out / "server").glob("round-*.json")):
+                if path.name not in seen:
+                    seen[path.name] = file_sha256(path)
+                    samples.append({"round": int(path.stem.split("-")[1]), **resources(run)})
             if pending:
                 _try_fault(run, pending, plan, t0)
             time.sleep(0.02)
@@ -208,7 +216,62 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
     return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
             "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
             "landed": sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults),
-            "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left}
+            "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left,
+            "resources": samples, "growth": growth(samples)}
+
+
+# The long-lived processes of a launch by what their command line holds; a kind may have several (SuperNodes).
+KINDS = {"grid": " grid serve ", "superlink": "flower-superlink", "superexec": "flower-superexec",
+         "serverapp": "flwr-serverapp", "supernode": "flower-supernode", "flwr-run": " run ",
+         "launcher": "fedv2g launch"}
+
+
+def resources(run: Run) -> dict[str, Any]:
+    """Each kind's RSS (MB), open fds and threads, summed over its processes, and the run folder's disk use."""
+    assert run.proc is not None
+    found: dict[str, dict[str, float]] = {}
+    for pid in process_tree([run.proc.pid]):
+        cmd = command_line(pid)
+        kind = next((k for k, needle in KINDS.items() if needle in cmd), None)
+        if kind is None:
+            continue
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+            fds = len(os.listdir(f"/proc/{pid}/fd"))
+        except OSError:
+            continue
+        rss = int(re.search(r"VmRSS:\s+(\d+)", status)[1]) / 1024 if "VmRSS" in status else 0.0
+        threads = int(re.search(r"Threads:\s+(\d+)", status)[1])
+        mine = found.setdefault(kind, {"rss_mb": 0.0, "fds": 0, "threads": 0})
+        mine["rss_mb"] += rss
+        mine["fds"] += fds
+        mine["threads"] += threads
+    disk = sum(f.stat().st_size for f in run.out.rglob("*") if f.is_file()) / 2**20
+    return {"processes": found, "disk_mb": round(disk, 1)}
+
+
+def growth(samples: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per kind and resource: RSS's rise over the last half of the rounds by a least-squares line, as a fraction
+    of its value there (the soak's bound: 5 % + 5 MB), and fds' and threads' last value over their maximum in
+    rounds 10-15 (or the first third where the run is shorter) less 1 (at most 0)."""
+    import numpy as np
+
+    out: dict[str, dict[str, float]] = {}
+    if len(samples) < 4:
+        return out
+    half = samples[len(samples) // 2:]
+    early = [s for s in samples if 10 <= s["round"] <= 15] or samples[: max(1, len(samples) // 3)]
+    kinds = set.intersection(*(set(s["processes"]) for s in samples))
+    for kind in sorted(kinds):
+        rss = np.array([s["processes"][kind]["rss_mb"] for s in half])
+        slope = np.polyfit(np.arange(len(rss)), rss, 1)[0] if len(rss) > 1 else 0.0
+        rise = float(slope * (len(rss) - 1))
+        out[kind] = {"rss_rise_mb": round(rise, 2), "rss_growth": round(rise / max(float(rss[0]), 1e-9), 4),
+                     "rss_within_bound": bool(rise < 0.05 * float(rss[0]) + 5.0)}
+        for name in ("fds", "threads"):
+            top = max(s["processes"][kind][name] for s in early)
+            out[kind][f"{name}_growth"] = round(samples[-1]["processes"][kind][name] / max(top, 1) - 1.0, 4)
+    return out
 
 
 def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
@@ -342,16 +405,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--transparent", action="store_true", help="only the faults a run must not notice")
     p.add_argument("--fault-free", action="store_true", help="no fault: the twin of a transparent run")
+    p.add_argument("--soak", action="store_true", help="no fault, every round's resources sampled (use --rounds 40)")
     p.add_argument("--twin", type=Path, help="a fault-free run's folder (its `run`), to compare bit for bit")
     p.add_argument("--replay", type=Path, help="a report whose faults to inject again")
     p.add_argument("--out", type=Path, default=Path("runs/chaos"))
     args = p.parse_args(argv)
-    plan = replayed(json.loads(args.replay.read_text())) if args.replay else schedule(
-        args.seed, args.evs, args.rounds, args.episodes, args.transparent)
-    if args.fault_free:
-        plan.faults = []
+    if args.replay:
+        plan = replayed(json.loads(args.replay.read_text()))
+    elif args.fault_free or args.soak:
+        plan = Plan(args.seed, args.evs, args.rounds, args.episodes, args.transparent)
+    else:
+        plan = schedule(args.seed, args.evs, args.rounds, args.episodes, args.transparent)
     # long deadlines where no EV may miss one (a transparent run, its twin); the defaults otherwise
-    deadlines = "slot-deadline-s=60 first-slot-deadline-s=600" if plan.transparent or args.fault_free else ""
+    deadlines = ("slot-deadline-s=60 first-slot-deadline-s=600"
+                 if plan.transparent or args.fault_free or args.soak else "")
     out = args.out.resolve()
     if (out / "run").exists():
         raise SystemExit(f"{out / 'run'} holds a run: choose another --out")

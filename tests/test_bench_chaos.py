@@ -7,7 +7,7 @@ from dataclasses import asdict
 
 import pytest
 
-from bench.chaos import SLOTS, replayed, schedule
+from bench.chaos import SLOTS, growth, replayed, schedule
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -41,3 +41,15 @@ def test_transparent_schedules_and_replays() -> None:
     assert replayed(report).faults == plan.faults  # a report's positions, injected again
     with pytest.raises(ValueError, match="too few faults"):
         schedule(0, evs=6, rounds=6, episodes=2)
+
+
+def test_growth_fits_rss_over_the_last_half_and_bounds_fds_and_threads_by_rounds_10_to_15() -> None:
+    def sample(rnd: int, rss: float, fds: int) -> dict:
+        return {"round": rnd, "processes": {"grid": {"rss_mb": rss, "fds": fds, "threads": 8}}, "disk_mb": 1.0}
+
+    flat = [sample(r, 200.0 + (r % 2), 30) for r in range(40)]
+    g = growth(flat)["grid"]
+    assert g["rss_within_bound"] and abs(g["rss_rise_mb"]) < 1 and g["fds_growth"] == 0 and g["threads_growth"] == 0
+    leaking = [sample(r, 200.0 + 2.0 * r, 30 + (r > 20)) for r in range(40)]
+    g = growth(leaking)["grid"]
+    assert not g["rss_within_bound"] and g["rss_rise_mb"] == pytest.approx(38.0) and g["fds_growth"] > 0
