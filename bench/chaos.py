@@ -49,12 +49,15 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.processes import process_tree  # noqa: E402
+from common.processes import process_tree, processes_of_folder  # noqa: E402
+from common.run_spec import RunSpec  # noqa: E402
 from fedv2g.launch import command_line  # noqa: E402
 from fedv2g.run_check import check_run, file_sha256  # noqa: E402
+from grid.world import GridServiceConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SLOTS = 24
+SLOTS = GridServiceConfig.model_fields["slots_per_episode"].default  # a launch's grid: one day per episode
+RESUMED = ("superlink-kill", "serverapp-kill")  # faults that end the launch: the supervisor resumes it
 FREEZE_S = 15.0
 # Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
@@ -203,8 +206,7 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
         if code == 0:
             break
         if code == 2 and launches < 6 and not (run.out / "server" / f"round-{plan.rounds - 1:03d}.json").exists():
-            killed = [f for f in plan.faults if f.kind.endswith("link-kill") or f.kind == "serverapp-kill"]
-            for f in killed:
+            for f in (f for f in plan.faults if f.kind in RESUMED):
                 if f.landed is not None and not f.recovery:
                     f.recovery, f.landed["relaunched_s"] = "resume", round(time.monotonic() - t0, 1)
             run.start(resume=True)
@@ -212,7 +214,7 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
         raise RuntimeError(f"the launch exited {code}; its output: {out / 'run-launcher.log'}")
     wall = time.monotonic() - t0
     found = check_run(run.out, seen=seen, allow_traceback=[EXPECTED_TRACEBACKS])
-    left = [(pid, command_line(pid)) for pid in _processes_of(run.out)]
+    left = processes_of_folder(run.out)
     return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
             "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
             "landed": sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults),
@@ -277,7 +279,7 @@ def growth(samples: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
     fault = pending[0]
     e = plan.episodes
-    if fault.kind in ("superlink-kill", "serverapp-kill"):
+    if fault.kind in RESUMED:
         if not round_state_written(run.out, fault.round):
             return
         if fault.kind == "serverapp-kill" and not any(
@@ -358,7 +360,7 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     log = run.out / "logs" / "grid.log"
     start = log.stat().st_size
     os.kill(pid, signal.SIGSTOP)
-    time.sleep(_slot_deadline(run) + 2.0)
+    time.sleep(RunSpec.from_text(run.settings).slot_deadline_s + 2.0)
     os.kill(pid, signal.SIGCONT)
     late = re.compile(rf"EV 'ev-{fault.ev}' is late: slots (\d+)-(\d+) of episode (\d+) closed without it")
     deadline = time.monotonic() + 60
@@ -377,24 +379,6 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
         time.sleep(0.005)
     fault.landed = {"in_phase": False, "why": "the grid never logged the EV late"}
     return True
-
-
-def _slot_deadline(run: Run) -> float:
-    match = re.search(r"slot-deadline-s=([\d.]+)", run.settings)
-    return float(match[1]) if match else 5.0
-
-
-def _processes_of(out: Path) -> list[int]:
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            if str(out.resolve()) in command_line(int(entry.name)) or str(out.resolve()) in os.readlink(entry / "cwd"):
-                found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
 
 
 def main(argv: list[str] | None = None) -> int:

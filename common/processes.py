@@ -140,3 +140,22 @@ def ended(code: int | None) -> str:
     if code is not None and code < 0:
         return f"was killed by {signal.Signals(-code).name}"
     return f"exited with code {code}"
+
+
+def processes_of_folder(out: Path) -> list[tuple[int, str]]:
+    """Live processes that belong to a run in the folder `out` (absolute): the folder is on their command line
+    (a launch's grid secret, SuperLink database) or is their working directory (SuperNodes and their
+    children). (pid, command line) each; this process and zombies are left out."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            cwd = os.readlink(entry / "cwd")
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, ProcessLookupError):
+            continue
+        if state != "Z" and (str(out) in cmd or cwd == str(out) or cwd.startswith(f"{out}/")):
+            found.append((int(entry.name), cmd))
+    return found

@@ -41,7 +41,8 @@ _WORLD_FROM_RUN = {("fleet", "n_evs"): "num-evs", ("fleet", "fleet_seed"): "flee
                    ("observe_grid",): "observe-grid"}
 
 
-def _kebab(name: str) -> str:
+def run_key(name: str) -> str:
+    """A RunSpec field's run-config key (kebab case: `num_evs` -> `num-evs`)."""
     return name.replace("_", "-")
 
 
@@ -70,7 +71,7 @@ def local_setting(default: Any, description: str, **kw: Any) -> Any:
 class RunSpec(BaseModel):
     """One run of the EV fleet, in any form; keys are kebab case in Flower's run config and pyproject."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, alias_generator=_kebab)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, alias_generator=run_key)
 
     # --- the run
     algo: str = setting("fedsac", f"algorithm: {', '.join(ALGOS)} (§IV.D-E)", identity=True)
@@ -298,7 +299,7 @@ def world_text(world: EVWorldConfig) -> str:
 
 def identity_keys() -> tuple[str, ...]:
     """The run-config keys of the fields a resumed run must keep."""
-    return tuple(_kebab(name) for name, f in RunSpec.model_fields.items()
+    return tuple(run_key(name) for name, f in RunSpec.model_fields.items()
                  if (f.json_schema_extra or {}).get("identity"))  # type: ignore[union-attr]
 
 
@@ -368,7 +369,7 @@ def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = Non
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     # by run-config key, so that an error names the setting as the user gave it (batch-size)
-    data = {_kebab(k): v for k, v in {**PROFILES[profile], **{k.replace("-", "_"): v
+    data = {run_key(k): v for k, v in {**PROFILES[profile], **{k.replace("-", "_"): v
                                                                for k, v in (overrides or {}).items()}}.items()}
     try:
         return RunSpec.model_validate(data)
@@ -391,7 +392,7 @@ def add_spec_options(parser: argparse.ArgumentParser, names: tuple[str, ...] | N
         if names is not None and name not in names:
             continue
         extra: dict[str, Any] = f.json_schema_extra or {}  # type: ignore[assignment]
-        flags = [f"--{_kebab(name)}", *extra.get("aliases", [])]
+        flags = [f"--{run_key(name)}", *extra.get("aliases", [])]
         default = world_text(f.default) if name == "world" else f.default
         help_text = f"{f.description} (default {default!r})".replace("%", "%%")
         kind, choices = _option_type(f.annotation)

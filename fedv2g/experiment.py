@@ -27,7 +27,7 @@ from typing import Any
 from client.evaluation import REFERENCES
 from common.algorithms import ALGOS, head
 from common.files import atomic_write
-from common.run_spec import HEAD_TUNING, RunSpec, build_spec, from_train_config
+from common.run_spec import HEAD_TUNING, RunSpec, build_spec, from_train_config, run_key
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
@@ -46,7 +46,7 @@ def run_config(profile: str, algo: str, seed: int, device: str = "cpu") -> RunSp
 
 def _tuning() -> dict[str, dict[str, Any]]:
     """HEAD_TUNING in run-config spelling, less what a run may differ in (PER_RUN)."""
-    return {name: {k.replace("_", "-"): v for k, v in tuned.items() if k.replace("_", "-") not in PER_RUN}
+    return {name: {run_key(k): v for k, v in tuned.items() if run_key(k) not in PER_RUN}
             for name, tuned in HEAD_TUNING.items()}
 
 

@@ -161,7 +161,7 @@ def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[
         found.problems.append(f"transitions are checked for n-step 1; this run has n-step {cfg.n_step}")
         return
     agent = run_agent_config(cfg)
-    slots = round(24 / cfg.world_config().battery.slot_hours)
+    slots = episode_slots(cfg)
     learns_at = max(cfg.learning_starts, agent.batch_size)
     before: dict[int, tuple[int, int]] = {}  # EV -> (replay, updates) at the end of its last replied round
     for rnd in sorted(rounds):
@@ -185,6 +185,14 @@ def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[
             before[ev] = (int(r["replay"]), int(r.get("updates", 0)))
 
 
+def episode_slots(cfg: RunSpec) -> int:
+    """The slots of each episode of a run's grid (a launch starts it with the run's grid settings)."""
+    from common import task
+    from grid.world import GridServiceConfig
+
+    return GridServiceConfig(**task.grid_settings(cfg)).slots_per_episode
+
+
 def grid_episode_idle(log: Path) -> dict[int, tuple[int, int]]:
     """episode -> (idle EV-slots, EV-slots) as the grid logged it; the last line of each episode."""
     text = log.read_text(errors="replace") if log.exists() else ""
@@ -201,7 +209,7 @@ def _check_idle(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, An
             if episode not in logged:
                 found.problems.append(f"episode {episode}: the grid logged no line for it")
                 continue
-            ours = sum(int((r.get("idle") or [0] * (j + 1))[j]) for r in replies)
+            ours = sum(int(r["idle"][j]) for r in replies if r.get("idle"))  # a reply without them: reported above
             grid = logged[episode][0]
             if (complete and ours != grid) or ours > grid:
                 found.problems.append(f"episode {episode}: the replies count {ours} idle slots, the grid {grid}")

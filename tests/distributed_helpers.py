@@ -1,10 +1,9 @@
-"""What the distributed-run tests share: the small run they all use and the local engine's run of it,
-and the processes a launch left on the machine."""
+"""What the distributed-run tests share: the small run they all use and the local engine's run of it
+(the processes a launch left on the machine: common.processes.processes_of_folder)."""
 
 from __future__ import annotations
 
 import csv
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -66,21 +65,3 @@ def local_rewards(folder: Path, algo: str = "fedsac") -> np.ndarray:
     LocalEngine(cfg, folder / "local", progress=False).train()
     with (folder / "local" / "metrics.csv").open() as f:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])
-
-
-def processes_of_run(out: Path) -> list[tuple[int, str]]:
-    """Live processes that belong to a launch in `out`: its folder is on their command line (grid's
-    secret, SuperLink's database) or is their working directory (SuperNodes and their children)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            cwd = os.readlink(entry / "cwd")
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, ProcessLookupError):
-            continue
-        if state != "Z" and (str(out) in cmd or cwd == str(out) or cwd.startswith(f"{out}/")):
-            found.append((int(entry.name), cmd))
-    return found

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd, processes_of_run
+from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
 
-from common.processes import process_tree, start_time
+from common.processes import process_tree, processes_of_folder, start_time
 from fedv2g.launch import command_line
 from fedv2g.run_check import check_run
 from server.checkpoints import arrays_sha256
@@ -106,7 +106,7 @@ def kill_after_round_0_and_resume(out: Path, victim: str) -> Killed:
     rc, stderr = finish(proc, 300)
     exit_s = time.monotonic() - killed_at
     survivors = [(pid, command_line(pid)) for pid, started in tree.items() if start_time(pid) == started]
-    survivors += processes_of_run(out.resolve())  # also those started after the snapshot (round 1's ClientApps)
+    survivors += processes_of_folder(out.resolve())  # also those started after the snapshot (round 1's ClientApps)
 
     def checkpoint() -> tuple[dict[str, int], dict[str, str]]:
         files = {p.name: p.stat().st_mtime_ns for p in (out / "server").glob("*round-000.*")}

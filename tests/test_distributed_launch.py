@@ -16,8 +16,8 @@ from pathlib import Path
 import grpc
 import numpy as np
 import pytest
-from distributed_helpers import processes_of_run
 
+from common.processes import processes_of_folder
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from common.run_spec import RunSpec
@@ -100,7 +100,7 @@ def test_run_completes_and_changes_the_global_model(run):
     assert set(r0.files) == set(init) and r0.files
     assert any(not np.array_equal(init[k], r0[k]) for k in init), "round 0 did not change the global model"
     assert any(not np.array_equal(r0[k], r1[k]) for k in r0.files), "round 1 did not change the global model"
-    assert processes_of_run(out.resolve()) == [], "processes of the run left running after it ended"
+    assert processes_of_folder(out.resolve()) == [], "processes of the run left running after it ended"
 
 
 def test_killed_ev_does_not_stall_the_round_or_the_episode(run):
@@ -180,10 +180,10 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
         deadline = time.monotonic() + 120
         # the run is submitted (the launcher opens flwr-run.log as it starts `flwr run`, after every
         # SuperNode) and the grid, SuperLink and SuperNodes are running
-        while not ((out / "logs" / "flwr-run.log").exists() and len(processes_of_run(out)) >= 4):
+        while not ((out / "logs" / "flwr-run.log").exists() and len(processes_of_folder(out)) >= 4):
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
             time.sleep(0.2)
-        started = processes_of_run(out)
+        started = processes_of_folder(out)
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(120)
     finally:
@@ -193,9 +193,9 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     assert rc == 130, stderr
     assert "interrupted; every process it started is stopped" in stderr
     deadline = time.monotonic() + 10  # processes killed by the launcher may take a moment to be reaped
-    while processes_of_run(out) and time.monotonic() < deadline:
+    while processes_of_folder(out) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert processes_of_run(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
+    assert processes_of_folder(out) == [], f"left running after Ctrl-C (of {len(started)} started)"
 
 
 def test_evaluate_reads_the_distributed_runs_global_model(run, tmp_path) -> None:
