@@ -16,7 +16,9 @@ What it writes, each into the volume of the only services that need it:
 
 Server certificates name the service (`superlink`, `grid`), `localhost` and 127.0.0.1. With
 `--insecure` only the grid's secret and tokens are made. Existing files are kept, so a re-run
-(`docker compose up` again) keeps every credential valid; `docker compose down -v` makes new ones.
+(`docker compose up` again) keeps every credential valid; `docker compose down -v` makes new ones. A file
+this script would have to replace (half of a key pair, a token or public key that does not match the secret
+or private key beside it) is refused with exit code 2 and left as it is.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import datetime as dt
 import ipaddress
 import secrets
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from cryptography import x509
@@ -40,6 +43,26 @@ from common.files import atomic_write  # noqa: E402
 
 VALID_DAYS = 825  # the longest validity TLS clients accept for a server certificate
 NODE_CURVE = ec.SECP384R1()  # Flower's SuperNode authentication takes NIST curves
+
+
+class RefusedError(Exception):
+    """An existing credential this script did not make the way it would: kept, and named."""
+
+
+def _pair(first: Path, second: Path) -> bool:
+    """Whether a key pair is there; one half alone is refused (a new pair would replace it)."""
+    if first.exists() != second.exists():
+        have, lack = (first, second) if first.exists() else (second, first)
+        raise RefusedError(f"{have} exists without {lack}: kept; remove it (or the volume) to make a new pair")
+    return first.exists()
+
+
+def _keep_or_write(path: Path, data: bytes, write: Callable[[Path, bytes], None], why: str) -> None:
+    """Write `data` where `path` is missing; an existing file must hold it already."""
+    if not path.exists():
+        write(path, data)
+    elif path.read_bytes() != data:
+        raise RefusedError(f"{path} exists and is not {why}: kept; remove it (or the volume) to make it again")
 
 
 def write_private(path: Path, data: bytes) -> None:
@@ -59,7 +82,7 @@ def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
 def certificate_authority(ca_dir: Path, key_dir: Path) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """The stack's CA: made once, then read back."""
     key_file, cert_file = key_dir / "ca.key", ca_dir / "ca.pem"
-    if key_file.exists() and cert_file.exists():
+    if _pair(key_file, cert_file):
         key = serialization.load_pem_private_key(key_file.read_bytes(), None)
         assert isinstance(key, ec.EllipticCurvePrivateKey)
         return key, x509.load_pem_x509_certificate(cert_file.read_bytes())
@@ -83,7 +106,7 @@ def server_certificate(ca: tuple[ec.EllipticCurvePrivateKey, x509.Certificate], 
     """`name`.pem / `name`.key in `folder`: a TLS server certificate for the service `name`, localhost
     and 127.0.0.1 (the stack on the host's network), signed by the CA. Kept when present."""
     cert_file, key_file = folder / f"{name}.pem", folder / f"{name}.key"
-    if cert_file.exists() and key_file.exists():
+    if _pair(cert_file, key_file):
         return
     ca_key, ca_cert = ca
     key = ec.generate_private_key(ec.SECP256R1())
@@ -111,8 +134,9 @@ def node_key(ev_dir: Path, keys_dir: Path, k: int) -> None:
         key = ec.generate_private_key(NODE_CURVE)
         write_private(private, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.OpenSSH,
                                                  serialization.NoEncryption()))
-    write_public(public, key.public_key().public_bytes(serialization.Encoding.OpenSSH,
-                                                       serialization.PublicFormat.OpenSSH) + b"\n")
+    _keep_or_write(public, key.public_key().public_bytes(serialization.Encoding.OpenSSH,
+                                                         serialization.PublicFormat.OpenSSH) + b"\n",
+                   write_public, f"the public key of {private}")
 
 
 def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
@@ -127,7 +151,8 @@ def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
     secret = read_secret(secret_file)
     assert secret is not None
     for k in range(n):
-        write_private(evs_dir / f"ev-{k}" / "grid-token", ev_token(secret, f"ev-{k}").encode() + b"\n")
+        _keep_or_write(evs_dir / f"ev-{k}" / "grid-token", ev_token(secret, f"ev-{k}").encode() + b"\n",
+                       write_private, f"ev-{k}'s token of {secret_file}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -144,15 +169,19 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"credentials: {', '.join(map(str, missing))}: missing (mount each volume there)", file=sys.stderr)
         return 2
-    grid_tokens(args.grid_dir, args.evs_dir, args.evs)
-    if args.insecure:
-        print(f"credentials: grid tokens of {args.evs} EVs; no TLS and no SuperNode authentication (--insecure)")
-        return 0
-    ca = certificate_authority(args.ca_dir, args.ca_key_dir)
-    server_certificate(ca, args.superlink_dir, "superlink")
-    server_certificate(ca, args.grid_dir, "grid")
-    for k in range(args.evs):
-        node_key(args.evs_dir / f"ev-{k}", args.keys_dir, k)
+    try:
+        grid_tokens(args.grid_dir, args.evs_dir, args.evs)
+        if args.insecure:
+            print(f"credentials: grid tokens of {args.evs} EVs; no TLS and no SuperNode authentication (--insecure)")
+            return 0
+        ca = certificate_authority(args.ca_dir, args.ca_key_dir)
+        server_certificate(ca, args.superlink_dir, "superlink")
+        server_certificate(ca, args.grid_dir, "grid")
+        for k in range(args.evs):
+            node_key(args.evs_dir / f"ev-{k}", args.keys_dir, k)
+    except RefusedError as exc:
+        print(f"credentials: error: {exc}", file=sys.stderr)
+        return 2
     print(f"credentials: CA, TLS certificates of the SuperLink and the grid, grid tokens and SuperNode keys of "
           f"{args.evs} EVs")
     return 0

@@ -29,9 +29,8 @@ from common.algorithms import ALGOS, head
 from common.files import atomic_write
 from common.run_spec import HEAD_TUNING, RunSpec, build_spec, from_train_config, run_key
 from fedv2g.engine import LocalEngine
-from fedv2g.results import EVAL_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
+from fedv2g.results import EVAL_FILE, EXPERIMENT_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
-EXPERIMENT_FILE = "experiment.json"
 PROFILES = ("tiny", "study", "study-table-i")  # common.run_spec.PROFILES: what each sets
 # What the runs of one experiment may differ in: their algorithm and seed, and where they run.
 PER_RUN = ("algo", "seed", "device", "torch-threads")

@@ -105,6 +105,9 @@ def _band(ax: Any, x: Any, ys: Any, colour: str, label: str, window: int) -> Non
     ax.fill_between(xs, mean - sd, mean + sd, color=colour, alpha=0.2, lw=0)
 
 
+FIGURE_FILES = "fig[0-9]*_*.*"  # the names write_figures gives its files: fig<N>_<what>.png / .pdf
+
+
 def write_figures(out: Path, fig_dir: Path | None = None) -> list[Path]:
     """Fig. 6 (fedsac's reward components over training, rounds marked), Figs. 7-9 (fedsac's five-weekday
     trip, one EV of each driver kind: rate against the normalised price, and SoC), Fig. 10 (the fleet's

@@ -35,6 +35,7 @@ from common.files import atomic_write
 SCHEMA = 1
 EVAL_FILE = "eval.json"
 CLAIRVOYANT_FILE = "clairvoyant.json"
+EXPERIMENT_FILE = "experiment.json"  # an experiment folder's settings (fedv2g.experiment)
 RUN_KEYS = ("algo", "seed", "train_s")  # what a flat file holds about its run beside the report's fields
 
 

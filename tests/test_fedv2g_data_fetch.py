@@ -118,3 +118,18 @@ def test_through_the_fedv2g_cli(server, tmp_path):
     rc = cli.main(["data", "fetch", "isone", "--start", "2021-07-01", "--end", "2021-07-01", "--out", str(out),
                    "--base-url", f"{server}/da-lmp", "--referer", f"{server}/report", "--pace", "0"])
     assert rc == 0 and (out / "WW_DALMP_ISO_20210701.csv").is_file()
+
+
+def test_a_file_it_did_not_write_is_kept(server, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    mine = out / "WW_DALMP_ISO_20210701.csv"
+    mine.write_text("a user's notes, not a report\n")
+    argv = ["--start", "2021-07-01", "--end", "2021-07-01", "--out", str(out), "--base-url", f"{server}/da-lmp",
+            "--referer", f"{server}/report", "--pace", "0"]
+    assert fetch(argv) == 1
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["kept_invalid"] == ["2021-07-01"] and summary["fetched"] == 0
+    assert mine.read_text() == "a user's notes, not a report\n"
+    assert fetch([*argv, "--overwrite"]) == 0
+    np.testing.assert_array_equal(load_price_files([mine]).usd_per_mwh, [30.0 + np.arange(24)])

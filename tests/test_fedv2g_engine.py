@@ -182,6 +182,40 @@ def test_evaluate_against_sac_reports_the_decline_of_sigma_g(uninterrupted, tmp_
     assert done.returncode == 2 and "Table I (b) compares against 'sac'" in done.stderr
 
 
+def test_evaluate_never_replaces_results_it_did_not_make(uninterrupted, tmp_path):
+    """A user's evaluation beside a finished run: its own folder named by checkpoint, days, protocol and test
+    action; the run's eval.json and table.md untouched; the same evaluation again is refused unless --overwrite."""
+    import shutil
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    shutil.copy(uninterrupted / "checkpoints" / "round-002.pt", run / "checkpoints" / "round-002.pt")
+    own = {name: f"the run's own {name}\n" for name in ("eval.json", "table.md")}
+    for name, text in own.items():
+        (run / name).write_text(text)
+
+    def evaluate(*args):
+        return subprocess.run([sys.executable, "-m", "fedv2g", "evaluate", "--days", "2", "--no-baselines",
+                               "--checkpoint", str(run / "checkpoints" / "round-002.pt"), *args],
+                              capture_output=True, text=True, timeout=300)
+
+    done = evaluate()
+    assert done.returncode == 0, done.stderr
+    folder = run / "evaluations" / "round-002-2d-continuous-mean"
+    assert read_eval(folder / "eval.json").policies["fedsac"]["days"] == 2
+    assert {name: (run / name).read_text() for name in own} == own
+    first = (folder / "eval.json").read_bytes()
+    again = evaluate()
+    assert again.returncode == 2 and f"{folder / 'eval.json'} exists" in again.stderr and "--overwrite" in again.stderr
+    assert (folder / "eval.json").read_bytes() == first
+    refused = evaluate("--out", str(run))  # the run's folder named by hand: its results are kept too
+    assert refused.returncode == 2 and "exists: its results are kept" in refused.stderr
+    assert {name: (run / name).read_text() for name in own} == own
+    replaced = evaluate("--out", str(run), "--overwrite")
+    assert replaced.returncode == 0, replaced.stderr
+    assert read_eval(run / "eval.json").policies["fedsac"]["days"] == 2
+
+
 @pytest.mark.parametrize("algo", ["sac", "sac-marl", "ddpg-marl", "td3-marl", "fedsac"])
 def test_every_algorithm_builds_on_every_profile(algo):
     # SAC's temperature in a profile is left out of DDPG's and TD3's agents; a field of no agent is an error

@@ -184,3 +184,27 @@ def test_every_committed_evaluation_file_reads_in_the_one_layout(tmp_path: Path)
     (tmp_path / "future.json").write_text(json.dumps({"schema": SCHEMA + 1, "policies": {}}))
     with pytest.raises(ValueError, match=f"schema {SCHEMA + 1}"):
         read_eval(tmp_path / "future.json")
+
+
+def test_table_and_figures_write_only_into_an_experiments_folder(tmp_path: Path) -> None:
+    """A train run's table.md, or a user's figure, is not the experiment commands' to replace."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "table.md").write_text("the run's own table\n")
+
+    def fedv2g(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "fedv2g", "experiment", *args], cwd=REPO, capture_output=True,
+                              text=True, timeout=120)
+
+    for action in ("table", "figures"):
+        done = fedv2g(action, "--out", str(run))
+        assert done.returncode == 2 and f"{run} is not an experiment's folder" in done.stderr, done.stderr
+    assert (run / "table.md").read_text() == "the run's own table\n" and sorted(run.iterdir()) == [run / "table.md"]
+    exp, figs = tmp_path / "exp", tmp_path / "figs"
+    exp.mkdir()
+    (exp / "experiment.json").write_text("{}")
+    figs.mkdir()
+    (figs / "fig10_power_change.png").write_bytes(b"a user's figure")
+    done = fedv2g("figures", "--out", str(exp), "--figures", str(figs))
+    assert done.returncode == 2 and "fig10_power_change.png exists: its figures are kept" in done.stderr
+    assert (figs / "fig10_power_change.png").read_bytes() == b"a user's figure"

@@ -7,7 +7,9 @@ within a session that has visited the report page (cookie + Referer), so the pag
 is opened first. Requests are paced (--pace) and 403/429/5xx answers are retried with growing waits.
 Each file is checked with the project's ISO-NE parser before it is written; by default only the C/H/T
 rows and the D rows of --location-id (4000 = .H.INTERNAL_HUB) are kept (the full file is ~2.5 MB).
-Existing valid files are skipped, so an interrupted run resumes. Exit code 1 when any day is missing.
+Existing valid files are skipped, so an interrupted run resumes; an existing file that is no valid report
+(not one this command wrote: it writes a day only once it is checked) is kept and the day counted missing,
+unless --overwrite. Exit code 1 when any day is missing.
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     fetch.add_argument("--retries", type=int, default=4, help="tries per day on 403/429/5xx/network errors")
     fetch.add_argument("--backoff", type=float, default=20.0, help="first retry wait in s (doubles)")
     fetch.add_argument("--timeout", type=float, default=120.0, help="seconds per request")
+    fetch.add_argument("--overwrite", action="store_true",
+                       help="replace an existing file of a day that is no valid report (kept otherwise)")
     fetch.set_defaults(func=run_fetch)
 
 
@@ -90,13 +94,19 @@ def run_fetch(args: argparse.Namespace) -> int:
             opener.open(urllib.request.Request(args.referer, headers=headers), timeout=args.timeout).read()
         except (urllib.error.URLError, OSError) as e:
             print(f"warning: could not open the report page {args.referer}: {e}", file=sys.stderr)
-    fetched, skipped, missing = [], [], []
+    fetched, skipped, missing, kept = [], [], [], []
     first_request = True
     for day in days:
         name = f"WW_DALMP_ISO_{day:%Y%m%d}.csv"
         dest = out / name
         if dest.exists() and _valid(dest, args.location_id):
             skipped.append(day)
+            continue
+        if dest.exists() and not args.overwrite:
+            kept.append(day)
+            missing.append(day)
+            print(f"{day}: {dest} exists and is no ISO-NE day-ahead LMP report with location {args.location_id}: "
+                  "kept (--overwrite replaces it)", file=sys.stderr)
             continue
         if not first_request:
             time.sleep(args.pace)
@@ -118,7 +128,7 @@ def run_fetch(args: argparse.Namespace) -> int:
         tmp.replace(dest)
         fetched.append(day)
     summary = {"out": str(out), "days": len(days), "fetched": len(fetched), "skipped_existing": len(skipped),
-               "missing": [d.isoformat() for d in missing]}
+               "missing": [d.isoformat() for d in missing], "kept_invalid": [d.isoformat() for d in kept]}
     print(json.dumps(summary))
     return 1 if missing else 0
 

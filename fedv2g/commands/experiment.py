@@ -49,6 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     figures = sub.add_parser("figures", help="Figs. 6, 10 and 11 (PNG and PDF) from the finished runs in --out")
     figures.add_argument("--out", type=Path, default=Path("results/study"))
     figures.add_argument("--figures", type=Path, default=None, help="folder for the figures (default: OUT/figures)")
+    figures.add_argument("--overwrite", action="store_true",
+                         help="replace the figures a --figures folder already holds (refused otherwise)")
     figures.set_defaults(func=run_figures)
 
 
@@ -63,8 +65,19 @@ def run_experiment(args: argparse.Namespace) -> int:
         print(f"fedv2g experiment run: error: {exc}", file=sys.stderr)
         return 2
     code = run_table(args)
-    args.figures = None
+    args.figures, args.overwrite = None, False
     return code or run_figures(args)
+
+
+def _experiment_folder(out: Path, command: str) -> str | None:
+    """Why `out` is no folder of `fedv2g experiment run`'s (whose table and figures these commands rewrite),
+    or None: a train run's table.md, or a folder of the user's, is not theirs to replace."""
+    from fedv2g.results import EXPERIMENT_FILE
+
+    if (out / EXPERIMENT_FILE).exists():
+        return None
+    return (f"fedv2g experiment {command}: error: {out} is not an experiment's folder (no {EXPERIMENT_FILE}; "
+            "`fedv2g experiment run --out` makes one): its files are kept")
 
 
 def run_reference(args: argparse.Namespace) -> int:
@@ -90,6 +103,9 @@ def run_deviation(args: argparse.Namespace) -> int:
 def run_table(args: argparse.Namespace) -> int:
     from fedv2g.tables import write_tables
 
+    if (why := _experiment_folder(args.out, "table")) is not None:
+        print(why, file=sys.stderr)
+        return 2
     md, js = write_tables(args.out)
     print(md.read_text())
     print(f"tables: {md}, {js}")
@@ -97,8 +113,16 @@ def run_table(args: argparse.Namespace) -> int:
 
 
 def run_figures(args: argparse.Namespace) -> int:
-    from fedv2g.plots import write_figures
+    from fedv2g.plots import FIGURE_FILES, write_figures
 
+    if (why := _experiment_folder(args.out, "figures")) is not None:
+        print(why, file=sys.stderr)
+        return 2
+    held = sorted(args.figures.glob(FIGURE_FILES)) if args.figures is not None else []
+    if held and not args.overwrite:
+        print(f"fedv2g experiment figures: error: {held[0]} exists: its figures are kept; choose another "
+              "--figures, or pass --overwrite to replace them", file=sys.stderr)
+        return 2
     for path in write_figures(args.out, args.figures):
         print(path)
     return 0

@@ -50,7 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="held-out weekdays to evaluate on")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--no-baselines", action="store_true", help="evaluate the checkpoint only")
-    ev.add_argument("--out", type=Path, default=None, help="folder for eval.json, table.md and plots")
+    ev.add_argument("--out", type=Path, default=None,
+                    help="folder for eval.json, table.md and power_change.png (default: the run's "
+                    "evaluations/<checkpoint>-<days>d-<protocol>-<test action>, beside its own results)")
+    ev.add_argument("--overwrite", action="store_true",
+                    help="replace the results a folder already holds (refused otherwise)")
     ev.add_argument("--against", type=Path, default=None,
                     help="a `sac` run's checkpoint (no grid reward): Table I (b)'s decline of sigma_g against it")
     ev.add_argument("--test-protocol", choices=["continuous", "independent-days"], default=None,
@@ -98,16 +102,29 @@ def run_train(args: argparse.Namespace) -> int:
           f"curves in {args.out / 'training.png'}")
     if args.no_evaluate:
         return 0
-    return _evaluate(last, config.eval_days, args.out, as_json=False, baselines=True, device=config.device)
+    # the run's own results, in the folder this command made (or resumed)
+    return _evaluate(last, config.eval_days, args.out, as_json=False, baselines=True, device=config.device,
+                     overwrite=True)
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
     return _evaluate(args.checkpoint, args.days, args.out, args.json, not args.no_baselines, args.device,
-                     against=args.against, test_protocol=args.test_protocol, test_action=args.test_action)
+                     against=args.against, test_protocol=args.test_protocol, test_action=args.test_action,
+                     overwrite=args.overwrite)
+
+
+TABLE, FIGURE = "table.md", "power_change.png"  # beside fedv2g.results.EVAL_FILE
+
+
+def evaluation_folder(checkpoint: Path, run_dir: Path, days: int, protocol: str, action: str) -> Path:
+    """Where `fedv2g evaluate` writes without --out: a folder of the run's named by what the evaluation was,
+    so that it never replaces the run's own eval.json (written by its training) or another evaluation's."""
+    return run_dir / "evaluations" / f"{checkpoint.stem}-{days}d-{protocol}-{action}"
 
 
 def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, baselines: bool, device: str,
-              against: Path | None = None, test_protocol: str | None = None, test_action: str | None = None) -> int:
+              against: Path | None = None, test_protocol: str | None = None, test_action: str | None = None,
+              overwrite: bool = False) -> int:
     from client.agents import CheckpointMismatchError
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
@@ -127,14 +144,18 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     try:
         if is_global_round(checkpoint):  # a distributed run's global model (the ServerApp's)
             agent, cfg = agent_from_global_round(checkpoint, device)
-            out = out or checkpoint.parent
         else:
             agent, cfg = agent_from_checkpoint(checkpoint, device)
-            out = out or checkpoint.parent.parent
+        run_dir = checkpoint.parent.parent  # checkpoints/round-NNN.pt, server/global-round-NNN.npz
         world, algo, seed = cfg.world_config(), cfg.algo, cfg.seed
         mode = test_action or cfg.test_action
         if test_protocol is not None:
             world = world.model_copy(update={"test_protocol": test_protocol})
+        out = out or evaluation_folder(checkpoint, run_dir, days, world.test_protocol, mode)
+        held = [out / name for name in (EVAL_FILE, TABLE, FIGURE) if (out / name).exists()]
+        if held and not overwrite:
+            raise ValueError(f"{held[0]} exists: its results are kept; choose another --out, or pass --overwrite "
+                             "to replace them")
         env = FleetEnv(world, InProcessGridLink(world.fleet.case))
         if list(env.ev_indices) != list(agent.agent_ids):
             raise CheckpointMismatchError(f"checkpoint {checkpoint} holds EVs {agent.agent_ids}, "
@@ -169,11 +190,11 @@ def _evaluate(checkpoint: Path, days: int, out: Path | None, as_json: bool, base
     drawn = f"its seeded draws (seed {SAMPLED_TEST_SEED})" if mode == "sample" else "its mean action"
     table = (markdown_table(reports, reference=reference)
              + f"\n{algo}: the {head(algo)} policy head, tested by {drawn}")
-    atomic_write(out / "table.md", table + "\n")
-    plot_power_change(trace, out / "power_change.png", f"{algo}: g_t on {days} held-out weekdays")
+    atomic_write(out / TABLE, table + "\n")
+    plot_power_change(trace, out / FIGURE, f"{algo}: g_t on {days} held-out weekdays")
     if as_json:
         print(json.dumps(doc))
     else:
         print(table)
-        print(f"\nresults: {out / EVAL_FILE}, {out / 'table.md'}, {out / 'power_change.png'}")
+        print(f"\nresults: {out / EVAL_FILE}, {out / TABLE}, {out / FIGURE}")
     return 0
