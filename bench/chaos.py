@@ -2,7 +2,7 @@
 where the grid's clock stands, then every invariant of the run checked (fedv2g.run_check).
 
     python -m bench.chaos --seed S [--evs 6 --rounds 10 --episodes 2] [--transparent] [--twin DIR]
-                          [--replay report.json] [--out runs/chaos]
+                          [--replay report.json] [--only KIND ...] [--out runs/chaos]
     python -m bench.chaos --soak --rounds 40 [--out runs/soak]
 
 A fault is placed by a round, an episode of it and a slot (the grid's Health: the episode running and
@@ -16,6 +16,10 @@ command lines (the grid has a new pid after each restart). The faults of one sch
   `grid-kill-late` (an EV's ClientApp stopped past its slot deadline and continued: once the grid logs
   that EV late, before it has caught up); the launcher restarts the grid, the EVs replay their round;
 * `grid-freeze`: the grid SIGSTOPped for 15 s mid-episode (its deadlines do not count the pause);
+* `link-freeze-short`, `link-freeze-long` (in two of the EV-kill rounds, another EV): an EV's link to the
+  grid frozen mid-episode for 10 s (idle, catches up, its reply present) and 45 s (refused by the live grid
+  when it joins again, its reply missing from the round and present in the next), by SIGSTOP of the TCP
+  forwarder `fedv2g launch --forward-ev K` puts between that EV and the grid;
 * `superlink-kill` and later `serverapp-kill` (in a round after a grid restart of the same launch),
   each after an EV wrote its round state and before the round's checkpoint; the launcher exits 2 and the
   supervisor runs the same command with `--resume`.
@@ -28,8 +32,11 @@ of the grid, SuperLink, SuperExecs, ServerApp, SuperNodes, `flwr run` and the la
 folder's disk use (`resources`); `growth` fits RSS over the last half of the rounds (bound: 5 % + 5 MB)
 and compares fds and threads at the end with their maximum over rounds 10-15.
 The report (last line, and `<out>/chaos-report.json`): the seed, each fault's intended and landed
-position and the recovery it took, `rounds_completed`, `lost_transitions`, `doubled_transitions`, the
-checker's `problems`, `left` (processes of the run alive after it), and the wall time.
+position, the recovery it is expected to take and what the run's files show it took (`path`: the replies'
+tries, missing and idle slots of its round and the next, the grid's late-EV lines, the resumes; `took_path`
+counts the faults in phase whose path is theirs), `rounds_completed`, `lost_transitions`,
+`doubled_transitions`, the checker's `problems`, `left` (processes of the run alive after it), and the wall
+time.
 """
 
 from __future__ import annotations
@@ -50,15 +57,19 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.processes import process_tree, processes_of_folder  # noqa: E402
-from common.run_spec import RunSpec  # noqa: E402
+from common.run_spec import RunSpec, parse_run_config_text, run_config_text  # noqa: E402
 from fedv2g.launch import command_line  # noqa: E402
-from fedv2g.run_check import check_run, file_sha256  # noqa: E402
+from fedv2g.run_check import check_run, file_sha256, read_rounds  # noqa: E402
 from grid.world import GridServiceConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SLOTS = GridServiceConfig.model_fields["slots_per_episode"].default  # a launch's grid: one day per episode
 RESUMED = ("superlink-kill", "serverapp-kill")  # faults that end the launch: the supervisor resumes it
 FREEZE_S = 15.0
+# An EV's link to the grid frozen (its forwarder SIGSTOPped): shorter than the keepalive's 20 s, the EV is
+# idle for the slots that closed without it and catches up; longer, it takes the grid as gone, joins again
+# when the link thaws and is refused by the live grid, so its reply is missing from that round.
+LINK_FREEZE_S = {"link-freeze-short": 10.0, "link-freeze-long": 45.0}
 # Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
                        r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
@@ -105,6 +116,11 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
     for rnd in ev_rounds:
         plan.faults.append(Fault("ev-kill", rnd, rng.randrange(episodes), rng.randrange(1, SLOTS - 2),
                                  rng.randrange(evs)))
+    linked: list[int] = []  # two EVs, each frozen in a round where another EV is killed
+    for kind, killed in zip(LINK_FREEZE_S if ev_rounds else (), plan.faults, strict=False):
+        linked.append(rng.choice([k for k in range(evs) if k != killed.ev and k not in linked]))
+        plan.faults.append(Fault(kind, killed.round, rng.randrange(episodes), rng.randrange(1, SLOTS - 4),
+                                 linked[-1]))
     plan.faults.append(Fault("superlink-kill", rest[0], episodes - 1, SLOTS))
     rng.shuffle(grid_kinds)
     grid_rounds = rest[1:1 + len(grid_kinds)]
@@ -116,6 +132,15 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
     plan.faults.append(Fault("serverapp-kill", last_kill, episodes - 1, SLOTS))
     plan.faults.sort(key=lambda f: (f.position(episodes), f.kind == "serverapp-kill"))
     return plan
+
+
+def only(plan: Plan, kinds: list[str]) -> Plan:
+    """The plan's faults of these kinds (the smallest run that shows one of them)."""
+    unknown = sorted(set(kinds) - {f.kind for f in plan.faults})
+    if unknown:
+        raise ValueError(f"--only {', '.join(unknown)}: not in this plan's faults")
+    return Plan(plan.seed, plan.evs, plan.rounds, plan.episodes, plan.transparent,
+                [f for f in plan.faults if f.kind in kinds])
 
 
 def replayed(report: dict[str, Any]) -> Plan:
@@ -137,10 +162,13 @@ class Run:
     def start(self, resume: bool) -> None:
         cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(self.plan.evs), "--rounds",
                str(self.plan.rounds), "--episodes", str(self.plan.episodes), "--seed", str(self.plan.seed),
-               "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else [])]
+               "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else []),
+               *(a for k in sorted({f.ev for f in self.plan.faults if f.kind in LINK_FREEZE_S})
+                 for a in ("--forward-ev", str(k)))]
         log = (self.out.parent / f"{self.out.name}-launcher.log").open("a")
         self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
         self.port = 0
+        self.thaw: list[tuple[float, int, Fault]] = []  # frozen forwarders: (when to continue, pid, fault)
 
     def processes(self, needle: str) -> list[int]:
         assert self.proc is not None
@@ -169,6 +197,14 @@ class Run:
             return None
         return int(h.episode), int(h.slot)
 
+    def forwarder_of(self, ev: int) -> int | None:
+        """EV `ev`'s forwarder: the one listening on the port of its SuperNode's grid address."""
+        nodes = [command_line(pid) for pid in self.processes("flower-supernode")
+                 if f"partition-id={ev} " in command_line(pid)]
+        port = re.search(r'grid-address="127\.0\.0\.1:(\d+)"', nodes[0]) if nodes else None
+        mine = self.processes(f"common.tcp_forward --port {port[1]} ") if port else []
+        return mine[0] if mine else None
+
     def clientapp_of(self, ev: int) -> int | None:
         nodes = [pid for pid in self.processes("flower-supernode") if f"partition-id={ev} " in command_line(pid)]
         if not nodes:
@@ -182,10 +218,10 @@ def round_state_written(out: Path, rnd: int) -> bool:
     return any((out / "ev-state").glob(f"ev-*/round-{rnd:03d}.pt"))
 
 
-def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
+def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
     """Run the plan's launch to its end, injecting each fault where it is placed; the report."""
     out.mkdir(parents=True, exist_ok=True)
-    run = Run(out / "run", plan, deadlines)
+    run = Run(out / "run", plan, settings)
     seen: dict[str, str] = {}
     t0 = time.monotonic()
     pending = list(plan.faults)
@@ -199,6 +235,10 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
                 if path.name not in seen:
                     seen[path.name] = file_sha256(path)
                     samples.append({"round": int(path.stem.split("-")[1]), **resources(run)})
+            for due in [t for t in run.thaw if t[0] <= time.monotonic()]:
+                run.thaw.remove(due)
+                os.kill(due[1], signal.SIGCONT)
+                due[2].landed = {**(due[2].landed or {}), "thawed_after": run.health()}
             if pending:
                 _try_fault(run, pending, plan, t0)
             time.sleep(0.02)
@@ -213,13 +253,49 @@ def supervise(plan: Plan, out: Path, *, deadlines: str) -> dict[str, Any]:
             continue
         raise RuntimeError(f"the launch exited {code}; its output: {out / 'run-launcher.log'}")
     wall = time.monotonic() - t0
+    rounds = read_rounds(run.out / "server")
+    grid_log = (run.out / "logs" / "grid.log").read_text(errors="replace")
+    for f in plan.faults:
+        if f.landed is not None:
+            f.landed["path"] = took(f, rounds, grid_log, plan)
     found = check_run(run.out, seen=seen, allow_traceback=[EXPECTED_TRACEBACKS])
     left = processes_of_folder(run.out)
     return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
             "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
             "landed": sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults),
+            "took_path": sum(f.landed is not None and f.landed.get("in_phase", False) and f.landed["path"]["ok"]
+                             for f in plan.faults),
             "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left,
             "resources": samples, "growth": growth(samples)}
+
+
+def took(fault: Fault, rounds: dict[int, dict[str, Any]], grid_log: str, plan: Plan) -> dict[str, Any]:
+    """What the run's files show of the fault's recovery, and whether it is the path the fault expects:
+    a missing reply (EV kill, long link freeze) is back in the next round; a grid kill's round is replayed by
+    every EV (tries > 1); a short link freeze leaves its EV's reply with idle slots and a late-EV line of the
+    grid; the grid freeze costs no EV a slot; a resumed round holds every reply."""
+    def replies(rnd: int) -> dict[int, dict[str, Any]]:
+        return {int(r["ev"]): r for r in rounds.get(rnd, {}).get("replies", [])}
+
+    this, after = replies(fault.round), replies(fault.round + 1)
+    back = fault.round + 1 >= plan.rounds or fault.ev in after
+    found: dict[str, Any] = {"replied": sorted(this), "tries": sorted({r["tries"] for r in this.values()}),
+                             "idle": {ev: sum(r["idle"]) for ev, r in this.items() if sum(r["idle"])}}
+    episodes = range(fault.round * plan.episodes, (fault.round + 1) * plan.episodes)
+    if fault.kind in ("ev-kill", "link-freeze-long"):
+        found["back_next_round"] = back
+        ok = fault.ev not in this and back
+    elif fault.kind == "link-freeze-short":
+        late = (rf"EV 'ev-{fault.ev}' is late: slots \d+-\d+ of episode {e} " for e in episodes)
+        found["late_lines"] = sum(bool(re.search(pattern, grid_log)) for pattern in late)
+        ok = fault.ev in this and found["idle"].get(fault.ev, 0) > 0 and found["late_lines"] > 0
+    elif fault.kind.startswith("grid-kill"):
+        ok = len(this) == plan.evs and min(r["tries"] for r in this.values()) > 1
+    elif fault.kind == "grid-freeze":
+        ok = len(this) == plan.evs and not found["idle"]
+    else:  # the SuperLink's or the ServerApp's death: resumed, the round once with every reply
+        ok = len(this) == plan.evs and "relaunched_s" in (fault.landed or {})
+    return {"expected": fault.recovery, "found": found, "ok": bool(ok)}
 
 
 # The long-lived processes of a launch by what their command line holds; a kind may have several (SuperNodes).
@@ -328,6 +404,15 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
         os.kill(pid, signal.SIGCONT)
         fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2, "frozen_s": FREEZE_S}
         fault.recovery = "the grid's deadlines do not count the pause"
+    elif fault.kind in LINK_FREEZE_S:
+        pid = run.forwarder_of(fault.ev)
+        if pid is None:
+            return
+        os.kill(pid, signal.SIGSTOP)
+        run.thaw.append((time.monotonic() + LINK_FREEZE_S[fault.kind], pid, fault))
+        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2,
+                        "frozen_s": LINK_FREEZE_S[fault.kind], "at_s": round(time.monotonic() - t0, 1)}
+        fault.recovery = "catch-up" if fault.kind == "link-freeze-short" else "refusal, reply next round"
     elif fault.kind == "grid-kill-late" and not _make_late_then_kill(run, fault, t0):
         return
     pending.pop(0)
@@ -392,6 +477,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--soak", action="store_true", help="no fault, every round's resources sampled (use --rounds 40)")
     p.add_argument("--twin", type=Path, help="a fault-free run's folder (its `run`), to compare bit for bit")
     p.add_argument("--replay", type=Path, help="a report whose faults to inject again")
+    p.add_argument("--only", nargs="+", default=None, metavar="KIND",
+                   help="inject only the plan's faults of these kinds (e.g. link-freeze-short)")
+    p.add_argument("--run-config", default="", metavar="TEXT",
+                   help="run settings over the bench's, in `flwr run --run-config` syntax (e.g. the suite's small run)")
     p.add_argument("--out", type=Path, default=Path("runs/chaos"))
     args = p.parse_args(argv)
     if args.replay:
@@ -400,13 +489,16 @@ def main(argv: list[str] | None = None) -> int:
         plan = Plan(args.seed, args.evs, args.rounds, args.episodes, args.transparent)
     else:
         plan = schedule(args.seed, args.evs, args.rounds, args.episodes, args.transparent)
+    if args.only:
+        plan = only(plan, args.only)
     # long deadlines where no EV may miss one (a transparent run, its twin); the defaults otherwise
     deadlines = ("slot-deadline-s=60 first-slot-deadline-s=600"
                  if plan.transparent or args.fault_free or args.soak else "")
+    settings = run_config_text({**parse_run_config_text(deadlines), **parse_run_config_text(args.run_config)})
     out = args.out.resolve()
     if (out / "run").exists():
         raise SystemExit(f"{out / 'run'} holds a run: choose another --out")
-    report = supervise(plan, out, deadlines=deadlines)
+    report = supervise(plan, out, settings=settings)
     if args.twin:
         twin = check_run(out / "run", twin=args.twin.resolve(), allow_traceback=[EXPECTED_TRACEBACKS])
         report["twin_problems"] = [p for p in twin.problems if "twin" in p]

@@ -2,11 +2,15 @@
 target, optionally from a source address of 127.0.0.0/8 (gRPC cannot choose a channel's own).
 
 The grid's load bench gives each hostile client an address of its own with it; the network-fault
-tests freeze one (SIGSTOP) to cut the connections through it without a FIN.
+tests, and `fedv2g launch --forward-ev K` for bench.chaos, put one between an EV and the grid as a process
+of its own and freeze it (SIGSTOP) to cut the connections through it without a FIN:
+
+    python -m common.tcp_forward --port P --target HOST:PORT    # prints "listening" once it listens
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 
 
@@ -33,3 +37,21 @@ async def start_forwarder(target: str, *, port: int = 0, source_ip: str | None =
         await asyncio.gather(_pipe(reader, up_writer), _pipe(up_reader, writer))
 
     return await asyncio.start_server(forward, "127.0.0.1", port)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m common.tcp_forward", description=__doc__.splitlines()[0])
+    p.add_argument("--port", type=int, required=True, help="port on 127.0.0.1 to listen on")
+    p.add_argument("--target", required=True, help="host:port to forward each connection to")
+    args = p.parse_args(argv)
+
+    async def serve() -> None:
+        server = await start_forwarder(args.target, port=args.port)
+        print("listening", flush=True)
+        await server.serve_forever()
+
+    asyncio.run(serve())
+
+
+if __name__ == "__main__":
+    main()

@@ -222,12 +222,16 @@ def flower_env(flwr_home: Path) -> dict[str, str]:
             "FLWR_DISABLE_RUNTIME_DEPENDENCY_INSTALLATION": "1", "PYTHONPATH": str(REPO)}
 
 
-def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_started: object = None) -> int:
+def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_started: object = None,
+                 forward_evs: Sequence[int] = ()) -> int:
     """Run the distributed training `run` on loopback; returns `flwr run`'s exit code.
 
     The launcher decides where the run's processes meet and write (grid address, out-dir, state-dir)
     and resolves an `auto` price source once for all of them; every other setting is `run`'s, handed
     whole to the grid service (`--run-config`, common.task) and to `flwr run`.
+
+    `forward_evs`: EVs that reach the grid through a TCP forwarder of their own (`common.tcp_forward`, the
+    group's `forward-ev-K` process), where a network fault can be injected (bench.chaos freezes one).
 
     `run.resume`: continue the run in `out` from its last saved round (the ServerApp's checkpoint; each
     EV's state of the round before); without it, an `out` that holds a run is refused, since its EV
@@ -237,7 +241,10 @@ def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_start
     if not run.resume and (any((out / "server").glob("global-round-*.npz")) or any((out / "ev-state").glob("ev-*"))):
         raise ValueError(f"{out} already holds a run; pass resume (fedv2g launch --resume) to continue it, "
                          "or choose another out folder")
+    if bad := [k for k in forward_evs if not 0 <= k < run.num_evs]:
+        raise ValueError(f"forward EV {bad[0]}: the run has EVs 0-{run.num_evs - 1}")
     grid_port, link_port, *node_ports = free_ports(2 + run.num_evs)
+    forward_ports = dict(zip(sorted(set(forward_evs)), free_ports(len(set(forward_evs))), strict=True))
     prices = dict(zip(("price-source", "price-dir"), resolve_prices(), strict=True)) \
         if run.price_source == "auto" and not run.price_dir else {}
     run = RunSpec.from_flower({
@@ -267,8 +274,13 @@ def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_start
                            env=env, cwd=out)
         wait_for_port(grid_port, 120, grid.proc, "grid service")
         wait_for_port(link_port, 120, link, "flower-superlink")
+        for k, port in forward_ports.items():
+            forwarder = group.start(f"forward-ev-{k}", [sys.executable, "-m", "common.tcp_forward", "--port",
+                                                        str(port), "--target", run.grid_address], env=env, cwd=REPO)
+            wait_for_port(port, 60, forwarder, f"EV {k}'s forwarder")
         for k, port in enumerate(node_ports):
-            node_config = (f'partition-id={k} num-partitions={run.num_evs} grid-address="{run.grid_address}" '
+            address = f"127.0.0.1:{forward_ports[k]}" if k in forward_ports else run.grid_address
+            node_config = (f'partition-id={k} num-partitions={run.num_evs} grid-address="{address}" '
                            f'grid-token="{ev_token(secret, f"ev-{k}")}"')
             group.start(f"supernode-{k}", [shutil.which("flower-supernode", path=env["PATH"]) or "flower-supernode",
                                            "--insecure", "--superlink", f"127.0.0.1:{link_port}",

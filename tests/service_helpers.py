@@ -147,7 +147,8 @@ def tcp_proxy(group: ProcessGroup, target: str) -> Iterator[tuple[str, subproces
     """A plain TCP forwarder process to `target` (yields its own address and process): freezing it
     (SIGSTOP) cuts the connections through it without a FIN, as a network that drops every packet."""
     port = free_port()
-    proc = group.start(f"proxy-{port}", _helper_cmd("proxy_main", str(port), target), env=_helper_env())
+    cmd = [sys.executable, "-m", "common.tcp_forward", "--port", str(port), "--target", target]
+    proc = group.start(f"proxy-{port}", cmd, env=_helper_env())
     wait_until(lambda: "listening" in (group.log_dir / f"proxy-{port}.log").read_text() or proc.poll() is not None,
                "the proxy listens", timeout_s=30)
     assert proc.poll() is None, (group.log_dir / f"proxy-{port}.log").read_text()
@@ -156,20 +157,6 @@ def tcp_proxy(group: ProcessGroup, target: str) -> Iterator[tuple[str, subproces
     finally:
         proc.kill()  # a stopped process is killed too (SIGKILL needs no SIGCONT)
         proc.wait(10)
-
-
-def proxy_main(argv: list[str]) -> None:
-    """Forward every connection to 127.0.0.1:argv[0] to argv[1] ("host:port"), bytes as they come."""
-    import asyncio
-
-    from common.tcp_forward import start_forwarder
-
-    async def serve() -> None:
-        server = await start_forwarder(argv[1], port=int(argv[0]))
-        print("listening", flush=True)
-        await server.serve_forever()
-
-    asyncio.run(serve())
 
 
 def start_learning_ev(group: ProcessGroup, target: str, k: int, run_config: str, go_file: Path, *,

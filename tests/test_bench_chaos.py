@@ -15,7 +15,8 @@ def test_a_seed_places_every_fault_in_its_phase(seed: int) -> None:
     plan = schedule(seed, evs=6, rounds=10, episodes=2)
     kinds = [f.kind for f in plan.faults]
     assert sorted(kinds) == sorted(["ev-kill"] * 4 + ["grid-kill-mid", "grid-kill-between", "grid-kill-late",
-                                                      "grid-freeze", "superlink-kill", "serverapp-kill"])
+                                                      "grid-freeze", "superlink-kill", "serverapp-kill",
+                                                      "link-freeze-short", "link-freeze-long"])
     by = {f.kind: f for f in plan.faults}
     kills = [f for f in plan.faults if f.kind == "ev-kill"]
     assert len({f.round for f in kills}) == 4 and all(0 <= f.ev < 6 and 1 <= f.slot < SLOTS - 1 for f in kills)
@@ -25,7 +26,12 @@ def test_a_seed_places_every_fault_in_its_phase(seed: int) -> None:
     assert all(by["superlink-kill"].round < f.round for f in grid)
     assert by["serverapp-kill"].round == max(f.round for f in grid if f.kind != "grid-freeze")
     assert plan.faults.index(by["serverapp-kill"]) > max(plan.faults.index(f) for f in grid if "kill" in f.kind)
-    rounds = [f.round for f in plan.faults if f.kind != "serverapp-kill"]
+    # each link freeze in an EV kill's round, of another EV, the two of two EVs
+    links = [f for f in plan.faults if f.kind.startswith("link-freeze")]
+    killed = {f.round: f.ev for f in kills}
+    assert all(killed.get(f.round, f.ev) != f.ev for f in links) and len({f.ev for f in links}) == 2
+    assert all(1 <= f.slot <= SLOTS - 2 for f in links)
+    rounds = [f.round for f in plan.faults if f.kind not in ("serverapp-kill", "link-freeze-short", "link-freeze-long")]
     assert len(set(rounds)) == len(rounds) and 0 not in rounds
     assert by["grid-kill-between"].slot == SLOTS and by["grid-kill-between"].episode == 0
     assert [f.position(2) for f in plan.faults] == sorted(f.position(2) for f in plan.faults)

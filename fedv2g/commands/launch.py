@@ -27,6 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "the options below, each of which may be given one way only")
     p.add_argument("--out", type=Path, default=Path("runs/launch"))
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds before the run is abandoned")
+    p.add_argument("--forward-ev", type=int, action="append", default=[], metavar="K",
+                   help="EV K reaches the grid through a TCP forwarder process of its own (logs/forward-ev-K.log), "
+                   "where a network fault can be injected: freezing it (SIGSTOP) cuts that EV's link (repeatable)")
     add_spec_options(p, LAUNCH_SETTINGS)
     p.set_defaults(func=run_launch)
 
@@ -59,7 +62,7 @@ def run_launch(args: argparse.Namespace) -> int:
         return 2
     print(f"launching grid, superlink and {run.num_evs} supernodes; logs in {args.out / 'logs'}", file=sys.stderr)
     try:
-        rc = launch_local(run, args.out, timeout_s=args.timeout)
+        rc = launch_local(run, args.out, timeout_s=args.timeout, forward_evs=args.forward_ev)
     except KeyboardInterrupt:
         print("fedv2g launch: interrupted; every process it started is stopped", file=sys.stderr)
         return 130
