@@ -34,7 +34,8 @@ and compares fds and threads at the end with their maximum over rounds 10-15.
 The report (last line, and `<out>/chaos-report.json`): the seed, each fault's intended and landed
 position, the recovery it is expected to take and what the run's files show it took (`path`: the replies'
 tries, missing and idle slots of its round and the next, the grid's late-EV lines, the resumes; `took_path`
-counts the faults in phase whose path is theirs), `rounds_completed`, `lost_transitions`,
+counts the faults in phase whose path is theirs; `recovery_over_bound`, those slower than RECOVERY_BOUND_S),
+`rounds_completed`, `lost_transitions`,
 `doubled_transitions`, the checker's `problems`, `left` (processes of the run alive after it), and the wall
 time.
 """
@@ -70,6 +71,11 @@ FREEZE_S = 15.0
 # idle for the slots that closed without it and catches up; longer, it takes the grid as gone, joins again
 # when the link thaws and is refused by the live grid, so its reply is missing from that round.
 LINK_FREEZE_S = {"link-freeze-short": 10.0, "link-freeze-long": 45.0}
+# How long a recovery may take (docs/reliability.md): a killed grid answers again (the launcher restarts it
+# 1 s after its death; its start is a Python process on a loaded machine), and a launch whose SuperLink or
+# ServerApp died has exited for its resume (the kill-resume tests' bound).
+RECOVERY_BOUND_S = {"grid-kill-mid": 30.0, "grid-kill-between": 30.0, "grid-kill-late": 30.0,
+                    "superlink-kill": 90.0, "serverapp-kill": 90.0}
 # Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
                        r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
@@ -125,7 +131,10 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
     rng.shuffle(grid_kinds)
     grid_rounds = rest[1:1 + len(grid_kinds)]
     for kind, rnd in zip(grid_kinds, grid_rounds, strict=True):
-        episode = rng.randrange(episodes - 1) if kind == "grid-kill-between" else rng.randrange(episodes)
+        # between two episodes, and the late EV's (whose catch-up must fall while the others are in the round:
+        # in its last episode they could finish and reply meanwhile), in one of the round's first episodes
+        early = kind in ("grid-kill-between", "grid-kill-late")
+        episode = rng.randrange(episodes - 1) if early else rng.randrange(episodes)
         slot = SLOTS if kind == "grid-kill-between" else rng.randrange(3, SLOTS - 4)
         plan.faults.append(Fault(kind, rnd, episode, slot, rng.randrange(evs) if kind == "grid-kill-late" else -1))
     last_kill = max(r for k, r in zip(grid_kinds, grid_rounds, strict=True) if k != "grid-freeze")
@@ -234,7 +243,8 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
             for path in sorted((run.out / "server").glob("round-*.json")):
                 if path.name not in seen:
                     seen[path.name] = file_sha256(path)
-                    samples.append({"round": int(path.stem.split("-")[1]), **resources(run)})
+                    samples.append({"round": int(path.stem.split("-")[1]), "t_s": round(time.monotonic() - t0, 1),
+                                    **resources(run)})
             for due in [t for t in run.thaw if t[0] <= time.monotonic()]:
                 run.thaw.remove(due)
                 os.kill(due[1], signal.SIGCONT)
@@ -249,6 +259,7 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
             for f in (f for f in plan.faults if f.kind in RESUMED):
                 if f.landed is not None and not f.recovery:
                     f.recovery, f.landed["relaunched_s"] = "resume", round(time.monotonic() - t0, 1)
+                    f.recovery_s = round(f.landed["relaunched_s"] - f.landed["at_s"], 1)
             run.start(resume=True)
             continue
         raise RuntimeError(f"the launch exited {code}; its output: {out / 'run-launcher.log'}")
@@ -263,6 +274,8 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
     return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
             "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
             "landed": sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults),
+            "recovery_over_bound": [f.kind for f in plan.faults
+                                    if f.recovery_s is not None and f.recovery_s > RECOVERY_BOUND_S[f.kind]],
             "took_path": sum(f.landed is not None and f.landed.get("in_phase", False) and f.landed["path"]["ok"]
                              for f in plan.faults),
             "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left,
@@ -437,16 +450,25 @@ def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in
 
 
 def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
-    """Stop EV `fault.ev`'s ClientApp past its slot deadline, continue it, and kill the grid once it logs the
-    EV late; False where the ClientApp is not there yet."""
-    pid = run.clientapp_of(fault.ev)
-    if pid is None:
+    """Stop EV `fault.ev`'s ClientApp until a slot has closed without it (the grid two slots on: the first may
+    have held its submission), continue it, and kill the grid once it logs the EV late, as the EV catches
+    up; in phase while the grid is still in that episode (the others still in the round: had they finished
+    it, the EV would replay it alone). False where the ClientApp is not there yet."""
+    pid, stopped_at = run.clientapp_of(fault.ev), run.health()
+    if pid is None or stopped_at is None:
         return False
     log = run.out / "logs" / "grid.log"
     start = log.stat().st_size
     os.kill(pid, signal.SIGSTOP)
-    time.sleep(RunSpec.from_text(run.settings).slot_deadline_s + 2.0)
+    stopped = time.monotonic()
+    limit = stopped + RunSpec.from_text(run.settings).slot_deadline_s + 30.0
+    while time.monotonic() < limit:
+        where = run.health()
+        if where is not None and (where[0] > stopped_at[0] or where[1] >= stopped_at[1] + 2):
+            break
+        time.sleep(0.01)
     os.kill(pid, signal.SIGCONT)
+    stopped_s = round(time.monotonic() - stopped, 1)
     late = re.compile(rf"EV 'ev-{fault.ev}' is late: slots (\d+)-(\d+) of episode (\d+) closed without it")
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -454,15 +476,14 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
             f.seek(start)
             match = late.search(f.read().decode(errors="replace"))
         if match:
-            # caught up: the EV submits for the slot after the missed ones; the grid still at it is in phase
             where = run.health()
-            upto, episode = int(match[2]), int(match[3])
-            _kill_grid(run, fault, *(where or (-1, -1)), t0,
-                       in_phase=where is not None and where[0] == episode and where[1] <= upto + 1)
-            fault.landed = {**(fault.landed or {}), "late_slots": [int(match[1]), upto], "late_episode": episode}
+            episode = int(match[3])
+            _kill_grid(run, fault, *(where or (-1, -1)), t0, in_phase=where is not None and where[0] == episode)
+            fault.landed = {**(fault.landed or {}), "late_slots": [int(match[1]), int(match[2])],
+                            "late_episode": episode, "stopped_s": stopped_s}
             return True
         time.sleep(0.005)
-    fault.landed = {"in_phase": False, "why": "the grid never logged the EV late"}
+    fault.landed = {"in_phase": False, "why": "the grid never logged the EV late", "stopped_s": stopped_s}
     return True
 
 
@@ -504,7 +525,9 @@ def main(argv: list[str] | None = None) -> int:
         report["twin_problems"] = [p for p in twin.problems if "twin" in p]
     (out / "chaos-report.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report))
-    return 0 if report["ok"] and not report.get("twin_problems") and not report["left"] else 1
+    passed = (report["ok"] and not report.get("twin_problems") and not report["left"]
+              and not report["recovery_over_bound"] and report["landed"] == report["took_path"] == len(plan.faults))
+    return 0 if passed else 1
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ OUT is a `fedv2g launch` folder: `server/` (the ServerApp's round files, global 
   grid's own count (its log line "episode E: ... D idle EV-slots of F"; the last such line of an episode,
   which a replayed episode logs again), and never exceed it in the other rounds;
 * **twin** (`--twin`, a fault-free run of the same settings): every round's global model and every reply's
-  rewards equal the twin's, bit for bit, as a run whose faults are all transparent must;
+  rewards equal the twin's, bit for bit, as a run whose faults are all transparent must (a twin's rounds past
+  the run's last are not compared: a longer run of the same settings is a twin of its first rounds);
 * **logs**: no Traceback in any log but those `--allow-traceback` patterns name.
 
 The report (`check_run`, also printed as JSON): `ok`, each `problem` in words, `rounds_completed`,
@@ -216,7 +217,9 @@ def _check_idle(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, An
 
 
 def _check_twin(found: RunCheck, rounds: Mapping[int, dict[str, Any]], twin: Mapping[int, dict[str, Any]]) -> None:
-    for rnd in sorted(set(rounds) | set(twin)):
+    # a twin may run on past the run's rounds (a soak's first rounds as a shorter run's twin)
+    last = max(rounds, default=-1)
+    for rnd in sorted(set(rounds) | {r for r in twin if r <= last}):
         ours, theirs = rounds.get(rnd), twin.get(rnd)
         if ours is None or theirs is None:
             found.problems.append(f"round {rnd} is in only one of the run and its twin")

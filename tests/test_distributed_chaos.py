@@ -21,7 +21,7 @@ pytestmark = pytest.mark.slow  # real processes: outside the fast lane
 # test seconds, and long enough that no running EV misses one on a loaded machine.
 LATE_DEADLINE_S = 20
 SHORT_FORM = [
-    {"kind": "grid-kill-late", "round": 0, "episode": 1, "slot": 4, "ev": 1},
+    {"kind": "grid-kill-late", "round": 0, "episode": 0, "slot": 4, "ev": 1},
     {"kind": "grid-kill-mid", "round": 0, "episode": 1, "slot": 12},
     {"kind": "superlink-kill", "round": 1, "episode": EPISODES - 1, "slot": chaos.SLOTS},
 ]
@@ -41,5 +41,5 @@ def test_combined_faults_end_with_the_reference_launchs_model(reference_launch, 
     assert faults["grid-kill-late"]["landed"]["late_slots"], faults["grid-kill-late"]
     assert report["launches"] == 2 and report["rounds_completed"] == ROUNDS
     assert report["problems"] == [] and report["twin_problems"] == [] and report["left"] == []
-    assert report["lost_transitions"] == report["doubled_transitions"] == 0
+    assert report["lost_transitions"] == report["doubled_transitions"] == 0 and report["recovery_over_bound"] == []
     assert code == 0

@@ -14,7 +14,6 @@ import json
 import multiprocessing
 import os
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -214,27 +213,3 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
     assert [r["tries"] for r in rounds[0]] == [1] * EVS and all(r["tries"] >= 2 for r in rounds[1])
     dist = np.concatenate([np.mean([r["sum"] for r in replies], axis=0) for replies in rounds])
     np.testing.assert_allclose(dist, local_engine_rewards, rtol=1e-5, atol=1e-5)
-
-
-def test_the_launcher_restarts_its_grid_and_the_round_ends_as_an_uninterrupted_one(tmp_path, local_engine_rewards):
-    """`fedv2g launch --local`'s grid SIGKILLed in the round's first episode (the second still needs
-    the grid, so the EVs notice whenever the kill lands): the launcher starts it
-    again, the EVs replay the round, and its rewards equal the local engine's uninterrupted round."""
-    from distributed_helpers import BATCH, EPISODES, EVS, LOOP
-
-    from fedv2g.launch import launch_local
-
-    killed: list[int] = []
-
-    def kill_the_grid(group, addresses) -> None:
-        threading.Thread(target=kill_the_grid_in, args=(addresses["grid"], 0, killed), daemon=True).start()
-
-    run = RunSpec(num_evs=EVS, num_server_rounds=1, episodes_per_round=EPISODES, seed=0, batch_size=BATCH,
-                  gradient_steps=LOOP["gradient_steps_per_episode"], learning_starts=LOOP["learning_starts"],
-                  first_slot_deadline_s=150.0)
-    assert launch_local(run, tmp_path / "dist", timeout_s=900, on_started=kill_the_grid) == 0
-    assert killed, "no grid process was found to kill"
-    replies = json.loads((tmp_path / "dist" / "server" / "round-000.json").read_text())["replies"]
-    assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
-    dist = np.mean([r["sum"] for r in replies], axis=0)
-    np.testing.assert_allclose(dist, local_engine_rewards[:EPISODES], rtol=1e-5, atol=1e-5)
