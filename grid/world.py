@@ -567,7 +567,7 @@ class GridWorld:
     # ------------------------------------------------------------------ closing slots
     def _waiting_for(self, submitted: set[str]) -> list[str]:
         missing = [e for e in self.members if e not in submitted and not self.evs[e].absent]
-        if self.slot == 0 and len(self.members) < self.config.n_evs and not self._first_deadline_passed:
+        if self._awaits_fleet(self.members):
             missing.append(f"<{self.config.n_evs - len(self.members)} EVs not yet joined>")
         return missing
 
@@ -583,7 +583,7 @@ class GridWorld:
         await sleep_running(delay)
         if episode != self.episode:
             return
-        if slot <= 0 and len(self.members) < self.config.n_evs:
+        if slot <= 0 and self._awaits_fleet(self.members):
             log.warning("episode %d: its first slot closes at its deadline with %d of %d EVs joined; the rest "
                         "catch up idle when they come", episode, len(self.members), self.config.n_evs)
         self._first_deadline_passed = True
@@ -625,7 +625,16 @@ class GridWorld:
         state.checked = i
         if i < len(members):
             return True
-        return self.slot == 0 and len(members) < self.config.n_evs and not self._first_deadline_passed
+        return self._awaits_fleet(members)
+
+    def _awaits_fleet(self, members: list[str]) -> bool:
+        """Whether the episode's first slot still waits for EVs to join: at a round's first episode, where
+        every EV's ClientApp starts and joins, until its deadline. Inside a round the fleet is the EVs this
+        grid has: one that did not come for the round's first episode (its ClientApp died, or it had finished
+        the round before this grid was started again, the rest replaying it) does not come for a later one,
+        and one that joins late rides along and catches up."""
+        return (self.slot == 0 and len(members) < self.config.n_evs and not self._first_deadline_passed
+                and self.episode % self.config.episodes_per_round == 0)
 
     def _close_batch(self) -> None:
         n = self.config.slots_per_episode

@@ -497,3 +497,26 @@ def test_each_ev_that_joins_gives_a_starting_fleet_a_fresh_first_slot_deadline(n
         assert 1.3 <= took < 2.5, took  # 0.8 s of joins, then one full deadline
 
     run(scenario())
+
+
+def test_only_a_rounds_first_episode_waits_for_the_fleet_to_join(net74):
+    """A grid started again while the others had finished the round: the EV that replays it alone waits for
+    the fleet once, at the round's first episode (where every ClientApp joins), not at each of its episodes."""
+    async def scenario():
+        world = make_world(net74, resumed=True, episodes_per_round=2, first_slot_deadline_s=0.5)
+        (ev, tok), = joined(world, 1, connected=True)
+        bus = world.evs[ev].bus_ids[0]
+        for episode in (2, 3, 4):
+            t0 = asyncio.get_running_loop().time()
+            world.submit(ev, tok, episode, [(0, bus, 0.0)])
+            await until(lambda: world.slot == 1)
+            waited = asyncio.get_running_loop().time() - t0
+            if episode % 2 == 0:  # a round's first episode: the first slot's deadline for EVs still joining
+                assert waited >= 0.45, (episode, waited)
+            else:  # inside the round: the EV alone is the fleet
+                assert waited < 0.2, (episode, waited)
+            for slot in range(1, world.config.slots_per_episode):
+                world.submit(ev, tok, episode, [(slot, bus, 0.0)])
+            assert world.slot == world.config.slots_per_episode
+
+    run(scenario())
