@@ -270,6 +270,9 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
         if f.landed is not None:
             f.landed["path"] = took(f, rounds, grid_log, plan)
     found = check_run(run.out, seen=seen, allow_traceback=[EXPECTED_TRACEBACKS])
+    # replies the ServerApp got as errors (a killed or refused EV's, or one Flower's transfer lost)
+    flwr_log = (run.out / "logs" / "flwr-run.log").read_text(errors="replace")
+    reply_errors = [line[:300] for line in flwr_log.splitlines() if "replied with an error" in line]
     left = processes_of_folder(run.out)
     return {"seed": plan.seed, "evs": plan.evs, "rounds": plan.rounds, "episodes": plan.episodes,
             "transparent": plan.transparent, "faults": [asdict(f) for f in plan.faults],
@@ -278,7 +281,8 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
                                     if f.recovery_s is not None and f.recovery_s > RECOVERY_BOUND_S[f.kind]],
             "took_path": sum(f.landed is not None and f.landed.get("in_phase", False) and f.landed["path"]["ok"]
                              for f in plan.faults),
-            "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "left": left,
+            "launches": launches, "wall_s": round(wall, 1), **found.as_dict(), "reply_errors": reply_errors,
+            "left": left,
             "resources": samples, "growth": growth(samples)}
 
 

@@ -14,9 +14,12 @@ OUT is a `fedv2g launch` folder: `server/` (the ServerApp's round files, global 
   the final global model is finite;
 * **transitions**: per EV, its replay buffer grows from one reply to its next by exactly the slots the
   grid counted for it in the replied round (one transition a counted slot, n-step 1, up to the buffer's
-  capacity; a round the EV did not reply to is dropped with its transitions, as the EV drops it), and its
-  gradient updates by the gradient steps times the episodes that ended with enough transitions to learn;
-  what is missing is counted `lost_transitions`, what is over `doubled_transitions`;
+  capacity; a round the EV did not reply to is dropped with its transitions, as the EV drops it, unless
+  the EV finished it and only its reply was lost on the way (Flower's transfer): then its state went on
+  from that round, whose counted slots, the grid's count less the other replies', are in the next reply,
+  and the round is listed in `lost_replies`), and its gradient updates by the gradient steps times the
+  episodes that ended with enough transitions to learn; what is missing is counted `lost_transitions`,
+  what is over `doubled_transitions`;
 * **idle**: per episode of a round every EV replied to, the idle slots summed over the replies equal the
   grid's own count (its log line "episode E: ... D idle EV-slots of F"; the last such line of an episode,
   which a replayed episode logs again), and never exceed it in the other rounds;
@@ -26,7 +29,7 @@ OUT is a `fedv2g launch` folder: `server/` (the ServerApp's round files, global 
 * **logs**: no Traceback in any log but those `--allow-traceback` patterns name.
 
 The report (`check_run`, also printed as JSON): `ok`, each `problem` in words, `rounds_completed`,
-`lost_transitions`, `doubled_transitions`.
+`lost_transitions`, `doubled_transitions`, `lost_replies`.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ class RunCheck:
     rounds_completed: int = 0
     lost_transitions: int = 0
     doubled_transitions: int = 0
+    lost_replies: list[list[int]] = field(default_factory=list)  # [round, EV]: finished, its reply lost on the way
 
     @property
     def ok(self) -> bool:
@@ -88,8 +92,9 @@ def check_run(out: Path, *, twin: Path | None = None, seen: Mapping[str, str] | 
     rounds = read_rounds(server)
     _check_rounds(found, server, cfg, rounds, seen or {})
     _check_chain(found, server, out / "ev-state", rounds)
-    _check_transitions(found, cfg, rounds)
-    _check_idle(found, cfg, rounds, out / "logs" / "grid.log")
+    logged = grid_episode_idle(out / "logs" / "grid.log")
+    _check_transitions(found, cfg, rounds, logged)
+    _check_idle(found, cfg, rounds, logged)
     if twin is not None:
         _check_twin(found, rounds, read_rounds(Path(twin) / "server"))
     _check_logs(found, out / "logs", allow_traceback)
@@ -155,26 +160,66 @@ def _check_chain(found: RunCheck, server: Path, states: Path, rounds: Mapping[in
             found.problems.append(f"{path.relative_to(states)} does not load: {exc}")
 
 
-def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, Any]]) -> None:
+def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, Any]],
+                       logged: Mapping[int, tuple[int, int]]) -> None:
+    from itertools import combinations
+
     from client.agents.config import run_agent_config
 
     if cfg.n_step != 1:
         found.problems.append(f"transitions are checked for n-step 1; this run has n-step {cfg.n_step}")
         return
     agent = run_agent_config(cfg)
-    slots = episode_slots(cfg)
+    slots, per_round = episode_slots(cfg), cfg.episodes_per_round
     learns_at = max(cfg.learning_starts, agent.batch_size)
+
+    def grown(start: tuple[int, int], idle: Sequence[int]) -> tuple[int, int]:
+        replay, updates = start
+        for i in idle:
+            replay = min(agent.buffer_size, replay + slots - int(i))
+            updates += cfg.gradient_steps if replay >= learns_at else 0
+        return replay, updates
+
+    def idle_of(ev: int, rnd: int) -> list[int] | None:
+        """EV `ev`'s idle slots in a round it did not reply to: the grid's count less the replies' (the grid
+        counts every EV of the fleet), or None where the grid logged no line for an episode."""
+        out = []
+        for j in range(per_round):
+            line = logged.get(rnd * per_round + j)
+            if line is None:
+                return None
+            out.append(line[0] - sum(int(r["idle"][j]) for r in rounds[rnd]["replies"] if r.get("idle")))
+        return out
+
     before: dict[int, tuple[int, int]] = {}  # EV -> (replay, updates) at the end of its last replied round
+    missed: dict[int, list[int]] = {}  # EV -> rounds since then without its reply
     for rnd in sorted(rounds):
+        replied = {int(r["ev"]) for r in rounds[rnd]["replies"]}
+        for ev in range(cfg.num_evs):
+            if ev not in replied:
+                missed.setdefault(ev, []).append(rnd)
         for r in rounds[rnd]["replies"]:
             ev = int(r["ev"])
             if r.get("replay") is None or len(r.get("idle") or []) != len(r["sum"]):
                 found.problems.append(f"round {rnd}: EV {ev}'s reply carries no replay size and idle slots")
                 continue
-            replay, updates = before.get(ev, (0, 0))
-            for idle in r["idle"]:
-                replay = min(agent.buffer_size, replay + slots - int(idle))
-                updates += cfg.gradient_steps if replay >= learns_at else 0
+            # A round without the EV's reply is dropped with its transitions where the EV did not finish it
+            # (killed, refused); where it did and only its reply was lost on the way, its state went on from
+            # it: each such round's counted slots are in this reply too, which the grid's counts give.
+            gaps = [(m, idle) for m in missed.pop(ev, []) if (idle := idle_of(ev, m)) is not None]
+            have = (int(r["replay"]), int(r.get("updates", 0)))
+            candidates = []  # (the rounds finished with a lost reply, what this reply must then hold)
+            for n in range(len(gaps) + 1):
+                for kept in combinations(gaps, n):
+                    start = before.get(ev, (0, 0))
+                    for _, idle in kept:
+                        start = grown(start, idle)
+                    candidates.append(([m for m, _ in kept], grown(start, r["idle"])))
+            # the reading that explains the reply, else the nearest one (what is lost or over is counted from it)
+            lost, want = min(candidates, key=lambda c: (c[1] != have, abs(c[1][0] - have[0]), len(c[0])))
+            if want == have:
+                found.lost_replies += [[m, ev] for m in lost]
+            replay, updates = want
             if r["replay"] != replay:
                 found.problems.append(f"round {rnd}: EV {ev} holds {r['replay']} transitions, "
                                       f"its counted slots give {replay}")
@@ -200,8 +245,8 @@ def grid_episode_idle(log: Path) -> dict[int, tuple[int, int]]:
     return {int(m[1]): (int(m[4]), int(m[5])) for m in EPISODE_LINE.finditer(text)}
 
 
-def _check_idle(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, Any]], log: Path) -> None:
-    logged = grid_episode_idle(log)
+def _check_idle(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, Any]],
+                logged: Mapping[int, tuple[int, int]]) -> None:
     for rnd in sorted(rounds):
         replies = rounds[rnd]["replies"]
         complete = len(replies) == cfg.num_evs

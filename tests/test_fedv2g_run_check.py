@@ -94,3 +94,26 @@ def test_a_rewritten_round_file_a_twin_that_differs_and_a_traceback_are_found(ru
     assert any(p.startswith("round 0: EVs [0]' rewards differ") for p in found.problems), found.problems
     assert "grid.log: Traceback (KeyError: 'boom')" in found.problems
     assert "grid.log: Traceback (KeyError: 'boom')" not in check_run(copy, allow_traceback=["KeyError"]).problems
+
+
+def test_a_reply_lost_after_its_round_finished_is_told_from_lost_transitions(run: Path, tmp_path: Path) -> None:
+    """An EV that finished round 0 but whose reply the ServerApp never got (Flower's transfer under load):
+    its state went on, so its round-1 reply holds both rounds' transitions, as the grid counted them."""
+    def lose_reply(copy: Path) -> None:
+        edit_round(copy, 0, lambda r: r.update({"replies": [x for x in r["replies"] if x["ev"] != 1]}))
+        metrics = copy / "server" / "metrics.csv"
+        lines = metrics.read_text().splitlines(keepends=True)
+        header = lines[0].rstrip("\n").split(",")
+        ev, rnd = header.index("ev"), header.index("round")
+        metrics.write_text("".join([lines[0]] + [line for line in lines[1:]
+                                                 if (line.split(",")[rnd], line.split(",")[ev]) != ("0", "1")]))
+
+    found = check_run(doctored(run, tmp_path / "lost", lose_reply))
+    assert found.ok and found.lost_replies == [[0, 1]], found.problems
+
+    def and_a_transition_more(copy: Path) -> None:
+        lose_reply(copy)
+        edit_round(copy, 1, lambda r: [x.update({"replay": x["replay"] + 1}) for x in r["replies"] if x["ev"] == 1])
+
+    found = check_run(doctored(run, tmp_path / "more", and_a_transition_more))
+    assert found.doubled_transitions == 1 and found.lost_replies == [] and not found.ok, found.problems
