@@ -129,6 +129,12 @@ class WorldError(Exception):
         self.code = code
 
 
+def ev_order(ev_id: str) -> tuple[int, int, str]:
+    """A fleet's EVs in their index order (ev-2 before ev-10); other names after them, by name."""
+    head, _, number = ev_id.rpartition("-")
+    return (0, int(number), head) if number.isdigit() else (1, 0, ev_id)
+
+
 def ev_token(secret: bytes, ev_id: str) -> str:
     """Each EV's credential: HMAC-SHA256 of its id under the grid's secret.
 
@@ -644,7 +650,9 @@ class GridWorld:
 
     def _close_slots(self, slots: list[tuple[int, dict[str, tuple[int, float]]]]) -> None:
         """Solve the given slots in one batched call and broadcast them."""
-        members = self.members
+        # In the EVs' own order, not the order they joined in (which differs from run to run): the solve's
+        # sums then add the same numbers in the same order, and a run's rewards repeat bit for bit.
+        members = sorted(self.members, key=ev_order)
         home = {e: self.evs[e].bus_ids[0] for e in members}
         bus = np.array([[subs.get(e, (home[e], 0.0))[0] for e in members] for _, subs in slots])
         power = np.array([[subs.get(e, (home[e], 0.0))[1] for e in members] for _, subs in slots])

@@ -520,3 +520,25 @@ def test_only_a_rounds_first_episode_waits_for_the_fleet_to_join(net74):
             assert world.slot == world.config.slots_per_episode
 
     run(scenario())
+
+
+def test_a_slot_solves_the_same_bits_whichever_order_the_evs_joined_in(net74):
+    """The EVs of a distributed run join in a different order each run; the solve takes them in the EVs' own
+    order (its sums, and each EV's counterfactual scenario warm-started from the same one's of the slot
+    before), so that the same submissions give the same g_t and g_i,t bit for bit."""
+    ids = ["ev-0", "ev-1", "ev-2", "ev-10"]
+    rng = np.random.default_rng(0)
+    powers = rng.uniform(-0.005, 0.03, size=(4, len(ids)))  # four slots
+
+    async def solve(order: list[str]):
+        world = make_world(net74, n_evs=len(order))
+        heard: list = []
+        for e in order:
+            world.join(e, [2 + 2 * (ids.index(e) % 2), 40], ev_token(SECRET, e))  # two EVs a bus
+        world.listen(order[0], heard.extend)
+        for slot in range(world.config.slots_per_episode):
+            for e in order:
+                world.submit(e, ev_token(SECRET, e), 0, [(slot, world.evs[e].bus_ids[0], powers[slot, ids.index(e)])])
+        return [(r.g_mw, sorted(r.g_i_mw.items())) for r in heard]
+
+    assert run(solve(ids)) == run(solve(ids[::-1]))
