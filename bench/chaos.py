@@ -307,12 +307,24 @@ def took(fault: Fault, rounds: dict[int, dict[str, Any]], grid_log: str, plan: P
         found["late_lines"] = sum(bool(re.search(pattern, grid_log)) for pattern in late)
         ok = fault.ev in this and found["idle"].get(fault.ev, 0) > 0 and found["late_lines"] > 0
     elif fault.kind.startswith("grid-kill"):
-        ok = len(this) == plan.evs and min(r["tries"] for r in this.values()) > 1
+        # the round run again from its start: every EV's reply says so (tries), or, where a resume later in the
+        # round ran it once more (fresh ClientApps: tries 1), the grid closed the round's first episode again
+        found["round_started_again"] = any(
+            when > (fault.landed or {}).get("at_unix", float("inf")) for when in episode_closed(grid_log, episodes[0]))
+        ok = len(this) == plan.evs and (min(r["tries"] for r in this.values()) > 1 or found["round_started_again"])
     elif fault.kind == "grid-freeze":
         ok = len(this) == plan.evs and not found["idle"]
     else:  # the SuperLink's or the ServerApp's death: resumed, the round once with every reply
         ok = len(this) == plan.evs and "relaunched_s" in (fault.landed or {})
     return {"expected": fault.recovery, "found": found, "ok": bool(ok)}
+
+
+def episode_closed(grid_log: str, episode: int) -> list[float]:
+    """When (Unix time, the log's local clock) the grid logged each closing of `episode`."""
+    import datetime as dt
+
+    line = re.compile(rf"^(\S+ \S+) fedv2g\.grid episode {episode}: \d+ EVs, \d+ slots in ", re.M)
+    return [dt.datetime.strptime(m[1], "%Y-%m-%d %H:%M:%S,%f").timestamp() for m in line.finditer(grid_log)]
 
 
 # The long-lived processes of a launch by what their command line holds; a kind may have several (SuperNodes).
@@ -442,7 +454,7 @@ def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in
     os.kill(pid, signal.SIGKILL)
     killed_at = time.monotonic()
     fault.landed = {"episode": episode, "slot": slot, "in_phase": in_phase, "pid": pid,
-                    "at_s": round(killed_at - t0, 1)}
+                    "at_s": round(killed_at - t0, 1), "at_unix": round(time.time(), 3)}
     fault.recovery = "replay"
     run.port = 0
     while run.proc is not None and run.proc.poll() is None:  # the launcher's restart: a new grid answers
