@@ -81,6 +81,15 @@ EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPi
                        r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
 
 
+# What the ClientApp of an EV whose link froze past the keepalive prints: the live grid's refusal of the
+# slots it had already submitted when it joins again (the fault's path).
+REFUSED_REPLAY = r"GridServiceError: grid service refused slot \d+ of episode \d+: ALREADY_EXISTS"
+
+
+def expected_tracebacks(plan: Plan) -> list[str]:
+    return [EXPECTED_TRACEBACKS] + ([REFUSED_REPLAY] if any(f.kind == "link-freeze-long" for f in plan.faults) else [])
+
+
 @dataclass
 class Fault:
     kind: str
@@ -269,7 +278,7 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
     for f in plan.faults:
         if f.landed is not None:
             f.landed["path"] = took(f, rounds, grid_log, plan)
-    found = check_run(run.out, seen=seen, allow_traceback=[EXPECTED_TRACEBACKS])
+    found = check_run(run.out, seen=seen, allow_traceback=expected_tracebacks(plan))
     # replies the ServerApp got as errors (a killed or refused EV's, or one Flower's transfer lost)
     flwr_log = (run.out / "logs" / "flwr-run.log").read_text(errors="replace")
     reply_errors = [line[:300] for line in flwr_log.splitlines() if "replied with an error" in line]
@@ -468,8 +477,8 @@ def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in
 def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     """Stop EV `fault.ev`'s ClientApp until a slot has closed without it (the grid two slots on: the first may
     have held its submission), continue it, and kill the grid once it logs the EV late, as the EV catches
-    up; in phase while the grid is still in that episode (the others still in the round: had they finished
-    it, the EV would replay it alone). False where the ClientApp is not there yet."""
+    up; in phase while the others are still in the round (had they finished it, the EV would replay it
+    alone). False where the ClientApp is not there yet."""
     pid, stopped_at = run.clientapp_of(fault.ev), run.health()
     if pid is None or stopped_at is None:
         return False
@@ -493,8 +502,10 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
             match = late.search(f.read().decode(errors="replace"))
         if match:
             where = run.health()
-            episode = int(match[3])
-            _kill_grid(run, fault, *(where or (-1, -1)), t0, in_phase=where is not None and where[0] == episode)
+            episode, last = int(match[3]), (fault.round + 1) * run.plan.episodes - 1
+            # in phase while the others are still in the round (its last episode not yet over)
+            _kill_grid(run, fault, *(where or (-1, -1)), t0,
+                       in_phase=where is not None and episode <= where[0] and where < (last, SLOTS))
             fault.landed = {**(fault.landed or {}), "late_slots": [int(match[1]), int(match[2])],
                             "late_episode": episode, "stopped_s": stopped_s}
             return True
@@ -537,7 +548,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"{out / 'run'} holds a run: choose another --out")
     report = supervise(plan, out, settings=settings)
     if args.twin:
-        twin = check_run(out / "run", twin=args.twin.resolve(), allow_traceback=[EXPECTED_TRACEBACKS])
+        twin = check_run(out / "run", twin=args.twin.resolve(), allow_traceback=expected_tracebacks(plan))
         report["twin_problems"] = [p for p in twin.problems if "twin" in p]
     (out / "chaos-report.json").write_text(json.dumps(report, indent=1))
     print(json.dumps(report))
