@@ -168,15 +168,19 @@ def write_clairvoyant(profile: str, out: Path, sweeps: int = 6) -> Path:
     return path
 
 
-def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 10) -> Path:
+def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 10, overwrite: bool = False) -> Path:
     """`fedv2g.clairvoyant.unilateral_gains` of a finished run's policy (or of a reference, one of REFERENCES:
     `random`, `always-max`, `rule-based`, `least-laxity` or `spread`) on the first `days` test days:
-    <out>/runs/deviation-<algo>-seed<S>.json."""
+    <out>/runs/deviation-<algo>-seed<S>.json. One of other days already there is kept unless `overwrite`."""
     from client.envs.fleet_env import FleetEnv
     from client.envs.grid_link import InProcessGridLink
     from client.evaluation import reference_policy
     from fedv2g.clairvoyant import unilateral_gains
 
+    path = Path(out) / "runs" / f"deviation-{algo}-seed{seed}.json"
+    if path.exists() and not overwrite and json.loads(path.read_text()).get("days") != days:
+        raise ValueError(f"{path} holds the deviation over {json.loads(path.read_text()).get('days')} test days, "
+                         f"not {days}: it is kept; pass --overwrite to replace it")
     cfg = run_config(profile, "fedsac" if algo in REFERENCES else algo, seed)
     if algo in REFERENCES:
         env = FleetEnv(cfg.world_config(), InProcessGridLink(cfg.world.fleet.case))
@@ -189,7 +193,6 @@ def write_deviation(profile: str, out: Path, algo: str, seed: int, days: int = 1
         engine.resume()
         env, policy = engine.env, engine.agent
     report = {"algo": algo, "seed": seed, **unilateral_gains(env, policy, days)}
-    path = Path(out) / "runs" / f"deviation-{algo}-seed{seed}.json"
     atomic_write(path, json.dumps(report, indent=1))
     return path
 

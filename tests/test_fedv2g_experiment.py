@@ -208,3 +208,11 @@ def test_table_and_figures_write_only_into_an_experiments_folder(tmp_path: Path)
     done = fedv2g("figures", "--out", str(exp), "--figures", str(figs))
     assert done.returncode == 2 and "fig10_power_change.png exists: its figures are kept" in done.stderr
     assert (figs / "fig10_power_change.png").read_bytes() == b"a user's figure"
+    # a deviation of other test days is kept; and one is made only in an experiment's folder
+    (exp / "runs").mkdir()
+    (exp / "runs" / "deviation-random-seed0.json").write_text('{"days": 5}')
+    done = fedv2g("deviation", "--out", str(exp), "--algo", "random", "--days", "3")
+    assert done.returncode == 2 and "holds the deviation over 5 test days, not 3: it is kept" in done.stderr
+    assert (exp / "runs" / "deviation-random-seed0.json").read_text() == '{"days": 5}'
+    done = fedv2g("deviation", "--out", str(run), "--algo", "random")
+    assert done.returncode == 2 and f"{run} is not an experiment's folder" in done.stderr

@@ -42,6 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                      "always-max, rule-based, least-laxity, spread")
     dev.add_argument("--seed", type=int, default=0)
     dev.add_argument("--days", type=int, default=10)
+    dev.add_argument("--overwrite", action="store_true", help="replace a deviation of other days (kept otherwise)")
     dev.set_defaults(func=run_deviation)
     table = sub.add_parser("table", help="write table.md and table.json from the finished runs in --out")
     table.add_argument("--out", type=Path, default=Path("results/study"))
@@ -69,15 +70,15 @@ def run_experiment(args: argparse.Namespace) -> int:
     return code or run_figures(args)
 
 
-def _experiment_folder(out: Path, command: str) -> str | None:
+def _not_an_experiment(out: Path) -> str | None:
     """Why `out` is no folder of `fedv2g experiment run`'s (whose table and figures these commands rewrite),
     or None: a train run's table.md, or a folder of the user's, is not theirs to replace."""
     from fedv2g.results import EXPERIMENT_FILE
 
     if (out / EXPERIMENT_FILE).exists():
         return None
-    return (f"fedv2g experiment {command}: error: {out} is not an experiment's folder (no {EXPERIMENT_FILE}; "
-            "`fedv2g experiment run --out` makes one): its files are kept")
+    return (f"{out} is not an experiment's folder (no {EXPERIMENT_FILE}; `fedv2g experiment run --out` makes "
+            "one): its files are kept")
 
 
 def run_reference(args: argparse.Namespace) -> int:
@@ -92,7 +93,10 @@ def run_deviation(args: argparse.Namespace) -> int:
     from fedv2g import experiment
 
     try:
-        path = experiment.write_deviation(args.profile, args.out, args.algo, args.seed, args.days)
+        if (why := _not_an_experiment(args.out)) is not None:
+            raise ValueError(why)
+        path = experiment.write_deviation(args.profile, args.out, args.algo, args.seed, args.days,
+                                          overwrite=args.overwrite)
     except ValueError as exc:
         print(f"fedv2g experiment deviation: error: {exc}", file=sys.stderr)
         return 2
@@ -103,8 +107,8 @@ def run_deviation(args: argparse.Namespace) -> int:
 def run_table(args: argparse.Namespace) -> int:
     from fedv2g.tables import write_tables
 
-    if (why := _experiment_folder(args.out, "table")) is not None:
-        print(why, file=sys.stderr)
+    if (why := _not_an_experiment(args.out)) is not None:
+        print(f"fedv2g experiment table: error: {why}", file=sys.stderr)
         return 2
     md, js = write_tables(args.out)
     print(md.read_text())
@@ -115,8 +119,8 @@ def run_table(args: argparse.Namespace) -> int:
 def run_figures(args: argparse.Namespace) -> int:
     from fedv2g.plots import FIGURE_FILES, write_figures
 
-    if (why := _experiment_folder(args.out, "figures")) is not None:
-        print(why, file=sys.stderr)
+    if (why := _not_an_experiment(args.out)) is not None:
+        print(f"fedv2g experiment figures: error: {why}", file=sys.stderr)
         return 2
     held = sorted(args.figures.glob(FIGURE_FILES)) if args.figures is not None else []
     if held and not args.overwrite:
