@@ -128,9 +128,10 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
     rest = sorted(order[len(ev_rounds):])
     if len(rest) < len(grid_kinds) + 1:
         raise ValueError(f"{rounds} rounds hold too few faults: at least {len(ev_rounds) + len(grid_kinds) + 2}")
-    for rnd in ev_rounds:
+    for rnd in ev_rounds:  # the EV killed in a round is not the one killed in the round before or after
+        taken = {f.ev for f in plan.faults if abs(f.round - rnd) == 1}
         plan.faults.append(Fault("ev-kill", rnd, rng.randrange(episodes), rng.randrange(1, SLOTS - 2),
-                                 rng.randrange(evs)))
+                                 rng.choice([k for k in range(evs) if k not in taken])))
     linked: list[int] = []  # two EVs, each frozen in a round where another EV is killed
     for kind, killed in zip(LINK_FREEZE_S if ev_rounds else (), plan.faults, strict=False):
         linked.append(rng.choice([k for k in range(evs) if k != killed.ev and k not in linked]))
@@ -303,8 +304,11 @@ def took(fault: Fault, rounds: dict[int, dict[str, Any]], grid_log: str, plan: P
     def replies(rnd: int) -> dict[int, dict[str, Any]]:
         return {int(r["ev"]): r for r in rounds.get(rnd, {}).get("replies", [])}
 
-    this, after = replies(fault.round), replies(fault.round + 1)
-    back = fault.round + 1 >= plan.rounds or fault.ev in after
+    # the EV's reply is back in the next round in which no other fault takes it out
+    out = {f.round for f in plan.faults if f.ev == fault.ev and f.kind in ("ev-kill", "link-freeze-long")}
+    back_in = next((r for r in range(fault.round + 1, plan.rounds) if r not in out), None)
+    this, after = replies(fault.round), replies(back_in) if back_in is not None else {}
+    back = back_in is None or fault.ev in after
     found: dict[str, Any] = {"replied": sorted(this), "tries": sorted({r["tries"] for r in this.values()}),
                              "idle": {ev: sum(r["idle"]) for ev, r in this.items() if sum(r["idle"])}}
     episodes = range(fault.round * plan.episodes, (fault.round + 1) * plan.episodes)
@@ -514,6 +518,31 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     return True
 
 
+def recheck(path: Path, twin: Path | None) -> int:
+    """A report's verdicts again from its run's folder (`<report's folder>/run`), written back into it."""
+    report = json.loads(path.read_text())
+    plan = replayed(report)
+    run = path.parent / "run"
+    rounds = read_rounds(run / "server")
+    grid_log = (run / "logs" / "grid.log").read_text(errors="replace")
+    for f, recorded in zip(plan.faults, report["faults"], strict=True):
+        f.landed, f.recovery, f.recovery_s = recorded["landed"], recorded["recovery"], recorded["recovery_s"]
+        if f.landed is not None:
+            f.landed["path"] = took(f, rounds, grid_log, plan)
+    found = check_run(run, allow_traceback=expected_tracebacks(plan))
+    report.update(found.as_dict())
+    report["faults"] = [asdict(f) for f in plan.faults]
+    report["took_path"] = sum(f.landed is not None and f.landed.get("in_phase", False) and f.landed["path"]["ok"]
+                              for f in plan.faults)
+    if twin is not None:
+        report["twin_problems"] = [p for p in check_run(run, twin=twin.resolve(),
+                                                        allow_traceback=expected_tracebacks(plan)).problems
+                                   if "twin" in p]
+    path.write_text(json.dumps(report, indent=1))
+    print(json.dumps({k: report[k] for k in ("landed", "took_path", "ok", "problems", "rounds_completed")}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.chaos", description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
@@ -530,7 +559,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run-config", default="", metavar="TEXT",
                    help="run settings over the bench's, in `flwr run --run-config` syntax (e.g. the suite's small run)")
     p.add_argument("--out", type=Path, default=Path("runs/chaos"))
+    p.add_argument("--recheck", type=Path, metavar="REPORT",
+                   help="read a finished run's report and folder again: each fault's path and the checker's findings "
+                   "by this code (where the faults landed stays as the run recorded it)")
     args = p.parse_args(argv)
+    if args.recheck:
+        return recheck(args.recheck, args.twin)
     if args.replay:
         plan = replayed(json.loads(args.replay.read_text()))
     elif args.fault_free or args.soak:

@@ -10,7 +10,7 @@ import pytest
 from bench.chaos import SLOTS, growth, replayed, schedule
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(12))
 def test_a_seed_places_every_fault_in_its_phase(seed: int) -> None:
     plan = schedule(seed, evs=6, rounds=10, episodes=2)
     kinds = [f.kind for f in plan.faults]
@@ -20,6 +20,8 @@ def test_a_seed_places_every_fault_in_its_phase(seed: int) -> None:
     by = {f.kind: f for f in plan.faults}
     kills = [f for f in plan.faults if f.kind == "ev-kill"]
     assert len({f.round for f in kills}) == 4 and all(0 <= f.ev < 6 and 1 <= f.slot < SLOTS - 1 for f in kills)
+    # an EV killed in a round replies in the next: no kill of the same EV in the round before or after
+    assert all(a.ev != b.ev for a in kills for b in kills if b.round == a.round + 1)
     grid = [f for f in plan.faults if f.kind.startswith("grid-")]
     # the SuperLink dies before every grid fault (they fall in the launch its resume began), the ServerApp
     # in the round of the last grid kill, after it, and no round holds two faults otherwise
