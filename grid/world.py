@@ -420,7 +420,13 @@ class GridWorld:
         self.episode = episode
         if self.config.episode_record is not None:
             record_episode(Path(self.config.episode_record), episode)
-        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit again.
+        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit again, inside a round.
+        # A round's first episode is where every EV's ClientApp starts afresh and joins: one absent at the end
+        # of the last round (killed, refused, its link cut) is waited for as the rest are, up to the first
+        # slot's deadline, instead of starting the round idle.
+        if episode % self.config.episodes_per_round == 0:
+            for ev in self.evs.values():
+                ev.absent = False
         self.members = list(self.evs)
         self.slot = 0
         self._slots = {}
