@@ -6,8 +6,10 @@ registry is reachable), `deploy/compose.py --evs 3` into a temporary file with i
 `docker-compose` 1.29 against `podman system service` (the Docker API; docker-compose honours
 `service_completed_successfully`, which the credentials and register steps need and podman-compose
 1.0.3 ignores): `up -d`, wait for the `run` container (its grid's process SIGKILLed mid-round on the
-way, which the grid container's restart policy recovers), `down -v`. TLS and SuperNode authentication
-are on (the stack's default). Needs root, podman, debootstrap (apt-get install podman runc
+way, which the grid container's restart policy recovers), `down -v`; then faults together on a second
+stack of 3 rounds (`chaos_stack`: the grid crashed twice, a SuperNode's container killed and started, a
+`down` mid-round and `FEDV2G_RESUME=true` up). TLS and SuperNode authentication are on (the stack's
+default). Needs root, podman, debootstrap (apt-get install podman runc
 debootstrap uidmap fuse-overlayfs slirp4netns); skipped with the reason where they are missing.
 
     .venv/bin/python -m pytest -q tests/test_deploy_compose_containers.py
@@ -234,3 +236,121 @@ def test_the_global_model_differs_from_the_initial_one(stack):
 def test_down_leaves_no_container_volume_network_or_pod(stack):
     assert stack["down"].returncode == 0, stack["down"].stderr[-2000:]
     assert stack["left"] == {"container": [], "volume": [], "network": [], "pod": []}
+
+
+# Faults together in containers: 3 rounds of 4 episodes (3 after each kill, for it to land in its round);
+# the grid's process SIGKILLed in round 0 and again in round 1 (each time its container's policy restarts
+# it and the EVs replay the round), one SuperNode's container killed once round 1's checkpoint is written
+# and started again, then the stack stopped with `docker compose down` (volumes kept) in round 2 and the
+# run resumed with `FEDV2G_RESUME=true ... up`.
+CHAOS = {**TINY, "FEDV2G_NUM_SERVER_ROUNDS": "3"}
+PER_ROUND = int(CHAOS["FEDV2G_EPISODES_PER_ROUND"])
+
+
+def follow_until(container: str, pattern: str, timeout_s: float = 600) -> bool:
+    """Follow a container's log as it is written until a line matches `pattern` (False: it never did)."""
+    follow = subprocess.Popen(["podman", "logs", "-f", container], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+    timer = threading.Timer(timeout_s, follow.kill)
+    timer.start()
+    try:
+        return any(re.search(pattern, line) for line in follow.stdout or ())
+    finally:
+        timer.cancel()
+        follow.kill()
+        follow.wait(10)
+
+
+def kill_container_pid(container: str) -> int:
+    """SIGKILL a container's process from the host: a crash, which its restart policy answers (a `podman kill`
+    or `stop` is the user's own stop, which the policy leaves alone)."""
+    pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container], capture_output=True,
+                             text=True, check=True).stdout)
+    os.kill(pid, signal.SIGKILL)
+    return pid
+
+
+def wait_for(predicate, what: str, timeout_s: float = 600) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"{what} never came"
+        time.sleep(0.5)
+
+
+@pytest.fixture(scope="module")
+def chaos_stack(docker_api, stack, tmp_path_factory):
+    """The faults together on the image `stack` built: what the run left and what each fault did."""
+    tmp = tmp_path_factory.mktemp("chaos-stack")
+    compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
+    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
+                    "--loopback-override", str(override)], check=True, capture_output=True)
+    project = f"fedv2g-chaos-{uuid.uuid4().hex[:8]}"
+    out = tmp / "out"
+    out.mkdir()
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("FEDV2G_")}, **CHAOS,
+           "FEDV2G_OUT": str(out), "DOCKER_HOST": docker_api}
+    dc = ["docker-compose", "-p", project, "--project-directory", str(REPO), "-f", str(compose_file), "-f",
+          str(override)]
+    grid, node = f"{project}_grid_1", f"{project}_supernode-1_1"
+    found: dict[str, object] = {"grid_kills": []}
+
+    def restarts() -> int:
+        text = subprocess.run(["podman", "inspect", "--format", "{{.RestartCount}}", grid], capture_output=True,
+                              text=True, check=False).stdout.strip()
+        return int(text) if text.isdigit() else 0
+
+    try:
+        up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
+        assert up.returncode == 0, up.stderr[-3000:]
+        for episode in (0, PER_ROUND):  # round 0's first episode closed, then round 1's: the rest need the grid
+            assert follow_until(grid, rf"fedv2g\.grid episode {episode}: \d+ EVs, \d+ slots in "), f"episode {episode}"
+            before = restarts()
+            found["grid_kills"].append(kill_container_pid(grid))
+            wait_for(lambda before=before: restarts() > before, "the grid's restart")
+        wait_for(lambda: (out / "global-round-001.npz").exists(), "round 1's checkpoint")
+        found["round_files"] = {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))}
+        subprocess.run(["podman", "kill", node], check=True, capture_output=True)  # an edge device's power cut
+        time.sleep(3)
+        subprocess.run(["podman", "start", node], check=True, capture_output=True)
+        found["grid_restarts"] = restarts()
+        assert follow_until(grid, rf"fedv2g\.grid episode {2 * PER_ROUND}: \d+ EVs, \d+ slots in "), "round 2's"
+        found["round_2_before_down"] = (out / "round-002.json").exists()
+        down = subprocess.run([*dc, "down"], env=env, capture_output=True, text=True, timeout=300, check=False)
+        assert down.returncode == 0, down.stderr[-3000:]
+        resumed = subprocess.run([*dc, "up", "-d"], env={**env, "FEDV2G_RESUME": "true"}, capture_output=True,
+                                 text=True, timeout=600, check=False)
+        assert resumed.returncode == 0, resumed.stderr[-3000:]
+        wait = subprocess.run(["podman", "wait", f"{project}_run_1"], capture_output=True, text=True, timeout=900,
+                              check=False)
+        found["run_rc"] = wait.stdout.strip()
+        found["logs"] = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True,
+                                       timeout=120, check=False).stdout
+    finally:
+        found["down"] = subprocess.run([*dc, "down", "-v"], env=env, capture_output=True, text=True, timeout=300,
+                                       check=False)
+    (tmp / "compose.log").write_text(str(found.get("logs", "")))
+    found["out"] = out
+    return found
+
+
+def test_faults_together_in_containers_end_in_a_completed_run(chaos_stack):
+    """Two grid crashes replayed, a SuperNode's container killed and started, and a `down` mid-round resumed:
+    the run completes, each round once, rounds 0 and 1 untouched by the resume, the chain of models unbroken."""
+    out = chaos_stack["out"]
+    assert chaos_stack["run_rc"] == "0", failures(str(chaos_stack.get("logs", "")))
+    assert len(chaos_stack["grid_kills"]) == 2 and chaos_stack["grid_restarts"] >= 2
+    assert not chaos_stack["round_2_before_down"]  # the stack went down inside round 2
+    rounds = [json.loads((out / f"round-{r:03d}.json").read_text()) for r in range(3)]
+    for r in (0, 1):  # each grid kill's round: every EV replayed it
+        assert sorted(x["ev"] for x in rounds[r]["replies"]) == list(range(EVS))
+        assert all(x["tries"] >= 2 for x in rounds[r]["replies"]), [x["tries"] for x in rounds[r]["replies"]]
+    assert {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))} == chaos_stack["round_files"]
+    assert [r["started-from-sha256"] for r in rounds[1:]] == [r["global-sha256"] for r in rounds[:-1]]
+    assert sorted(x["ev"] for x in rounds[2]["replies"]) == list(range(EVS)), failures(str(chaos_stack["logs"]))
+    import csv
+
+    with open(out / "metrics.csv") as f:  # each (round, EV, episode) of the round files once, nothing else
+        rows = sorted((int(x["round"]), int(x["ev"]), int(x["episode_in_round"])) for x in csv.DictReader(f))
+    assert rows == sorted((r, x["ev"], j) for r, record in enumerate(rounds) for x in record["replies"]
+                          for j in range(len(x["sum"])))
+    assert chaos_stack["down"].returncode == 0
