@@ -76,9 +76,10 @@ LINK_FREEZE_S = {"link-freeze-short": 10.0, "link-freeze-long": 45.0}
 # ServerApp died has exited for its resume (the kill-resume tests' bound).
 RECOVERY_BOUND_S = {"grid-kill-mid": 30.0, "grid-kill-between": 30.0, "grid-kill-late": 30.0,
                     "superlink-kill": 90.0, "serverapp-kill": 90.0}
-# Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
+# Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died, and Flower's SuperExec
+# stopped by the launcher inside its own signal handling when the launch ends for a resume.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
-                       r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
+                       r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit|Signal \d+ ignored due to race condition")
 
 
 # What the ClientApp of an EV whose link froze past the keepalive prints: the live grid's refusal of the
@@ -135,7 +136,7 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
     linked: list[int] = []  # two EVs, each frozen in a round where another EV is killed
     for kind, killed in zip(LINK_FREEZE_S if ev_rounds else (), plan.faults, strict=False):
         linked.append(rng.choice([k for k in range(evs) if k != killed.ev and k not in linked]))
-        plan.faults.append(Fault(kind, killed.round, rng.randrange(episodes), rng.randrange(1, SLOTS - 4),
+        plan.faults.append(Fault(kind, killed.round, rng.randrange(episodes), rng.randrange(1, SLOTS - 8),
                                  linked[-1]))
     plan.faults.append(Fault("superlink-kill", rest[0], episodes - 1, SLOTS))
     rng.shuffle(grid_kinds)
@@ -145,7 +146,8 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
         # in its last episode they could finish and reply meanwhile), in one of the round's first episodes
         early = kind in ("grid-kill-between", "grid-kill-late")
         episode = rng.randrange(episodes - 1) if early else rng.randrange(episodes)
-        slot = SLOTS if kind == "grid-kill-between" else rng.randrange(3, SLOTS - 4)
+        # mid-episode faults well before the episode's end: its slots pass in milliseconds between two polls
+        slot = SLOTS if kind == "grid-kill-between" else rng.randrange(3, SLOTS - 8)
         plan.faults.append(Fault(kind, rnd, episode, slot, rng.randrange(evs) if kind == "grid-kill-late" else -1))
     last_kill = max(r for k, r in zip(grid_kinds, grid_rounds, strict=True) if k != "grid-freeze")
     plan.faults.append(Fault("serverapp-kill", last_kill, episodes - 1, SLOTS))
@@ -261,7 +263,7 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
                 due[2].landed = {**(due[2].landed or {}), "thawed_after": run.health()}
             if pending:
                 _try_fault(run, pending, plan, t0)
-            time.sleep(0.02)
+            time.sleep(0.005 if pending and pending[0].kind not in RESUMED else 0.02)  # slots pass in milliseconds
         code = run.proc.returncode if run.proc is not None else None
         if code == 0:
             break
