@@ -429,7 +429,8 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
         os.kill(pid, signal.SIGKILL)
         after = run.health() or where
         in_phase = (episode, slot) >= (first, 1) and after < (last, SLOTS)
-        fault.landed = {"episode": episode, "slot": slot, "after": after, "in_phase": in_phase}
+        fault.landed = {"episode": episode, "slot": slot, "after": after, "in_phase": in_phase,
+                        "at_s": round(time.monotonic() - t0, 1)}
         fault.recovery = "reply next round"
     elif fault.kind == "grid-kill-between":
         if slot != SLOTS:
@@ -446,7 +447,8 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
         os.kill(pid, signal.SIGSTOP)
         time.sleep(FREEZE_S)
         os.kill(pid, signal.SIGCONT)
-        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2, "frozen_s": FREEZE_S}
+        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2, "frozen_s": FREEZE_S,
+                        "at_s": round(time.monotonic() - t0 - FREEZE_S, 1)}
         fault.recovery = "the grid's deadlines do not count the pause"
     elif fault.kind in LINK_FREEZE_S:
         pid = run.forwarder_of(fault.ev)

@@ -1,11 +1,12 @@
 """The figures of bench.chaos's reports: a soak's resources per round, and the faulted runs' rounds in time.
 
     python -m bench.chaos_plots --soak results/bench/soak-seed0.json \
-        --chaos results/bench/chaos-seed0.json ... --out results/bench
+        --chaos results/bench/chaos-seed0.json ... --twin results/bench/chaos-fault-free-seed0.json \
+        --out results/bench
 
 `soak.png`: each long-lived process kind's RSS, open fds and threads at each round's end (bench.chaos
 `resources`), the last half's least-squares line over RSS; `chaos.png`: the time each round's file appeared
-in each faulted run, with its faults where they landed, beside the soak's rounds where it timed them.
+in each faulted run, with its faults where they landed, beside the fault-free twin's.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ def plot_chaos(reports: list[dict[str, Any]], twin: dict[str, Any] | None, out_p
     last = max(r["rounds"] for r in reports)
     timed = [s for s in (twin or {}).get("resources", []) if s["round"] < last and "t_s" in s]
     if timed:
-        ax.plot([s["t_s"] for s in timed], [s["round"] for s in timed], "k--", lw=1, label="fault-free (the soak)")
+        ax.plot([s["t_s"] for s in timed], [s["round"] for s in timed], "k--", lw=1,
+                label=f"fault-free twin: {twin['wall_s']:.0f} s")
     markers = {"ev-kill": "x", "link-freeze-short": "v", "link-freeze-long": "^", "grid-kill-mid": "o",
                "grid-kill-between": "s", "grid-kill-late": "D", "grid-freeze": "*", "superlink-kill": "P",
                "serverapp-kill": "X"}
@@ -89,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.chaos_plots", description=__doc__.splitlines()[0])
     p.add_argument("--soak", type=Path, help="a soak's report")
     p.add_argument("--chaos", type=Path, nargs="*", default=[], help="faulted runs' reports")
+    p.add_argument("--twin", type=Path, help="the fault-free twin's report (bench.chaos --fault-free)")
     p.add_argument("--out", type=Path, default=Path("results/bench"))
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -96,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     if soak is not None:
         print(plot_soak(soak, args.out / "soak.png"))
     if args.chaos:
-        print(plot_chaos([json.loads(p.read_text()) for p in args.chaos], soak, args.out / "chaos.png"))
+        twin = json.loads(args.twin.read_text()) if args.twin else None
+        print(plot_chaos([json.loads(p.read_text()) for p in args.chaos], twin, args.out / "chaos.png"))
     return 0
 
 
