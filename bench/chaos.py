@@ -131,7 +131,7 @@ def schedule(seed: int, evs: int, rounds: int, episodes: int, transparent: bool 
         raise ValueError(f"{rounds} rounds hold too few faults: at least {len(ev_rounds) + len(grid_kinds) + 2}")
     for rnd in ev_rounds:  # the EV killed in a round is not the one killed in the round before or after
         taken = {f.ev for f in plan.faults if abs(f.round - rnd) == 1}
-        plan.faults.append(Fault("ev-kill", rnd, rng.randrange(episodes), rng.randrange(1, SLOTS - 2),
+        plan.faults.append(Fault("ev-kill", rnd, rng.randrange(episodes), rng.randrange(1, SLOTS - 8),
                                  rng.choice([k for k in range(evs) if k not in taken])))
     linked: list[int] = []  # two EVs, each frozen in a round where another EV is killed
     for kind, killed in zip(LINK_FREEZE_S if ev_rounds else (), plan.faults, strict=False):
@@ -396,6 +396,19 @@ def growth(samples: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     return out
 
 
+POSITIONAL = ("ev-kill", "grid-kill-mid", "grid-freeze", "link-freeze-short", "link-freeze-long")
+
+
+def in_phase_at(fault: Fault, episode: int, slot: int, plan: Plan) -> bool:
+    """Whether a fault of the POSITIONAL kinds, injected where the grid's Health said (`episode`, `slot`: the
+    episode running, its open slot), is in its phase: an EV kill after the round's first slot closed and
+    before its last (its reply then cannot be in), the others mid-episode (a slot closed, two still open)."""
+    if fault.kind == "ev-kill":
+        first, last = fault.round * plan.episodes, (fault.round + 1) * plan.episodes - 1
+        return (first, 1) <= (episode, slot) < (last, SLOTS)
+    return 1 <= slot <= SLOTS - 2
+
+
 def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
     fault = pending[0]
     e = plan.episodes
@@ -428,7 +441,7 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
             return
         os.kill(pid, signal.SIGKILL)
         after = run.health() or where
-        in_phase = (episode, slot) >= (first, 1) and after < (last, SLOTS)
+        in_phase = in_phase_at(fault, episode, slot, plan)
         fault.landed = {"episode": episode, "slot": slot, "after": after, "in_phase": in_phase,
                         "at_s": round(time.monotonic() - t0, 1)}
         fault.recovery = "reply next round"
@@ -439,7 +452,7 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
             return
         _kill_grid(run, fault, episode, slot, t0, in_phase=True)
     elif fault.kind == "grid-kill-mid":
-        _kill_grid(run, fault, episode, slot, t0, in_phase=1 <= slot <= SLOTS - 2)
+        _kill_grid(run, fault, episode, slot, t0, in_phase=in_phase_at(fault, episode, slot, plan))
     elif fault.kind == "grid-freeze":
         pid = run.grid_pid()
         if pid is None:
@@ -447,7 +460,8 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
         os.kill(pid, signal.SIGSTOP)
         time.sleep(FREEZE_S)
         os.kill(pid, signal.SIGCONT)
-        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2, "frozen_s": FREEZE_S,
+        fault.landed = {"episode": episode, "slot": slot, "in_phase": in_phase_at(fault, episode, slot, plan),
+                        "frozen_s": FREEZE_S,
                         "at_s": round(time.monotonic() - t0 - FREEZE_S, 1)}
         fault.recovery = "the grid's deadlines do not count the pause"
     elif fault.kind in LINK_FREEZE_S:
@@ -456,7 +470,7 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
             return
         os.kill(pid, signal.SIGSTOP)
         run.thaw.append((time.monotonic() + LINK_FREEZE_S[fault.kind], pid, fault))
-        fault.landed = {"episode": episode, "slot": slot, "in_phase": 1 <= slot <= SLOTS - 2,
+        fault.landed = {"episode": episode, "slot": slot, "in_phase": in_phase_at(fault, episode, slot, plan),
                         "frozen_s": LINK_FREEZE_S[fault.kind], "at_s": round(time.monotonic() - t0, 1)}
         fault.recovery = "catch-up" if fault.kind == "link-freeze-short" else "refusal, reply next round"
     elif fault.kind == "grid-kill-late" and not _make_late_then_kill(run, fault, t0):
@@ -531,11 +545,14 @@ def recheck(path: Path, twin: Path | None) -> int:
     grid_log = (run / "logs" / "grid.log").read_text(errors="replace")
     for f, recorded in zip(plan.faults, report["faults"], strict=True):
         f.landed, f.recovery, f.recovery_s = recorded["landed"], recorded["recovery"], recorded["recovery_s"]
+        if f.landed is not None and f.kind in POSITIONAL and "episode" in f.landed:  # this code's phase rule
+            f.landed["in_phase"] = in_phase_at(f, f.landed["episode"], f.landed["slot"], plan)
         if f.landed is not None:
             f.landed["path"] = took(f, rounds, grid_log, plan)
     found = check_run(run, allow_traceback=expected_tracebacks(plan))
     report.update(found.as_dict())
     report["faults"] = [asdict(f) for f in plan.faults]
+    report["landed"] = sum(f.landed is not None and f.landed.get("in_phase", False) for f in plan.faults)
     report["took_path"] = sum(f.landed is not None and f.landed.get("in_phase", False) and f.landed["path"]["ok"]
                               for f in plan.faults)
     if twin is not None:
@@ -564,8 +581,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="run settings over the bench's, in `flwr run --run-config` syntax (e.g. the suite's small run)")
     p.add_argument("--out", type=Path, default=Path("runs/chaos"))
     p.add_argument("--recheck", type=Path, metavar="REPORT",
-                   help="read a finished run's report and folder again: each fault's path and the checker's findings "
-                   "by this code (where the faults landed stays as the run recorded it)")
+                   help="read a finished run's report and folder again: each fault's phase (by where it landed, as the "
+                   "run recorded it), its path and the checker's findings, by this code")
     args = p.parse_args(argv)
     if args.recheck:
         return recheck(args.recheck, args.twin)

@@ -61,3 +61,14 @@ def test_growth_fits_rss_over_the_last_half_and_bounds_fds_and_threads_by_rounds
     leaking = [sample(r, 200.0 + 2.0 * r, 30 + (r > 20)) for r in range(40)]
     g = growth(leaking)["grid"]
     assert not g["rss_within_bound"] and g["rss_rise_mb"] == pytest.approx(38.0) and g["fds_growth"] > 0
+
+
+def test_a_faults_phase_is_read_from_where_the_grid_stood_when_it_was_injected() -> None:
+    from bench.chaos import Fault, Plan, in_phase_at
+
+    plan = Plan(0, 6, 10, 2, False)
+    kill = Fault("ev-kill", 3, 1, 5, ev=2)  # round 3: episodes 6 and 7
+    assert in_phase_at(kill, 6, 1, plan) and in_phase_at(kill, 7, SLOTS - 1, plan)
+    assert not in_phase_at(kill, 6, 0, plan) and not in_phase_at(kill, 7, SLOTS, plan)
+    mid = Fault("grid-kill-mid", 3, 0, 10)
+    assert in_phase_at(mid, 6, 1, plan) and not in_phase_at(mid, 6, SLOTS - 1, plan)
