@@ -70,6 +70,22 @@ def docker_api(tmp_path_factory):
     service.wait(10)
 
 
+def compose_project(tmp, name: str, settings: dict[str, str], docker_api: str):
+    """The EVS-EV compose file and its loopback override in `tmp`, a project of its own named `name`-<hex>, and
+    its run's out folder: (the docker-compose command, its environment with `settings`, out, project)."""
+    compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
+    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
+                    "--loopback-override", str(override)], check=True, capture_output=True)
+    project = f"{name}-{uuid.uuid4().hex[:8]}"
+    out = tmp / "out"
+    out.mkdir()
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("FEDV2G_")}, **settings,
+           "FEDV2G_OUT": str(out), "DOCKER_HOST": docker_api}
+    dc = ["docker-compose", "-p", project, "--project-directory", str(REPO), "-f", str(compose_file), "-f",
+          str(override)]
+    return dc, env, out, project
+
+
 @pytest.fixture(scope="module")
 def stack(docker_api, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stack")
@@ -80,16 +96,7 @@ def stack(docker_api, tmp_path_factory):
     build_s = time.monotonic() - t0
     size = int(subprocess.run(["podman", "image", "inspect", "--format", "{{.Size}}", "fedv2g:local"],
                               capture_output=True, text=True, check=True).stdout)
-    compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
-    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
-                    "--loopback-override", str(override)], check=True, capture_output=True)
-    project = f"fedv2g-test-{uuid.uuid4().hex[:8]}"
-    out = tmp / "out"
-    out.mkdir()
-    env = {**{k: v for k, v in os.environ.items() if not k.startswith("FEDV2G_")}, **TINY,
-           "FEDV2G_OUT": str(out), "DOCKER_HOST": docker_api}
-    dc = ["docker-compose", "-p", project, "--project-directory", str(REPO), "-f", str(compose_file), "-f",
-          str(override)]
+    dc, env, out, project = compose_project(tmp, "fedv2g-test", TINY, docker_api)
     t1 = time.monotonic()
     try:
         up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
@@ -140,27 +147,35 @@ def idle_share(idle: list[tuple[int, int]]) -> float:
     return sum(i for i, _ in idle) / max(1, sum(n for _, n in idle))
 
 
-def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
-    """Once the grid container has closed episode 0, SIGKILL its process from the host: a crash (a
-    `podman kill` or `stop` is the user's own stop, which a restart policy leaves alone). The grid's
-    log is followed as it is written (`podman logs -f`): polling it took up to seconds a look on a busy
-    machine, and a small fleet's round could end before the kill."""
+def follow_until(container: str, pattern: str, timeout_s: float = 600) -> bool:
+    """Follow a container's log as it is written (`podman logs -f`) until a line matches `pattern` (False: it never
+    did within `timeout_s`). Polling the log took up to seconds a look on a busy machine, and a small fleet's
+    round could end before a kill placed by it."""
     follow = subprocess.Popen(["podman", "logs", "-f", container], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True)
-    timer = threading.Timer(600, follow.kill)
+    timer = threading.Timer(timeout_s, follow.kill)
     timer.start()
     try:
-        for line in follow.stdout or ():
-            if re.search(r"fedv2g\.grid episode 0: \d+ EVs, \d+ slots in ", line):  # episode 0 closed
-                pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container],
-                                         capture_output=True, text=True, check=True).stdout)
-                os.kill(pid, signal.SIGKILL)
-                killed.update(pid=pid, at=time.monotonic())
-                return
+        return any(re.search(pattern, line) for line in follow.stdout or ())
     finally:
         timer.cancel()
         follow.kill()
         follow.wait(10)
+
+
+def kill_container_pid(container: str) -> int:
+    """SIGKILL a container's process from the host: a crash, which its restart policy answers (a `podman kill`
+    or `stop` is the user's own stop, which the policy leaves alone)."""
+    pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container], capture_output=True,
+                             text=True, check=True).stdout)
+    os.kill(pid, signal.SIGKILL)
+    return pid
+
+
+def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
+    """Once the grid container has closed episode 0, SIGKILL its process from the host (kill_container_pid)."""
+    if follow_until(container, r"fedv2g\.grid episode 0: \d+ EVs, \d+ slots in "):  # episode 0 closed
+        killed.update(pid=kill_container_pid(container), at=time.monotonic())
 
 
 def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
@@ -247,29 +262,6 @@ CHAOS = {**TINY, "FEDV2G_NUM_SERVER_ROUNDS": "3"}
 PER_ROUND = int(CHAOS["FEDV2G_EPISODES_PER_ROUND"])
 
 
-def follow_until(container: str, pattern: str, timeout_s: float = 600) -> bool:
-    """Follow a container's log as it is written until a line matches `pattern` (False: it never did)."""
-    follow = subprocess.Popen(["podman", "logs", "-f", container], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              text=True)
-    timer = threading.Timer(timeout_s, follow.kill)
-    timer.start()
-    try:
-        return any(re.search(pattern, line) for line in follow.stdout or ())
-    finally:
-        timer.cancel()
-        follow.kill()
-        follow.wait(10)
-
-
-def kill_container_pid(container: str) -> int:
-    """SIGKILL a container's process from the host: a crash, which its restart policy answers (a `podman kill`
-    or `stop` is the user's own stop, which the policy leaves alone)."""
-    pid = int(subprocess.run(["podman", "inspect", "--format", "{{.State.Pid}}", container], capture_output=True,
-                             text=True, check=True).stdout)
-    os.kill(pid, signal.SIGKILL)
-    return pid
-
-
 def wait_for(predicate, what: str, timeout_s: float = 600) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -281,16 +273,7 @@ def wait_for(predicate, what: str, timeout_s: float = 600) -> None:
 def chaos_stack(docker_api, stack, tmp_path_factory):
     """The faults together on the image `stack` built: what the run left and what each fault did."""
     tmp = tmp_path_factory.mktemp("chaos-stack")
-    compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
-    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
-                    "--loopback-override", str(override)], check=True, capture_output=True)
-    project = f"fedv2g-chaos-{uuid.uuid4().hex[:8]}"
-    out = tmp / "out"
-    out.mkdir()
-    env = {**{k: v for k, v in os.environ.items() if not k.startswith("FEDV2G_")}, **CHAOS,
-           "FEDV2G_OUT": str(out), "DOCKER_HOST": docker_api}
-    dc = ["docker-compose", "-p", project, "--project-directory", str(REPO), "-f", str(compose_file), "-f",
-          str(override)]
+    dc, env, out, project = compose_project(tmp, "fedv2g-chaos", CHAOS, docker_api)
     grid, node = f"{project}_grid_1", f"{project}_supernode-1_1"
     found: dict[str, object] = {"grid_kills": []}
 
