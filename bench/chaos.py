@@ -433,7 +433,11 @@ def _try_fault(run: Run, pending: list[Fault], plan: Plan, t0: float) -> None:
     episode, slot = where
     target = fault.position(e)
     first, last = fault.round * e, fault.round * e + e - 1
-    if (episode, slot) < target or not first <= episode <= last:
+    if episode > last:  # its round went by (a fault before it held the supervisor): it lands nowhere
+        fault.landed = {"in_phase": False, "why": f"the grid was at episode {episode} slot {slot}, past the round"}
+        pending.pop(0)
+        return
+    if (episode, slot) < target or episode < first:
         return
     if fault.kind == "ev-kill":
         pid = run.clientapp_of(fault.ev)
@@ -497,10 +501,10 @@ def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in
 
 
 def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
-    """Stop EV `fault.ev`'s ClientApp until a slot has closed without it (the grid two slots on: the first may
-    have held its submission), continue it, and kill the grid once it logs the EV late, as the EV catches
-    up; in phase while the others are still in the round (had they finished it, the EV would replay it
-    alone). False where the ClientApp is not there yet."""
+    """Stop EV `fault.ev`'s ClientApp until a slot has closed without it (past a slot deadline, and the grid
+    two slots on: the first may have held its submission), continue it, and kill the grid once it logs the
+    EV late, as the EV catches up; in phase while the others are still in the round (had they finished it,
+    the EV would replay it alone). False where the ClientApp is not there yet."""
     pid, stopped_at = run.clientapp_of(fault.ev), run.health()
     if pid is None or stopped_at is None:
         return False
@@ -508,10 +512,13 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     start = log.stat().st_size
     os.kill(pid, signal.SIGSTOP)
     stopped = time.monotonic()
-    limit = stopped + RunSpec.from_text(run.settings).slot_deadline_s + 30.0
+    # a slot can close without the EV only at its deadline: at least that long, and the grid two slots on
+    deadline_s = RunSpec.from_text(run.settings).slot_deadline_s
+    limit = stopped + deadline_s + 30.0
     while time.monotonic() < limit:
         where = run.health()
-        if where is not None and (where[0] > stopped_at[0] or where[1] >= stopped_at[1] + 2):
+        if (time.monotonic() - stopped > deadline_s + 0.5 and where is not None
+                and (where[0] > stopped_at[0] or where[1] >= stopped_at[1] + 2)):
             break
         time.sleep(0.01)
     os.kill(pid, signal.SIGCONT)
