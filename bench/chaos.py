@@ -505,22 +505,21 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
     two slots on: the first may have held its submission), continue it, and kill the grid once it logs the
     EV late, as the EV catches up; in phase while the others are still in the round (had they finished it,
     the EV would replay it alone). False where the ClientApp is not there yet."""
-    pid, stopped_at = run.clientapp_of(fault.ev), run.health()
-    if pid is None or stopped_at is None:
+    pid = run.clientapp_of(fault.ev)
+    if pid is None:
         return False
     log = run.out / "logs" / "grid.log"
     start = log.stat().st_size
     os.kill(pid, signal.SIGSTOP)
     stopped = time.monotonic()
-    # a slot can close without the EV only at its deadline: at least that long, and the grid two slots on
-    deadline_s = RunSpec.from_text(run.settings).slot_deadline_s
-    limit = stopped + deadline_s + 30.0
+    # where the grid stands once the EV can no longer submit: two slots on, one has closed without it
+    stopped_at = run.health() or (-1, -1)
+    limit = stopped + RunSpec.from_text(run.settings).slot_deadline_s + 30.0
     while time.monotonic() < limit:
         where = run.health()
-        if (time.monotonic() - stopped > deadline_s + 0.5 and where is not None
-                and (where[0] > stopped_at[0] or where[1] >= stopped_at[1] + 2)):
+        if where is not None and stopped_at[0] >= 0 and (where[0] > stopped_at[0] or where[1] >= stopped_at[1] + 2):
             break
-        time.sleep(0.01)
+        time.sleep(0.005)
     os.kill(pid, signal.SIGCONT)
     stopped_s = round(time.monotonic() - stopped, 1)
     late = re.compile(rf"EV 'ev-{fault.ev}' is late: slots (\d+)-(\d+) of episode (\d+) closed without it")
@@ -532,9 +531,14 @@ def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:
         if match:
             where = run.health()
             episode, last = int(match[3]), (fault.round + 1) * run.plan.episodes - 1
-            # in phase while the others are still in the round (its last episode not yet over)
-            _kill_grid(run, fault, *(where or (-1, -1)), t0,
-                       in_phase=where is not None and episode <= where[0] and where < (last, SLOTS))
+            # in phase while the others are still in the round (its last episode not yet over); else no kill:
+            # the EV would replay the round alone on the new grid, waiting for a fleet that has gone on
+            if where is None or not (episode <= where[0] and where < (last, SLOTS)):
+                fault.landed = {"in_phase": False, "why": f"the others had finished the round: the grid at {where}",
+                                "late_slots": [int(match[1]), int(match[2])],
+                                "stopped_s": round(time.monotonic() - stopped, 1)}
+                return True
+            _kill_grid(run, fault, *where, t0, in_phase=True)
             fault.landed = {**(fault.landed or {}), "late_slots": [int(match[1]), int(match[2])],
                             "late_episode": episode, "stopped_s": stopped_s}
             return True
