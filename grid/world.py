@@ -7,11 +7,11 @@ is the gRPC status the service answers with; the world itself is never left half
 Slots of an episode close in order. A slot closes when every EV of the episode has submitted, or
 at its deadline (counted from the first submission of the slot, in the time the grid ran:
 `sleep_running`); an EV that did not report is counted idle (power 0) and named in the broadcast.
-An EV that missed a deadline, or whose connection dropped, is "absent": later slots of its round do
-not wait for it until it submits again, so a vanished client costs one deadline, never a stall. A
-round's first episode (where every EV's ClientApp starts afresh) waits for the whole fleet: its first
-slot waits for EVs that have not joined yet (a fleet still starting) and for those absent at the last
-round's end, and each EV that joins while it waits gives the rest a full first-slot deadline again.
+An EV that missed a deadline, or whose connection dropped, is "absent": later slots do not wait for
+it until it submits or joins again, so a vanished client costs one deadline, never a stall. A round's
+first episode (where every EV's ClientApp starts afresh) waits for EVs that have not joined yet (a
+fleet still starting), and each EV that joins while it waits gives the rest a full first-slot
+deadline again.
 
 A late EV catches up instead of being refused: a submission for a slot that closed without it (or
 an EV that joined after the episode's first slot, and so rides along idle) is dropped, the EV is
@@ -421,13 +421,7 @@ class GridWorld:
         self.episode = episode
         if self.config.episode_record is not None:
             record_episode(Path(self.config.episode_record), episode)
-        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit again, inside a round.
-        # A round's first episode is where every EV's ClientApp starts afresh and joins: one absent at the end
-        # of the last round (killed, refused, its link cut) is waited for as the rest are, up to the first
-        # slot's deadline, instead of starting the round idle.
-        if episode % self.config.episodes_per_round == 0:
-            for ev in self.evs.values():
-                ev.absent = False
+        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit or join again.
         self.members = list(self.evs)
         self.slot = 0
         self._slots = {}

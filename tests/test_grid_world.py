@@ -542,31 +542,3 @@ def test_a_slot_solves_the_same_bits_whichever_order_the_evs_joined_in(net74):
         return [(r.g_mw, sorted(r.g_i_mw.items())) for r in heard]
 
     assert run(solve(ids)) == run(solve(ids[::-1]))
-
-
-def test_an_ev_absent_at_a_rounds_end_is_waited_for_at_the_next_rounds_start(net74):
-    """ev-2's connection drops in round 0: its second episode does not wait for it; round 1's first slot
-    does (its ClientApp starts afresh and joins), until it submits."""
-    async def scenario():
-        world = make_world(net74, episodes_per_round=2, first_slot_deadline_s=30.0)
-        evs = joined(world, 3, connected=True)
-        n = world.config.slots_per_episode
-
-        def submit(e: str, tok: str, episode: int, slot: int) -> None:
-            world.submit(e, tok, episode, [(slot, world.evs[e].bus_ids[0], 0.0)])
-
-        for slot in range(n):
-            for e, tok in evs:
-                submit(e, tok, 0, slot)
-        world.listen("ev-2", None)  # its connection drops after round 0's first episode: absent
-        for slot in range(n):
-            for e, tok in evs[:2]:
-                submit(e, tok, 1, slot)
-            assert world.slot == slot + 1  # inside the round, not waited for
-        for e, tok in evs[:2]:
-            submit(e, tok, 2, 0)
-        assert world.slot == 0  # round 1's first slot waits for it
-        submit(*evs[2], 2, 0)
-        assert world.slot == 1 and not world.evs["ev-2"].absent
-
-    run(scenario())
