@@ -76,10 +76,9 @@ LINK_FREEZE_S = {"link-freeze-short": 10.0, "link-freeze-long": 45.0}
 # ServerApp died has exited for its resume (the kill-resume tests' bound).
 RECOVERY_BOUND_S = {"grid-kill-mid": 30.0, "grid-kill-between": 30.0, "grid-kill-late": 30.0,
                     "superlink-kill": 90.0, "serverapp-kill": 90.0}
-# Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died, and Flower's SuperExec
-# stopped by the launcher inside its own signal handling when the launch ends for a resume.
+# Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
-                       r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit|Signal \d+ ignored due to race condition")
+                       r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
 
 
 # What the ClientApp of an EV whose link froze past the keepalive prints: the live grid's refusal of the

@@ -57,23 +57,44 @@ def process_tree(leaders: Sequence[int]) -> dict[int, str]:
     return out
 
 
-def stop_tree(leaders: Sequence[int], grace_s: float = 10.0) -> None:
-    """SIGTERM the leaders' groups and every process of their trees, then SIGKILL what outlives `grace_s`."""
+def stop_tree(leaders: Sequence[int], grace_s: float = 10.0, settle_s: float = 2.0) -> None:
+    """SIGTERM the leaders' groups, then the rest of their trees, then SIGKILL what outlives `grace_s`.
+
+    Each process is sent SIGTERM once, and a descendant only `settle_s` after its leaders (if it is still
+    running then): Flower's processes stop their own children in their SIGTERM handlers, and a second
+    SIGTERM that arrives while Python runs the first one's handler, after the handler put the default
+    back, is reported as a traceback ("Signal 15 ignored due to race condition") instead of ending it.
+    """
     tree = process_tree(leaders)
-    for sig, grace in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 5.0)):
-        for leader in leaders:
-            if start_time(leader) == tree.get(leader):  # still ours: the group is too
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(leader, sig)
-        for pid, started in tree.items():
-            if start_time(pid) == started:  # not a new process that reuses the pid
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.kill(pid, sig)
-        deadline = time.monotonic() + grace
-        while time.monotonic() < deadline and any(start_time(pid) == s for pid, s in tree.items()):
+
+    def alive(pid: int) -> bool:
+        return start_time(pid) == tree.get(pid)  # not a new process that reuses the pid
+
+    def wait(seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and any(alive(pid) for pid in tree):
             time.sleep(0.1)
-        if not any(start_time(pid) == s for pid, s in tree.items()):
-            return
+        return not any(alive(pid) for pid in tree)
+
+    groups = set()
+    for leader in leaders:
+        if alive(leader):  # still ours: the group is too
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(leader, signal.SIGTERM)
+                groups.add(leader)
+    if wait(settle_s):
+        return
+    for pid in tree:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            if alive(pid) and os.getpgid(pid) not in groups:
+                os.kill(pid, signal.SIGTERM)
+    if wait(max(grace_s - settle_s, 0.0)):
+        return
+    for pid in tree:
+        if alive(pid):
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+    wait(5.0)
 
 
 class Restarting:

@@ -162,8 +162,6 @@ def _check_chain(found: RunCheck, server: Path, states: Path, rounds: Mapping[in
 
 def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[str, Any]],
                        logged: Mapping[int, tuple[int, int]]) -> None:
-    from itertools import combinations
-
     from client.agents.config import run_agent_config
 
     if cfg.n_step != 1:
@@ -208,13 +206,15 @@ def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[
             # it: each such round's counted slots are in this reply too, which the grid's counts give.
             gaps = [(m, idle) for m in missed.pop(ev, []) if (idle := idle_of(ev, m)) is not None]
             have = (int(r["replay"]), int(r.get("updates", 0)))
-            candidates = []  # (the rounds finished with a lost reply, what this reply must then hold)
-            for n in range(len(gaps) + 1):
-                for kept in combinations(gaps, n):
-                    start = before.get(ev, (0, 0))
-                    for _, idle in kept:
-                        start = grown(start, idle)
-                    candidates.append(([m for m, _ in kept], grown(start, r["idle"])))
+            # every EV state those rounds can leave (each finished with its reply lost, or dropped), with the
+            # fewest such rounds that give it: states merge (equal counts, a full replay), so this stays small
+            reach: dict[tuple[int, int], list[int]] = {before.get(ev, (0, 0)): []}
+            for m, idle in gaps:
+                for state, finished in list(reach.items()):
+                    after = grown(state, idle)
+                    if after not in reach or len(reach[after]) > len(finished) + 1:
+                        reach[after] = finished + [m]
+            candidates = [(finished, grown(state, r["idle"])) for state, finished in reach.items()]
             # the reading that explains the reply, else the nearest one (what is lost or over is counted from it)
             lost, want = min(candidates, key=lambda c: (c[1] != have, abs(c[1][0] - have[0]), len(c[0])))
             if want == have:
