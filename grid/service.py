@@ -173,6 +173,7 @@ class GridServicer:
                     if request is None:
                         return
             except WorldError as exc:
+                self.world.refused(first.ev_id)
                 queue.put_nowait(exc)
 
         await self.admission.admit(context)

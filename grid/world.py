@@ -10,8 +10,8 @@ at its deadline (counted from the first submission of the slot, in the time the 
 An EV that missed a deadline, or whose connection dropped, is "absent": later slots do not wait for
 it until it submits or joins again, so a vanished client costs one deadline, never a stall. A round's
 first episode (where every EV's ClientApp starts afresh) waits for EVs that have not joined yet (a
-fleet still starting), and each EV that joins while it waits gives the rest a full first-slot
-deadline again.
+fleet still starting) and for EVs whose last round ended early (they left or were refused mid-episode),
+and each EV that joins while it waits gives the rest a full first-slot deadline again.
 
 A late EV catches up instead of being refused: a submission for a slot that closed without it (or
 an EV that joined after the episode's first slot, and so rides along idle) is dropped, the EV is
@@ -175,6 +175,9 @@ class _EV:
     bus_ids: tuple[int, ...]
     absent: bool = False
     leaving: bool = False  # said it ends its session by choice (Submission.leaving)
+    # ended its round in the middle of an episode (it left, or was refused): absent for the rest of this
+    # round, waited for again at the next round's first episode, where its next ClientApp joins
+    back_next_round: bool = False
 
 
 Listener = Callable[[list[SlotResult]], None]
@@ -277,7 +280,7 @@ class GridWorld:
             raise WorldError("INVALID_ARGUMENT", f"EV {ev_id!r}: {exc}") from None
         known = self.evs.get(ev_id)
         if known is not None:  # a restarted client rejoins
-            known.bus_ids, known.absent, known.leaving = tuple(bus_ids), False, False
+            known.bus_ids, known.absent, known.leaving, known.back_next_round = tuple(bus_ids), False, False, False
         else:
             self.evs[ev_id] = _EV(ev_id, tuple(bus_ids))
             if self._members_open():
@@ -360,8 +363,16 @@ class GridWorld:
             return
         if self.slot < self.config.slots_per_episode or not ev.leaving:
             ev.absent = True
+            ev.back_next_round = ev.back_next_round or ev.leaving
             self._maybe_close()
         ev.leaving = False
+
+    def refused(self, ev_id: str) -> None:
+        """A refusal ended the session of `ev_id` (authenticated): a refusal ends the EV's round
+        (client.envs.remote_grid.REFUSALS), so the next round's first episode waits for its next ClientApp."""
+        ev = self.evs.get(ev_id)
+        if ev is not None:
+            ev.back_next_round = True
 
     def leave(self, ev_id: str, token: str, *, authenticated: bool = False) -> None:
         """The EV ends its session by choice (its round is over): see `listen`."""
@@ -421,8 +432,13 @@ class GridWorld:
         self.episode = episode
         if self.config.episode_record is not None:
             record_episode(Path(self.config.episode_record), episode)
-        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit or join again.
+        # Absent EVs (disconnected, or late at a deadline) stay absent until they submit or join again,
+        # but for those whose round ended early: a round's first episode waits for them.
         self.members = list(self.evs)
+        if episode % self.config.episodes_per_round == 0:
+            for ev in self.evs.values():
+                if ev.back_next_round:
+                    ev.absent = ev.back_next_round = False
         self.slot = 0
         self._slots = {}
         self._batched = {}

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.slow  # real processes: outside the fast lane
 LATE_DEADLINE_S = 20
 SHORT_FORM = [
     {"kind": "grid-kill-late", "round": 0, "episode": 0, "slot": 4, "ev": 1},
-    {"kind": "grid-kill-mid", "round": 0, "episode": 1, "slot": 12},
+    {"kind": "grid-kill-mid", "round": 0, "episode": 0, "slot": 12},  # in the replay of the same episode
     {"kind": "superlink-kill", "round": 1, "episode": EPISODES - 1, "slot": chaos.SLOTS},
 ]
 

@@ -10,7 +10,9 @@ same rewards. Two uninterrupted runs are bit-identical: FedAvg averages in EV or
 trains on one thread from its own saved state. The deadlines are raised far above any wait an EV of
 these runs needs on a loaded machine, so that no EV is counted idle in a slot and every run computes
 the same rounds (distributed_helpers.SETTINGS); the two killed runs then go at once, and the
-uninterrupted one is the session's reference launch, which the equivalence test also reads.
+uninterrupted one is the session's reference launch, which the equivalence test also reads (and which
+equals the local engine's run: test_distributed_equivalence). A folder that holds a run is continued
+only with `--resume` and the run's own settings.
 """
 
 from __future__ import annotations
@@ -163,3 +165,15 @@ def test_resumed_run_ends_with_the_uninterrupted_runs_model(runs, victim):
     # and every invariant of fedv2g.run_check holds, the uninterrupted run as its twin
     found = check_run(killed.out, twin=reference)
     assert found.ok and found.rounds_completed == ROUNDS, found.problems
+
+
+def test_a_folder_that_holds_a_run_is_continued_only_by_resume_with_its_settings(runs):
+    out = runs[1]["serverapp"].out
+    files = {p: p.stat().st_mtime_ns for p in (out / "server").iterdir()}
+    again = subprocess.run(launch_cmd(out), cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and "already holds a run; pass resume" in again.stderr, again.stderr[-2000:]
+    other = subprocess.run(launch_cmd(out, "--resume", "--seed", "1"), cwd=REPO, capture_output=True, text=True,
+                           timeout=300)
+    assert other.returncode == 2, other.stderr[-2000:]
+    assert "with other settings: seed = 0 in the run, 1 now" in other.stderr, other.stderr[-2000:]
+    assert {p: p.stat().st_mtime_ns for p in (out / "server").iterdir()} == files  # nothing started, nothing written

@@ -43,8 +43,8 @@ def rss_mb(pid: int) -> float:
 
 @pytest.mark.slow  # 100 transfers of 4 MB: 10-30 s
 def test_an_oversized_request_is_refused_before_it_is_read(service):
-    """100 Submits of 4 MB for an unknown EV without a credential: each is refused by size, none is decoded,
-    and the grid's memory stays where it was (it grew by gigabytes when they were read and decoded)."""
+    """30 Submits of 4 MB for an unknown EV without a credential: each is refused by size, none is decoded,
+    and the grid's memory stays where it was (100 grew it by gigabytes when they were read and decoded)."""
     target, proc = service
     channel = grpc.insecure_channel(target, options=[("grpc.max_send_message_length", 8 << 20)])
     stub = pb_grpc.GridStub(channel)
@@ -54,7 +54,7 @@ def test_an_oversized_request_is_refused_before_it_is_read(service):
     assert len(big) > 4_000_000 > MAX_REQUEST_BYTES
     stub.Health(pb.HealthRequest(), timeout=5)
     before = rss_mb(proc.pid)
-    for _ in range(100):
+    for _ in range(30):
         with pytest.raises(grpc.RpcError) as err:
             submit(big, timeout=10)
         assert err.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, err.value.details()

@@ -522,6 +522,37 @@ def test_only_a_rounds_first_episode_waits_for_the_fleet_to_join(net74):
     run(scenario())
 
 
+def test_an_ev_refused_mid_round_is_waited_for_at_the_next_rounds_first_episode(net74):
+    """A refusal ends the EV's round (its ClientApp's round fails): the rest of the round goes on without
+    it, and the next round's first episode waits for the fresh ClientApp that joins for it. A stream that
+    just drops is a vanished EV, not waited for (test_grid_service)."""
+    async def scenario(refused: bool) -> bool:
+        world = make_world(net74, n_evs=2, episodes_per_round=2, first_slot_deadline_s=5.0)
+        evs = joined(world, 2, connected=True)
+        (e0, t0), (e1, t1) = evs
+        bus = {e: world.evs[e].bus_ids[0] for e, _ in evs}
+        for e, tok in evs:
+            world.submit(e, tok, 0, [(0, bus[e], 0.0)])
+        if refused:
+            world.refused(e1)
+        world.listen(e1, None)  # its session ended mid-episode
+        for episode, first in ((0, 1), (1, 0)):
+            for slot in range(first, world.config.slots_per_episode):
+                world.submit(e0, t0, episode, [(slot, bus[e0], 0.0)])
+                assert world.slot == slot + 1  # the round goes on without it, no deadline waited
+        world.submit(e0, t0, 2, [(0, bus[e0], 0.0)])  # round 1's first episode
+        waits = world.slot == 0
+        if waits:
+            world.join(e1, [bus[e1], 40], t1)
+            world.listen(e1, lambda r: None)
+            world.submit(e1, t1, 2, [(0, bus[e1], 0.0)])
+            assert world.slot == 1
+        return waits
+
+    assert run(scenario(refused=True))
+    assert not run(scenario(refused=False))
+
+
 def test_a_slot_solves_the_same_bits_whichever_order_the_evs_joined_in(net74):
     """The EVs of a distributed run join in a different order each run; the solve takes them in the EVs' own
     order (its sums, and each EV's counterfactual scenario warm-started from the same one's of the slot
