@@ -86,8 +86,16 @@ EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPi
 REFUSED_REPLAY = r"GridServiceError: grid service refused slot \d+ of episode \d+: ALREADY_EXISTS"
 
 
+# What a SuperExec whose SuperLink was killed may print: it raises SIGINT in itself once its parent is gone
+# (Flower's parent monitor), and the launcher's SIGTERM, should it come inside that exit's handler (on a
+# loaded machine, past common.processes.stop_tree's settle time), is reported by Python as a race.
+KILLED_PARENT = r"Signal 15 ignored due to race condition"
+
+
 def expected_tracebacks(plan: Plan) -> list[str]:
-    return [EXPECTED_TRACEBACKS] + ([REFUSED_REPLAY] if any(f.kind == "link-freeze-long" for f in plan.faults) else [])
+    kinds = {f.kind for f in plan.faults}
+    return ([EXPECTED_TRACEBACKS] + ([REFUSED_REPLAY] if "link-freeze-long" in kinds else [])
+            + ([KILLED_PARENT] if "superlink-kill" in kinds else []))
 
 
 @dataclass

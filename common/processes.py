@@ -57,15 +57,18 @@ def process_tree(leaders: Sequence[int]) -> dict[int, str]:
     return out
 
 
-def stop_tree(leaders: Sequence[int], grace_s: float = 10.0, settle_s: float = 2.0) -> None:
+def stop_tree(leaders: Sequence[int], grace_s: float = 10.0, settle_s: float = 3.0,
+              descendants: Sequence[int] = ()) -> None:
     """SIGTERM the leaders' groups, then the rest of their trees, then SIGKILL what outlives `grace_s`.
 
-    Each process is sent SIGTERM once, and a descendant only `settle_s` after its leaders (if it is still
-    running then): Flower's processes stop their own children in their SIGTERM handlers, and a second
-    SIGTERM that arrives while Python runs the first one's handler, after the handler put the default
-    back, is reported as a traceback ("Signal 15 ignored due to race condition") instead of ending it.
+    Each process is sent SIGTERM once, and a descendant (of a leader's tree, or one of `descendants`:
+    processes the caller saw its leaders start, perhaps re-parented since) only `settle_s` after the
+    leaders, if it is still running then. Flower's processes stop their own children (a SuperLink
+    terminates its SuperExec; a SuperExec whose parent died raises SIGINT in itself), and a second
+    signal that arrives while Python runs the first one's handler, after the handler put the default
+    back, is printed as a traceback ("Signal 15 ignored due to race condition") instead of ending it.
     """
-    tree = process_tree(leaders)
+    tree = process_tree([*leaders, *descendants])
 
     def alive(pid: int) -> bool:
         return start_time(pid) == tree.get(pid)  # not a new process that reuses the pid
@@ -76,17 +79,22 @@ def stop_tree(leaders: Sequence[int], grace_s: float = 10.0, settle_s: float = 2
             time.sleep(0.1)
         return not any(alive(pid) for pid in tree)
 
-    groups = set()
+    groups, signalled = set(), set()
     for leader in leaders:
-        if alive(leader):  # still ours: the group is too
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(leader, signal.SIGTERM)
+        if not alive(leader):
+            continue
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            try:
+                os.killpg(leader, signal.SIGTERM)  # still ours: the group is too
                 groups.add(leader)
+            except ProcessLookupError:  # not a group's leader
+                os.kill(leader, signal.SIGTERM)
+                signalled.add(leader)
     if wait(settle_s):
         return
     for pid in tree:
         with contextlib.suppress(ProcessLookupError, PermissionError):
-            if alive(pid) and os.getpgid(pid) not in groups:
+            if alive(pid) and pid not in signalled and os.getpgid(pid) not in groups:
                 os.kill(pid, signal.SIGTERM)
     if wait(max(grace_s - settle_s, 0.0)):
         return

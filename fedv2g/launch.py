@@ -107,7 +107,8 @@ class ProcessGroup:
         """Stop every process started, and their children in sessions of their own (common.processes),
         and every recorded descendant still alive."""
         live = [proc.pid for _, proc in reversed(self.procs) if proc.poll() is None]
-        stop_tree(live + [pid for pid, (started, _) in self.seen.items() if start_time(pid) == started])
+        stop_tree(live, descendants=[pid for pid, (started, _) in self.seen.items()
+                                     if pid not in live and start_time(pid) == started])
         for _, proc in self.procs:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(5)

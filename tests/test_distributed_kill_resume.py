@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
 
+from bench.chaos import KILLED_PARENT
 from common.processes import process_tree, processes_of_folder, start_time
 from fedv2g.launch import command_line
 from fedv2g.run_check import check_run
@@ -163,7 +164,8 @@ def test_resumed_run_ends_with_the_uninterrupted_runs_model(runs, victim):
                                                                                               "round-001.pt"]
     print(f"{victim}: the resumed run's final model equals the uninterrupted run's in all {len(model)} arrays")
     # and every invariant of fedv2g.run_check holds, the uninterrupted run as its twin
-    found = check_run(killed.out, twin=reference)
+    found = check_run(killed.out, twin=reference,  # and the killed SuperLink's SuperExec may meet the stop's SIGTERM
+                      allow_traceback=[KILLED_PARENT] if victim == "superlink" else [])
     assert found.ok and found.rounds_completed == ROUNDS, found.problems
 
 
