@@ -37,6 +37,7 @@ from typing import IO
 from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
 from common.run_spec import RunSpec, check_resume
+from fedv2g.app_bundle import APP_FOLDER, stage_app
 from grid.spawn import kept_grid
 from grid.world import ev_token
 
@@ -291,7 +292,8 @@ def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_start
         flwr = shutil.which("flwr", path=env["PATH"]) or "flwr"
         log = out / "logs" / "flwr-run.log"
         log_from = log.stat().st_size if log.exists() else 0
-        flwr_run = group.start("flwr-run", [flwr, "run", str(REPO), "fedv2g-local", "--run-config", run.to_text(),
+        app = stage_app(REPO, out / APP_FOLDER)  # what Flower bundles, without its walk of the whole checkout
+        flwr_run = group.start("flwr-run", [flwr, "run", str(app), "fedv2g-local", "--run-config", run.to_text(),
                                             "--stream"], env=env)
         try:
             return wait_for_run(group, flwr_run, env, log, log_from, timeout_s, grid)

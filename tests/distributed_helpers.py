@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -38,7 +39,9 @@ class ReferenceLaunch:
 
     def __init__(self, out: Path) -> None:
         self.out = out
-        self.proc = subprocess.Popen(launch_cmd(out), cwd=REPO, stderr=subprocess.PIPE, text=True)
+        # below the tests' own priority: it runs beside runs whose timing matters (the fault schedule's)
+        self.proc = subprocess.Popen(launch_cmd(out), cwd=REPO, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=lambda: os.nice(10))
         self._stderr: str | None = None
 
     def done(self, timeout_s: float = 900) -> Path:

@@ -28,14 +28,16 @@ SHORT_FORM = [
 
 
 def test_combined_faults_end_with_the_reference_launchs_model(reference_launch, tmp_path: Path) -> None:
-    reference = reference_launch.done()
+    # The reference launch runs beside this one (its numbers do not depend on timing: its deadlines are far
+    # above any wait) and is compared with it once both have ended.
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({"seed": 0, "evs": EVS, "rounds": ROUNDS, "episodes": EPISODES,
                                 "transparent": False, "faults": SHORT_FORM}))
     settings = run_config_text({**parse_run_config_text(SETTINGS), "slot-deadline-s": LATE_DEADLINE_S})
-    code = chaos.main(["--replay", str(plan), "--run-config", settings, "--twin", str(reference),
-                       "--out", str(tmp_path / "chaos")])
-    report = json.loads((tmp_path / "chaos" / "chaos-report.json").read_text())
+    out = tmp_path / "chaos"
+    code = chaos.main(["--replay", str(plan), "--run-config", settings, "--out", str(out)])
+    chaos.recheck(out / "chaos-report.json", reference_launch.done())
+    report = json.loads((out / "chaos-report.json").read_text())
     faults = {f["kind"]: f for f in report["faults"]}
     assert report["landed"] == report["took_path"] == len(SHORT_FORM), report["faults"]
     assert faults["grid-kill-late"]["landed"]["late_slots"], faults["grid-kill-late"]
