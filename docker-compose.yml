@@ -157,6 +157,66 @@ services:
     depends_on:
       superlink:
         condition: service_started
+      supernode-0:
+        condition: service_started
+      supernode-1:
+        condition: service_started
+      supernode-2:
+        condition: service_started
+      supernode-3:
+        condition: service_started
+      supernode-4:
+        condition: service_started
+      supernode-5:
+        condition: service_started
+      supernode-6:
+        condition: service_started
+      supernode-7:
+        condition: service_started
+      supernode-8:
+        condition: service_started
+      supernode-9:
+        condition: service_started
+      supernode-10:
+        condition: service_started
+      supernode-11:
+        condition: service_started
+      supernode-12:
+        condition: service_started
+      supernode-13:
+        condition: service_started
+      supernode-14:
+        condition: service_started
+      supernode-15:
+        condition: service_started
+      supernode-16:
+        condition: service_started
+      supernode-17:
+        condition: service_started
+      supernode-18:
+        condition: service_started
+      supernode-19:
+        condition: service_started
+      supernode-20:
+        condition: service_started
+      supernode-21:
+        condition: service_started
+      supernode-22:
+        condition: service_started
+      supernode-23:
+        condition: service_started
+      supernode-24:
+        condition: service_started
+      supernode-25:
+        condition: service_started
+      supernode-26:
+        condition: service_started
+      supernode-27:
+        condition: service_started
+      supernode-28:
+        condition: service_started
+      supernode-29:
+        condition: service_started
   supernode-0:
     image: fedv2g:local
     pull_policy: never

@@ -182,7 +182,11 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
         "command": ["flower-superexec", *tls_to_link, "--runtime-api-address", f"superlink:{LINK_PORT}"],
         "environment": {"FLWR_HOME": f"{DATA}/flwr"},
         "volumes": [OUT_MOUNT, *ca_mount],
-        "depends_on": {"superlink": {"condition": "service_started"}},
+        # On the SuperNodes too, so that `docker compose down` (which stops a service before those it
+        # depends on) stops the ServerApp first: SuperNodes that stop first deregister, their replies come
+        # back as errors, and the ServerApp would record the interrupted round, empty, for a resume to skip.
+        "depends_on": {"superlink": {"condition": "service_started"},
+                       **{f"supernode-{k}": {"condition": "service_started"} for k in range(evs)}},
     }
     for k in range(evs):
         out[f"supernode-{k}"] = {
