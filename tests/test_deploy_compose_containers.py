@@ -298,7 +298,10 @@ def chaos_stack(docker_api, stack, tmp_path_factory):
         found["grid_restarts"] = restarts()
         assert follow_until(grid, rf"fedv2g\.grid episode {2 * PER_ROUND}: \d+ EVs, \d+ slots in "), "round 2's"
         found["round_2_before_down"] = (out / "round-002.json").exists()
-        down = subprocess.run([*dc, "down"], env=env, capture_output=True, text=True, timeout=300, check=False)
+        # At once (no stop grace): this small fleet's episodes take seconds, and in a graceful down's 10 s the
+        # ServerApp could finish the round, which is then no resume inside it (as a host's power cut is).
+        down = subprocess.run([*dc, "down", "--timeout", "0"], env=env, capture_output=True, text=True, timeout=300,
+                              check=False)
         assert down.returncode == 0, down.stderr[-3000:]
         resumed = subprocess.run([*dc, "up", "-d"], env={**env, "FEDV2G_RESUME": "true"}, capture_output=True,
                                  text=True, timeout=600, check=False)
