@@ -98,6 +98,10 @@ def stop_tree(leaders: Sequence[int], grace_s: float = 10.0, settle_s: float = 3
                 os.kill(pid, signal.SIGTERM)
     if wait(max(grace_s - settle_s, 0.0)):
         return
+    for leader in groups:  # members that joined a group after the tree was recorded too
+        if alive(leader):  # still ours: the group is too
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(leader, signal.SIGKILL)
     for pid in tree:
         if alive(pid):
             with contextlib.suppress(ProcessLookupError, PermissionError):
