@@ -87,7 +87,7 @@ services:
     restart: on-failure
     volumes:
       - grid-secret:/var/lib/fedv2g/grid:ro
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
     expose:
       - '50151'
     depends_on:
@@ -242,7 +242,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-0:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -276,7 +276,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-1:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -310,7 +310,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-2:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -344,7 +344,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-3:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -378,7 +378,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-4:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -412,7 +412,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-5:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -446,7 +446,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-6:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -480,7 +480,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-7:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -514,7 +514,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-8:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -548,7 +548,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-9:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -582,7 +582,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-10:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -616,7 +616,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-11:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -650,7 +650,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-12:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -684,7 +684,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-13:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -718,7 +718,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-14:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -752,7 +752,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-15:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -786,7 +786,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-16:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -820,7 +820,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-17:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -854,7 +854,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-18:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -888,7 +888,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-19:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -922,7 +922,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-20:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -956,7 +956,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-21:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -990,7 +990,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-22:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1024,7 +1024,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-23:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1058,7 +1058,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-24:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1092,7 +1092,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-25:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1126,7 +1126,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-26:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1160,7 +1160,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-27:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1194,7 +1194,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-28:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:
@@ -1228,7 +1228,7 @@ services:
       GRPC_EXPERIMENTS: -event_engine_client
     volumes:
       - ev-29:/var/lib/fedv2g/ev
-      - ${FEDV2G_PRICE_DIR:-./common/data/isone}:/var/lib/fedv2g/prices:ro
+      - ${FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}:/var/lib/fedv2g/prices:ro
       - ca:/var/lib/fedv2g/ca:ro
     depends_on:
       credentials:

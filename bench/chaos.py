@@ -59,9 +59,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.processes import process_tree, processes_of_folder  # noqa: E402
 from common.run_spec import RunSpec, parse_run_config_text, run_config_text  # noqa: E402
-from fedv2g.launch import command_line  # noqa: E402
+from fedv2g.loopback_launcher import command_line  # noqa: E402
 from fedv2g.run_check import check_run, file_sha256, read_rounds  # noqa: E402
-from grid.world import GridServiceConfig  # noqa: E402
+from grid.service_config import GridServiceConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SLOTS = GridServiceConfig.model_fields["slots_per_episode"].default  # a launch's grid: one day per episode

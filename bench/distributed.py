@@ -2,7 +2,7 @@
 
 What runs: `fedv2g grid serve --evs N --secret-file ...` as a process on a free loopback port, then N
 processes of bench.distributed_ev, each one EV with its own RemoteGridLink (one bidi Session
-stream) and its own credential (grid.world.ev_token of the secret, handed over in the process's
+stream) and its own credential (grid.membership.ev_token of the secret, handed over in the process's
 environment), running FleetEnv(ev_indices=[k]) through client.training.run_episode without
 learning. Policy: SAC's deterministic action (squashed mean) of a freshly initialised actor,
 make_agent(SACConfig(), [k], seed), one torch thread per process. So every slot includes each EV's
@@ -64,7 +64,7 @@ import numpy as np  # noqa: E402
 from common.grpc_tuning import client_env  # noqa: E402
 from common.processes import stop_tree  # noqa: E402
 from common.run_spec import RunSpec  # noqa: E402
-from fedv2g.launch import free_ports  # noqa: E402
+from fedv2g.loopback_launcher import free_ports  # noqa: E402
 from grid.spawn import run_serve_command  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,7 +116,7 @@ def process_cpu_s(pid: int) -> float:
 
 def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
     from common.proto import grid_pb2 as pb
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     secret = secrets.token_hex(32).encode()
     secret_file = tmp / "grid.secret"

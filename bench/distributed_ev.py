@@ -38,7 +38,7 @@ from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.envs.grid_link import GridReply  # noqa: E402
 from client.envs.remote_grid import RemoteGridLink  # noqa: E402
 from client.training import LoopConfig, run_episode  # noqa: E402
-from common.ev_config import EVWorldConfig  # noqa: E402
+from common.ev_world.config import EVWorldConfig  # noqa: E402
 from common.files import atomic_write  # noqa: E402
 from common.run_spec import RunSpec  # noqa: E402
 

@@ -35,7 +35,7 @@ import gymnasium as gym  # noqa: E402
 
 from client.envs import FleetEnv, GridReply, InProcessGridLink  # noqa: E402
 from client.envs.ev_env import EVEnv  # noqa: E402
-from common.ev_config import EVWorldConfig, FleetConfig, PriceConfig  # noqa: E402
+from common.ev_world.config import EVWorldConfig, FleetConfig, PriceConfig  # noqa: E402
 
 
 class _ZeroGrid:

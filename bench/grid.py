@@ -19,8 +19,8 @@ import warnings
 
 import numpy as np
 
-from common.ev_config import BatteryConfig
-from common.ev_model import ev_power_mw
+from common.ev_world.battery import ev_power_mw
+from common.ev_world.config import BatteryConfig
 from grid.physics import sweep
 from grid.physics.cases import read_case
 from grid.physics.network import load_case

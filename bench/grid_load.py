@@ -5,7 +5,7 @@ What runs: the grid service as `grid.spawn.run_serve_command` starts it for a ru
 worker processes of this module (`--role fleet`), each holding many EV clients as asyncio tasks on
 grpc.aio. A client is what a real EV is on the wire, without its policy or physics
 (`client.envs.remote_grid.RemoteGridLink`'s messages and channel options): Join with its own
-credential (grid.world.ev_token of the secret), one bidirectional Session stream whose first
+credential (grid.membership.ev_token of the secret), one bidirectional Session stream whose first
 submission carries its id and token, per episode the Episode RPC, per slot one submission of a
 power within eq. (8)'s limits at one of its stations and one broadcast read, and at the end the
 leaving submission. The workers run the episodes the parent names on their stdin ("run A B") and
@@ -431,7 +431,7 @@ class Stage:
     def start_grid(self, n_evs: int, episodes: int, args: argparse.Namespace) -> tuple[str, bytes]:
         """The grid of a run of `n_evs` EVs and `episodes` episodes; (target, secret)."""
         from common.run_spec import RunSpec
-        from fedv2g.launch import free_ports
+        from fedv2g.loopback_launcher import free_ports
         from grid.spawn import run_serve_command
 
         secret = secrets.token_hex(32).encode()
@@ -525,7 +525,7 @@ def fleet_workers(s: Stage, target: str, secret: bytes, n: int, workers: int, ep
     """`n` EV clients ev-0..ev-(n-1) in `workers` processes, joined."""
     from common import task
     from common.run_spec import RunSpec
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     limits = task.world_grid_settings(RunSpec(num_evs=n, seed=args.seed).world_config())
     scale = args.power_scale
@@ -636,7 +636,7 @@ def count_hostile(lines: list[str]) -> dict[str, dict[str, int]]:
 
 def hostile_part(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     """Part 2: `--fleet` EVs alone and beside `--hostile` clients, in alternating rounds."""
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     n, k, rounds = args.fleet, args.hostile_episodes, args.hostile_rounds
     total = 1 + 2 * k * rounds
@@ -734,8 +734,8 @@ def grid_sources() -> str:
     """A digest of the grid's code as this run found it (the figures are of that code)."""
     import hashlib
 
-    files = ("grid/world.py", "grid/service.py", "grid/admission.py", "grid/wire.py", "grid/bootstrap.py",
-             "grid/cli.py", "grid/spawn.py", "grid/physics/power_change.py", "grid/physics/sweep.py")
+    files = ("grid/world.py", "grid/service.py", "grid/admission.py", "grid/service_codec.py", "grid/bootstrap.py",
+             "grid/serve_options.py", "grid/spawn.py", "grid/physics/power_change.py", "grid/physics/sweep.py")
     return hashlib.sha1(b"".join((ROOT / f).read_bytes() for f in files)).hexdigest()[:12]
 
 

@@ -4,7 +4,7 @@
 
 Each world is the `alternative` preset with one reading switched to the paper's side, then the `paper`
 preset, the default, with every reading on the paper's side, and `table-i`, which trains and tests on
-independent days (common.ev_config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
+independent days (common.ev_world.config.WORLD_PRESETS); `zscore-window` and `zscore-rolling` are `centre-window` and
 `centre-rolling` with the z-score price scale (prices.normalisation), and `train-continuous` changes
 only training, so its random and always-max rows equal `alternative`'s. For each world: the
 random policy, always-charge-at-maximum, least laxity and the spread rule (REFERENCES; a world's file
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from client.envs.fleet_env import FleetEnv  # noqa: E402
 from client.envs.grid_link import InProcessGridLink  # noqa: E402
 from client.evaluation import evaluate, reference_reports  # noqa: E402
-from common.ev_config import world_config  # noqa: E402
+from common.ev_world.config import world_config  # noqa: E402
 from fedv2g.tables import PAPER_TABLE_I  # noqa: E402
 
 # (name, what it switches, world overrides on the alternative preset); "paper" is the paper preset.

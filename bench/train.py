@@ -38,8 +38,8 @@ import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from client.agents import SACAgent, SACConfig  # noqa: E402
-from common.ev_config import EVWorldConfig  # noqa: E402
-from common.spaces import space_fields, world_spaces  # noqa: E402
+from common.ev_world.config import EVWorldConfig  # noqa: E402
+from common.ev_world.spaces import space_fields, world_spaces  # noqa: E402
 
 OBS_SPACE, ACT_SPACE = world_spaces(EVWorldConfig())  # one EV's spaces, as training has them
 SHAPES = space_fields(OBS_SPACE, ACT_SPACE)

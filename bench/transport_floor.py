@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     from bench.distributed import pct  # the same percentile as the distributed figures it bounds
-    from fedv2g.launch import free_ports
+    from fedv2g.loopback_launcher import free_ports
 
     port = free_ports(1)[0]
     base = [sys.executable, "-m", "bench.transport_floor", "--clients", str(args.clients), "--rounds",

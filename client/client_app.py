@@ -27,7 +27,7 @@ from client.envs.remote_grid import RemoteGridLink
 from client.rounds import train_round
 from client.training import first_global_model
 from common.files import replacing
-from common.model_wire import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
+from common.model_record import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
 from common.run_spec import RunSpec, numbered_files
 
 app = ClientApp()
@@ -76,7 +76,7 @@ def train(msg: Message, context: Context) -> Message:
     agent = done.agent
     carry = done.carry.to_arrays() if done.carry is not None else None
     save_state(state_dir, rnd, {**agent.state_dict(), "fleet_carry": carry}, previous)
-    packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_wire)
+    packed, layout = to_records(agent.federated_arrays())  # one object on the wire (common.model_record)
     content = RecordDict({
         ARRAYS: packed, layout_key(ARRAYS): layout,
         METRICS: MetricRecord({"ev": k, "episodes": episodes, "sum": done.sum, "power": done.power,

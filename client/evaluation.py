@@ -17,8 +17,8 @@ import gymnasium as gym
 import numpy as np
 
 from client.envs.fleet_env import FleetEnv
-from common.deadline import read_need
-from common.scenarios import OneDay
+from common.ev_world.deadline import read_need
+from common.ev_world.scenarios import OneDay
 
 
 class Policy(Protocol):

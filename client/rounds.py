@@ -7,7 +7,7 @@ everything the round did (the episodes already settled, the one in flight, their
 gradient steps), waits for the grid with a growing backoff, and runs the round again from its start
 state: the same weights, replay buffer and random-number states, so the round it completes is the
 one an uninterrupted run completes, and no transition with a missing or doubled reward enters the
-replay buffer. A restarted grid of the run opens at a round's first episode (grid.world's clock of
+replay buffer. A restarted grid of the run opens at a round's first episode (the clock of grid.clock in
 a resumed run), where every EV of the fleet starts again.
 
 A refusal (`GridServiceError` with the grid's status) is not retried: asking again would get the
@@ -34,7 +34,7 @@ from client.envs.remote_grid import GridUnavailableError, RemoteGridLink
 from client.training import LoopConfig, first_global_model, run_episode
 from common import task
 from common.algorithms import algorithm
-from common.drivers import Carry
+from common.ev_world.drivers import Carry
 from common.run_spec import RunSpec
 
 log = logging.getLogger("fedv2g.client")
@@ -93,7 +93,7 @@ def train_round(cfg: RunSpec, k: int, first: int, episodes: int, start_state: Pa
     `open_link`: a new joined link to the grid (one per try). The EV's stations and each episode's
     prices are checked against the grid's (check_same_stations, check_same_prices): a ValueError.
     """
-    world, spec, loop = cfg.world_config(), algorithm(cfg.algo), LoopConfig(**task.loop_settings(cfg))
+    world, algo, loop = cfg.world_config(), algorithm(cfg.algo), LoopConfig(**task.loop_settings(cfg))
     # The round state file is read once: every try starts from the same state (agent and carried simulation).
     saved = torch.load(start_state, map_location="cpu", weights_only=False) if start_state is not None else None
     carried = saved_carry(saved)
@@ -108,7 +108,7 @@ def train_round(cfg: RunSpec, k: int, first: int, episodes: int, start_state: Pa
                 if carried is not None:
                     env.restore_carry(carried)
                 for e in range(first, first + episodes):
-                    m = run_episode(env, result.agent, cfg.seed, e, grid_reward=spec.grid_reward, learn=True,
+                    m = run_episode(env, result.agent, cfg.seed, e, grid_reward=algo.grid_reward, learn=True,
                                     loop=loop)
                     check_same_prices(env, link.episode_prices)
                     result.sum.append(m.sum)

@@ -22,8 +22,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from client.agents import AnyAgentConfig, BatchedAgent, make_agent
 from client.envs.fleet_env import FleetEnv
 from client.evaluation import LeastLaxityPolicy, Policy
+from common.ev_world.scenarios import episode_seed
 from common.run_spec import RunSpec
-from common.scenarios import episode_seed
 
 _SPEC = RunSpec.model_fields
 _WARMUP_STREAM = 0x0A11_0C8  # stream id of the warm-up actions, apart from the env's streams

@@ -30,7 +30,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from common.algorithms import ALGOS, algorithm
-from common.ev_config import EVWorldConfig, FleetConfig
+from common.ev_world.config import EVWorldConfig, FleetConfig
 
 GRID_PORT = 50151  # the grid service's port, wherever a run does not name another
 # The run config a ServerApp or the local engine records in its out-dir, for a resumed run to be checked against.
@@ -82,14 +82,14 @@ class RunSpec(BaseModel):
                                       aliases=("--episodes",), ge=1, le=1_000_000)
     # --- the EVs' world
     world: EVWorldConfig = setting(EVWorldConfig(), "the EV world: a preset (paper, table-i, alternative; "
-                                   "docs/modeling-choices.md), or JSON of common.ev_config.EVWorldConfig fields",
+                                   "docs/modeling-choices.md), or JSON of common.ev_world.config.EVWorldConfig fields",
                                    identity=True)
     num_evs: int = setting(FleetConfig.model_fields["n_evs"].default, "EVs of the fleet (one SuperNode each)",
                            identity=True, aliases=("--evs",), ge=1, le=10_000)
-    fleet_seed: int = setting(0, "which stations each EV is given (common.ev_config.FleetConfig.fleet_seed)",
+    fleet_seed: int = setting(0, "which stations each EV is given (common.ev_world.config.FleetConfig.fleet_seed)",
                               identity=True, ge=0)
     observe_grid: bool = setting(False, "g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the paper "
-                                 "(common.ev_config.EVWorldConfig.observe_grid); not with episode-batching",
+                                 "(common.ev_world.config.EVWorldConfig.observe_grid); not with episode-batching",
                                  identity=True)
     price_source: Literal["auto", "isone", "synthetic"] = setting(
         "auto", "prices: the real ISO-NE files, the synthetic year, or auto", identity=True)

@@ -9,7 +9,7 @@ so a run setting is read in one place:
 * `agent_settings`: the fields of the algorithm's agent config (client.agents parses them), its
   shapes and action bounds from the world's spaces;
 * `loop_settings`: the fields of the training loop's config (client.training.LoopConfig);
-* `grid_settings`: the fields of the grid service's config (grid.world.GridServiceConfig) that
+* `grid_settings`: the fields of the grid service's config (grid.service_config.GridServiceConfig) that
   the run and its world decide: fleet size, clock seed, deadlines, eq. (8)'s power limits, stations;
 * `RunSpec.to_text` / `from_text` (common.run_spec): the run config on a command line.
 
@@ -21,10 +21,10 @@ from __future__ import annotations
 from typing import Any
 
 from common.algorithms import algorithm
-from common.ev_config import EVWorldConfig
-from common.ev_model import power_limits_mw
+from common.ev_world.battery import power_limits_mw
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.spaces import space_fields, world_spaces
 from common.run_spec import RunSpec
-from common.spaces import space_fields, world_spaces
 
 
 def agent_settings(run: RunSpec) -> dict[str, Any]:
@@ -54,7 +54,7 @@ def loop_settings(run: RunSpec) -> dict[str, Any]:
 
 
 def grid_settings(run: RunSpec) -> dict[str, Any]:
-    """The grid service's settings that the run decides (grid.world.GridServiceConfig fields): the
+    """The grid service's settings that the run decides (grid.service_config.GridServiceConfig fields): the
     fleet, the clock's seed, deadlines and episodes, and what the EVs' world decides (`world_grid_settings`)."""
     return {"n_evs": run.num_evs, "world_seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
             "first_slot_deadline_s": run.first_slot_deadline_s,

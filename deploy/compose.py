@@ -44,8 +44,8 @@ LINK_PORT, NODE_PORT = 9091, 9094
 # keeps them (the grid finds the marker and serves as a resumed run's grid), a new stack has none.
 GRID_RESTART_MARKER = f"{DATA}/grid-started"
 # The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
-# CSV files, by default the ISO-NE prices shipped with the project (common/data/isone).
-PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/data/isone}}:{DATA}/prices:ro"
+# CSV files, by default the ISO-NE prices shipped with the project (common/ev_world/data/isone).
+PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}}:{DATA}/prices:ro"
 # Checkpoints and metrics: FEDV2G_OUT on the host, by default ./runs/compose.
 OUT_MOUNT = f"${{FEDV2G_OUT:-./runs/compose}}:{DATA}/out"
 MAX_EVS = 1000

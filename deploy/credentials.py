@@ -9,7 +9,7 @@ What it writes, each into the volume of the only services that need it:
 * `superlink-dir`: `superlink.pem`/`superlink.key`, the SuperLink's TLS certificate and key;
 * `grid-dir`: `grid.secret` (the per-EV tokens' HMAC secret) and `grid.pem`/`grid.key`, its TLS pair;
 * `evs-dir/ev-K` (EV K's volume, mounted in supernode-K only): `grid-token` (HMAC-SHA256(secret,
-  "ev-K"), grid.world.ev_token) and `node.key`, the SuperNode's authentication key (EC P-384,
+  "ev-K"), grid.membership.ev_token) and `node.key`, the SuperNode's authentication key (EC P-384,
   OpenSSH format, as Flower's `--auth-supernode-private-key` reads it);
 * `keys-dir`: `ev-K.pub`, each SuperNode's public key, which the `register` service registers with
   the SuperLink (`flwr supernode register`); the SuperLink admits no other node.
@@ -142,7 +142,7 @@ def node_key(ev_dir: Path, keys_dir: Path, k: int) -> None:
 def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
     """The grid's secret (made once) and each EV's token in that EV's folder."""
     from grid.bootstrap import read_secret
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     secret_file = grid_dir / "grid.secret"
     if not secret_file.exists():

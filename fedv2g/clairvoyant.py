@@ -34,8 +34,8 @@ from scipy import sparse
 from scipy.optimize import Bounds, LinearConstraint, milp
 
 from client.envs.fleet_env import DayProblem, FleetEnv
-from common import ev_model as em
-from common.ev_config import EVWorldConfig
+from common.ev_world import battery as em
+from common.ev_world.config import EVWorldConfig
 
 # Tangent points of gap^2 on [0, 1]: spacing h under-estimates gap^2 by at most h^2 / 4 (6e-5 here).
 TANGENTS = np.linspace(0.0, 1.0, 65)
@@ -213,7 +213,7 @@ def unilateral_gains(env: FleetEnv, policy: Any, days: int, seed: int = 10_000) 
     is not in the state). Returns per EV and day means of the deviating EV's own gain, of what the
     deviation costs the others together, and the policy's own sum, all in eq. (17)'s units."""
     from client.evaluation import requested, test_days
-    from common.scenarios import OneDay
+    from common.ev_world.scenarios import OneDay
 
     own, others, base = [], [], []
     for k, day in enumerate(test_days(env, days)):

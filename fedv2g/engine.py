@@ -27,7 +27,7 @@ from client.envs.grid_link import InProcessGridLink
 from client.training import EpisodeMetrics, LoopConfig, first_global_model, run_episode
 from common import task
 from common.algorithms import algorithm
-from common.drivers import Carry
+from common.ev_world.drivers import Carry
 from common.fedavg import fedavg_agent_axis
 from common.files import replacing
 from common.run_spec import RunSpec, from_train_config, numbered_files
@@ -57,7 +57,7 @@ class LocalEngine:
         check_device(config.device)
         if config.torch_threads:
             torch.set_num_threads(config.torch_threads)
-        self.spec = algorithm(config.algo)
+        self.algorithm = algorithm(config.algo)
         self.loop = LoopConfig(**task.loop_settings(config))
         world = config.world_config()
         self.env = FleetEnv(world, InProcessGridLink(world.fleet.case), episode_batching=config.episode_batching)
@@ -112,7 +112,7 @@ class LocalEngine:
     # ------------------------------------------------------------------ the run
     def train(self, on_episode: Callable[[EpisodeMetrics], None] | None = None) -> list[EpisodeMetrics]:
         """Run the remaining rounds; `on_episode` is called after each episode (an outer progress bar)."""
-        cfg, spec = self.config, self.spec
+        cfg, algo = self.config, self.algorithm
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(cfg.to_flower(), indent=2))
         path = self.out / "metrics.csv"
@@ -127,7 +127,7 @@ class LocalEngine:
         total = (cfg.num_server_rounds - self.next_round) * cfg.episodes_per_round
         bar = _progress(total, f"{cfg.algo}", self.progress)
         history: list[EpisodeMetrics] = []
-        if spec.federated and self.next_round == 0:
+        if algo.federated and self.next_round == 0:
             # Algorithm 2, line 1: one global model to start from (targets too).
             first = first_global_model(run_agent_config(cfg), cfg.seed)
             self.agent.set_federated_arrays({k: np.repeat(v, self.agent.n_agents, axis=0) for k, v in first.items()},
@@ -137,7 +137,7 @@ class LocalEngine:
                 for k in range(cfg.episodes_per_round):
                     episode = rnd * cfg.episodes_per_round + k
                     t0 = time.perf_counter()
-                    m = run_episode(self.env, self.agent, cfg.seed, episode, grid_reward=spec.grid_reward,
+                    m = run_episode(self.env, self.agent, cfg.seed, episode, grid_reward=algo.grid_reward,
                                     learn=True, loop=self.loop)
                     writer.writerow({"round": rnd, **m.row(), "seconds": round(time.perf_counter() - t0, 4)})
                     writer_file.flush()  # so that a user can follow a long run
@@ -148,9 +148,9 @@ class LocalEngine:
                         on_episode(m)
                     bar.update(1)
                     bar.set_postfix(round=rnd, sum=f"{m.sum:.1f}", grid=f"{m.grid:.1f}")
-                if spec.federated:
+                if algo.federated:
                     # Algorithm 2, lines 7-11: average over the EVs, broadcast back to every EV.
-                    keep = self.agent.head_keys() if spec.personal_heads else frozenset()
+                    keep = self.agent.head_keys() if algo.personal_heads else frozenset()
                     self.agent.set_federated_arrays(fedavg_agent_axis(self.agent.federated_arrays()),
                                                     sync_targets=cfg.sync_targets, keep=keep)
                 self.save(rnd)

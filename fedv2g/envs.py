@@ -6,7 +6,7 @@
 - `parallel_env(**world)`: the fleet as a PettingZoo ParallelEnv (client.envs.FleetParallelEnv), one
   agent per EV, every reward part in each agent's info.
 
-`world` holds common.ev_config.EVWorldConfig's fields: `preset="table-i"`, `observe_grid=True`,
+`world` holds common.ev_world.config.EVWorldConfig's fields: `preset="table-i"`, `observe_grid=True`,
 `battery={"min_rate": 0.05}`, ... (the `paper` world when empty).
 """
 
@@ -17,7 +17,7 @@ from typing import Any
 import gymnasium
 
 from client.envs import EVEnv, FleetEnv, FleetParallelEnv, InProcessGridLink
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 
 EV_ENV_ID = "fedv2g/EV-v0"
 

@@ -201,7 +201,7 @@ def trip_trace(env: Any, policy: Any, seed: int = 20_000) -> dict[str, Any]:
     """The five-weekday trip of §IV.C with the deterministic policy: for the first EV of each driver kind,
     its requested and applied rate, the normalised price it sees, its SoC and whether it is plugged in."""
     from client.evaluation import requested
-    from common.scenarios import WeekdayTrip
+    from common.ev_world.scenarios import WeekdayTrip
 
     obs = env.reset(seed=seed, options={"scenario": WeekdayTrip()})
     first = {int(k): int(i) for i, k in reversed(list(enumerate(env.kind)))}

@@ -234,7 +234,7 @@ def _check_transitions(found: RunCheck, cfg: RunSpec, rounds: Mapping[int, dict[
 def episode_slots(cfg: RunSpec) -> int:
     """The slots of each episode of a run's grid (a launch starts it with the run's grid settings)."""
     from common import task
-    from grid.world import GridServiceConfig
+    from grid.service_config import GridServiceConfig
 
     return GridServiceConfig(**task.grid_settings(cfg)).slots_per_episode
 

@@ -1,6 +1,6 @@
-"""Running the grid service in this process: a GridWorld behind an asyncio gRPC server (its message
+"""Running the grid service in this process: a GridClock behind an asyncio gRPC server (its message
 size limit, keepalive and TLS), with the grid's secret read from its file, until SIGINT/SIGTERM or
-until the process that started it is gone. `fedv2g grid serve` calls it with grid.cli's settings.
+until the process that started it is gone. `fedv2g grid serve` calls it with grid.serve_options's settings.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ from pathlib import Path
 import grpc
 
 from common.run_spec import GRID_PORT
+from grid.clock import GridClock
 from grid.physics.network import load_case
 from grid.price_schedule import PriceSchedule
 from grid.service import MAX_REQUEST_BYTES, GridServicer, generic_handler
-from grid.world import GridServiceConfig, GridWorld
+from grid.service_config import GridServiceConfig
 
 log = logging.getLogger("fedv2g.grid")
 # HTTP/2 BDP probing pings the peer after data frames to size the flow-control window: with one
@@ -64,7 +65,7 @@ async def serve(
     ready: asyncio.Event | None = None,
 ) -> None:
     """Run the grid service until cancelled (SIGINT/SIGTERM stop it cleanly)."""
-    world = GridWorld(load_case(config.case), config, secret)
+    world = GridClock(load_case(config.case), config, secret)
     server = grpc.aio.server(options=[("grpc.so_reuseport", 0), ("grpc.max_receive_message_length", MAX_REQUEST_BYTES),
                                       *CHANNEL_OPTIONS, *KEEPALIVE_OPTIONS])
     mtls = tls is not None and tls[2] is not None

@@ -1,6 +1,6 @@
 """Which price day(s) each episode runs on: the grid's side of the world clock.
 
-The grid picks an episode's day with the same rule the EV environments use (common.scenarios),
+The grid picks an episode's day with the same rule the EV environments use (common.ev_world.scenarios),
 from the run seed and the episode number, so that a distributed run and the local engine see
 the same days. Prices broadcast are the wholesale hub price of the slot ($/MWh, before each
 station's noise and offset, which the stations apply).
@@ -14,9 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.ev_config import PriceConfig
-from common.prices import load_prices, split_weekdays
-from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, episode_seed, resolve, world_rng
+from common.ev_world.config import PriceConfig
+from common.ev_world.day_split import split_weekdays
+from common.ev_world.prices import load_prices
+from common.ev_world.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, episode_seed, resolve, world_rng
 
 CACHED_EPISODES = 64
 

@@ -1,8 +1,8 @@
 """The grid service's gRPC servicer: each call of the Grid service (common/proto/grid.proto) translated
-into a GridWorld call, with joins and refusals paced by grid.admission.
+into a GridClock call, with joins and refusals paced by grid.admission.
 
 Handlers are registered by hand rather than through the generated `add_GridServicer_to_server`
-so that undecodable request bytes get INVALID_ARGUMENT with a message (grid.wire), instead of grpc's
+so that undecodable request bytes get INVALID_ARGUMENT with a message (grid.service_codec), instead of grpc's
 generic INTERNAL "Exception deserializing request!". grid.bootstrap runs a server around it.
 """
 
@@ -17,9 +17,11 @@ import grpc
 
 from common.proto import grid_pb2 as pb
 from grid.admission import Admission
+from grid.clock import GridClock
+from grid.errors import ClockError
 from grid.price_schedule import PriceSchedule
-from grid.wire import BroadcastEncoder, Undecodable, safe_deserializer, serialize
-from grid.world import GridWorld, SlotResult, WorldError
+from grid.service_codec import BroadcastEncoder, Undecodable, safe_deserializer, serialize
+from grid.slot_result import SlotResult
 
 SERVICE = "fedv2g.grid.v1.Grid"
 # The largest request a real EV sends is one episode of its actions: 24 slots of (slot, bus, MW), about
@@ -33,14 +35,14 @@ MAX_STREAMS_PER_EV = 2
 
 def _check_leaving(request: Any) -> None:
     if request.actions:
-        raise WorldError("INVALID_ARGUMENT", f"EV {request.ev_id!r}: a leaving submission carries no actions, "
+        raise ClockError("INVALID_ARGUMENT", f"EV {request.ev_id!r}: a leaving submission carries no actions, "
                                              f"got {len(request.actions)}")
 
 
 class GridServicer:
-    """Translates gRPC calls into GridWorld calls; one instance per server."""
+    """Translates gRPC calls into GridClock calls; one instance per server."""
 
-    def __init__(self, world: GridWorld, prices: PriceSchedule, *, cert_identity: bool = False):
+    def __init__(self, world: GridClock, prices: PriceSchedule, *, cert_identity: bool = False):
         self.world = world
         self.prices = prices
         # mTLS: an EV's client certificate names it (common name = EV id), so that a certificate
@@ -51,7 +53,7 @@ class GridServicer:
         self.admission = Admission(world.config.n_evs)
         self.encoder = BroadcastEncoder(prices)
 
-    async def _abort(self, context: grpc.aio.ServicerContext, exc: WorldError) -> None:
+    async def _abort(self, context: grpc.aio.ServicerContext, exc: ClockError) -> None:
         await self.admission.refuse(context, getattr(grpc.StatusCode, exc.code), str(exc))
 
     async def _check_decoded(self, request: Any, context: grpc.aio.ServicerContext) -> None:
@@ -72,7 +74,7 @@ class GridServicer:
         await self.admission.admit(context)
         try:
             buses = self.world.join(request.ev_id, list(request.bus_ids), request.token)
-        except WorldError as exc:
+        except ClockError as exc:
             await self._abort(context, exc)
         cfg = self.world.config
         return pb.JoinReply(
@@ -97,7 +99,7 @@ class GridServicer:
                 self.world.leave(request.ev_id, request.token)
                 return pb.SubmitReply(episode=request.episode, accepted=0)
             accepted = self._submit(request, request.ev_id)
-        except WorldError as exc:
+        except ClockError as exc:
             await self._abort(context, exc)
         return pb.SubmitReply(episode=request.episode, accepted=accepted)
 
@@ -115,7 +117,7 @@ class GridServicer:
         self._streams_of[ev_id] = self._streams_of.get(ev_id, 0) + 1
         try:
             while (item := await queue.get()) is not None:  # None: the EV said it is leaving
-                if isinstance(item, WorldError):
+                if isinstance(item, ClockError):
                     await self._abort(context, item)
                 for message in item:
                     yield message
@@ -133,7 +135,7 @@ class GridServicer:
         await self.admission.admit(context)
         try:
             self.world.open_stream(request.ev_id, request.token)  # the credential first, then whether it joined
-        except WorldError as exc:
+        except ClockError as exc:
             await self._abort(context, exc)
         async for message in self._stream(request.ev_id, asyncio.Queue(), context):
             yield message
@@ -153,15 +155,15 @@ class GridServicer:
             try:
                 while True:
                     if isinstance(request, Undecodable):
-                        raise WorldError("INVALID_ARGUMENT", request.error)
+                        raise ClockError("INVALID_ARGUMENT", request.error)
                     # The stream is bound to the EV its first submission authenticated; a later
                     # one may leave id and credential out, but must not name another EV or key.
                     if request.ev_id not in ("", first.ev_id):
-                        raise WorldError(
+                        raise ClockError(
                             "PERMISSION_DENIED", f"a session of EV {first.ev_id!r} cannot act for {request.ev_id!r}"
                         )
                     if request.token not in ("", first.token):
-                        raise WorldError("PERMISSION_DENIED",
+                        raise ClockError("PERMISSION_DENIED",
                                          f"a session of EV {first.ev_id!r} changed its credential mid-stream")
                     if request.leaving:  # the EV's round is over: end the stream cleanly
                         _check_leaving(request)
@@ -172,14 +174,14 @@ class GridServicer:
                     request = await anext(aiter(request_iterator), None)
                     if request is None:
                         return
-            except WorldError as exc:
+            except ClockError as exc:
                 self.world.refused(first.ev_id)
                 queue.put_nowait(exc)
 
         await self.admission.admit(context)
         try:
             self.world.open_stream(first.ev_id, first.token)  # authenticate before listening
-        except WorldError as exc:
+        except ClockError as exc:
             await self._abort(context, exc)
         reader = asyncio.get_running_loop().create_task(read())
         try:
@@ -192,7 +194,7 @@ class GridServicer:
         await self._check_decoded(request, context)
         try:
             self.world.check_episode(request.episode)
-        except WorldError as exc:
+        except ClockError as exc:
             await self._abort(context, exc)
         start, n_days = self.prices.days(request.episode)
         if 24 * n_days != self.world.config.slots_per_episode:
@@ -212,7 +214,7 @@ class GridServicer:
 
 
 def generic_handler(servicer: GridServicer) -> grpc.GenericRpcHandler:
-    """The Grid service's method handlers on `servicer`, with grid.wire's request decoding and serializing."""
+    """The Grid service's method handlers on `servicer`, with grid.service_codec's request decoding and serializing."""
     def rpc(kind: Callable[..., grpc.RpcMethodHandler], method: Callable[..., Any],
             request: Any) -> grpc.RpcMethodHandler:
         return kind(method, safe_deserializer(request), serialize)

@@ -1,4 +1,4 @@
-"""The command lines that start a grid service process (`fedv2g grid serve`, options of grid.cli),
+"""The command lines that start a grid service process (`fedv2g grid serve`, options of grid.serve_options),
 and a run's grid kept running: what the ServerApp, the local launcher, the benches and the tests start.
 """
 
@@ -11,7 +11,7 @@ from typing import IO
 
 from common.processes import Restarting
 from common.run_spec import RunSpec
-from grid.world import GridServiceConfig
+from grid.service_config import GridServiceConfig
 
 
 def run_serve_command(run: RunSpec, *, host: str | None = None, solver: str = "sweep",

@@ -38,7 +38,7 @@ from flwr.serverapp.strategy import (
 )
 
 from common.fedavg import fedavg
-from common.model_wire import ARRAYS, CONFIG
+from common.model_record import ARRAYS, CONFIG
 from common.run_spec import RunSpec
 
 NamedArrays = dict[str, np.ndarray]
@@ -64,7 +64,7 @@ def make_rule(cfg: RunSpec) -> Strategy:
     """The run's aggregation rule. Every connected node trains each round (the paper's full
     participation): fraction 1, and no minimum of its own, since server.strategy waits for the
     SuperNodes itself; no federated evaluation (the held-out test is `fedv2g evaluate`). The
-    messages' keys are the run's (common.model_wire), which are Flower's defaults."""
+    messages' keys are the run's (common.model_record), which are Flower's defaults."""
     every_node = {"fraction_train": 1.0, "fraction_evaluate": 0.0, "min_train_nodes": 0, "min_evaluate_nodes": 0,
                   "min_available_nodes": 0, "arrayrecord_key": ARRAYS, "configrecord_key": CONFIG}
     rule: Strategy

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 from flwr.app import ConfigRecord, Message, RecordDict
-from flwr.serverapp import Grid
+from flwr.serverapp import Grid as FlowerGrid
 
-from common.model_wire import from_records
+from common.model_record import from_records
 from server.checkpoints import arrays_sha256
 
 log = logging.getLogger("fedv2g.server")
@@ -28,22 +28,22 @@ class FederationTooSmallError(RuntimeError):
     """The Simulation Engine's federation has fewer SuperNodes than the run has EVs."""
 
 
-def in_simulation(grid: Grid) -> bool:
+def in_simulation(flower_grid: FlowerGrid) -> bool:
     """Whether this ServerApp runs in Flower's Simulation Engine (its in-process grid), where every
     SuperNode of the federation is registered at once, so the federation's size is known."""
     from flwr.superlink.grid.inmemory_grid import InMemoryGrid
 
-    return isinstance(grid, InMemoryGrid)
+    return isinstance(flower_grid, InMemoryGrid)
 
 
-def wait_for_nodes(grid: Grid, n: int, timeout_s: float, *, simulation: bool = False) -> list[int]:
+def wait_for_nodes(flower_grid: FlowerGrid, n: int, timeout_s: float, *, simulation: bool = False) -> list[int]:
     """The connected SuperNodes once `n` are there, or after `timeout_s` those that are (a deployment's
     EVs may still be starting). In the Simulation Engine a federation of fewer than `n` SuperNodes
     can never grow: FederationTooSmallError at once, naming the option that fixes it."""
     deadline = time.monotonic() + timeout_s
     last_said, seen = 0.0, -1
     while True:
-        nodes = sorted(grid.get_node_ids())
+        nodes = sorted(flower_grid.get_node_ids())
         if simulation and nodes and len(nodes) == seen and len(nodes) < n:
             raise FederationTooSmallError(
                 f"the simulated federation has {len(nodes)} SuperNodes and the run has num-evs = {n}: one "
@@ -62,11 +62,11 @@ def wait_for_nodes(grid: Grid, n: int, timeout_s: float, *, simulation: bool = F
         time.sleep(0.5)
 
 
-def first_model(grid: Grid, nodes: list[int], timeout_s: float) -> dict[str, np.ndarray]:
+def first_model(flower_grid: FlowerGrid, nodes: list[int], timeout_s: float) -> dict[str, np.ndarray]:
     """The fleet's first global model (Algorithm 2, line 1) as most nodes report it: every honest EV
     builds the same one from the run seed (client.client_app.query), so one node cannot choose it."""
     ask = RecordDict({"config": ConfigRecord({"first-model": 1})})
-    replies = grid.send_and_receive([Message(content=ask, dst_node_id=n, message_type="query") for n in nodes],
+    replies = flower_grid.send_and_receive([Message(content=ask, dst_node_id=n, message_type="query") for n in nodes],
                                     timeout=timeout_s)
     models: dict[str, dict[str, np.ndarray]] = {}
     votes: dict[str, int] = {}

@@ -17,7 +17,7 @@ import numpy as np
 from flwr.app import Message
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from common.model_wire import ARRAYS, METRICS, from_records, layout_key
+from common.model_record import ARRAYS, METRICS, from_records, layout_key
 
 log = logging.getLogger("fedv2g.server")
 

@@ -18,7 +18,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from flwr.app import Context
-from flwr.serverapp import Grid, ServerApp
+from flwr.serverapp import Grid as FlowerGrid
+from flwr.serverapp import ServerApp
 
 from common.logs import log_fedv2g
 from common.processes import Restarting
@@ -36,7 +37,9 @@ widen_simulation_thread_pool()  # no effect outside the Simulation Engine's proc
 
 
 @app.main()
-def main(grid: Grid, context: Context) -> None:
+def main(flower_grid: FlowerGrid, context: Context) -> None:
+    """The run: `flower_grid` is Flower's link to the SuperNodes (not the power grid, which the grid
+    service owns)."""
     log_fedv2g()
     start_reaper(os.getpid())  # `flwr stop` kills this process: what it started goes with it
     cfg = RunSpec.from_flower(context.run_config)
@@ -51,7 +54,7 @@ def main(grid: Grid, context: Context) -> None:
     board = tensorboard(out / "tensorboard")
     with spawned_grid(cfg), contextlib.closing(board) if board is not None else contextlib.nullcontext():
         strategy = FleetStrategy(cfg, make_rule(cfg), first_round=last + 1, board=board)
-        strategy.start(grid, to_array_record(global_arrays or {}), num_rounds=cfg.num_server_rounds - last - 1,
+        strategy.start(flower_grid, to_array_record(global_arrays or {}), num_rounds=cfg.num_server_rounds - last - 1,
                        timeout=cfg.round_timeout_s)
 
 

@@ -6,7 +6,7 @@ FedAvg, a robust rule, central DP), as Flower's DP strategies wrap theirs:
 * `configure_train` waits until every EV's SuperNode is there (server.nodes), lets the rule choose
   the nodes (all of them) and keep what its aggregation needs (server-side clipping's global
   model), and gives each chosen message the round's episodes and, for the federated algorithms,
-  the global actor and critics packed as one array (common.model_wire);
+  the global actor and critics packed as one array (common.model_record);
 * `aggregate_train` keeps the replies server.replies accepts (one per EV, each node bound to the EV
   its first usable reply named), hands their unpacked arrays to the rule under the rule's own keys,
   writes the round's checkpoint and metrics (server.checkpoints), and fails the run once no reply
@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 from flwr.app import ArrayRecord, ConfigRecord, Message, MetricRecord, RecordDict
-from flwr.serverapp import Grid
+from flwr.serverapp import Grid as FlowerGrid
 from flwr.serverapp.strategy import Strategy
 
 from common.algorithms import algorithm
-from common.model_wire import METRICS, layout_key, to_records
+from common.model_record import METRICS, layout_key, to_records
 from common.run_spec import RunSpec
 from common.tracking import add_scalars
 from server.aggregation import NamedArrays, base_rule, named_arrays, needs_reference, to_array_record
@@ -69,7 +69,7 @@ class FleetStrategy(Strategy):
         return self.first_round + server_round - 1
 
     def configure_train(self, server_round: int, arrays: ArrayRecord, config: ConfigRecord,
-                        grid: Grid) -> Iterable[Message]:
+                        grid: FlowerGrid) -> Iterable[Message]:
         cfg, rnd = self.cfg, self.run_round(server_round)
         nodes = wait_for_nodes(grid, cfg.num_evs, cfg.nodes_timeout_s, simulation=in_simulation(grid))
         for gone in set(self.bound) - set(nodes):  # a node that left frees its EV (a restarted SuperNode's new id)
@@ -129,7 +129,7 @@ class FleetStrategy(Strategy):
         return {name: np.asarray(arrays[name].numpy(), dtype=np.asarray(first[name]).dtype) for name in first}
 
     def configure_evaluate(self, server_round: int, arrays: ArrayRecord, config: ConfigRecord,
-                           grid: Grid) -> Iterable[Message]:
+                           grid: FlowerGrid) -> Iterable[Message]:
         return []
 
     def aggregate_evaluate(self, server_round: int, replies: Iterable[Message]) -> MetricRecord | None:

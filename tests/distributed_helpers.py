@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from repo_paths import REPO
 
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 
 EVS, ROUNDS, EPISODES = 3, 2, 2
 LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from flwr.app import ConfigRecord, Message, MetricRecord, RecordDict
 
-from common.model_wire import ARRAYS, LAYOUT, METRICS, layout_key, to_records
+from common.model_record import ARRAYS, LAYOUT, METRICS, layout_key, to_records
 
 GLOBAL = {"actor.w": np.zeros((1, 3, 2), np.float32), "q1.b": np.zeros((1, 4), np.float32)}
 

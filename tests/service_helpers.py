@@ -13,9 +13,9 @@ from pathlib import Path
 
 import grpc
 
-from fedv2g.launch import ProcessGroup, free_ports
+from fedv2g.loopback_launcher import ProcessGroup, free_ports
 
-# The grid secret of the tests' grids with credentials (each EV's token is grid.world.ev_token of it).
+# The grid secret of the tests' grids with credentials (each EV's token is grid.membership.ev_token of it).
 SECRET = b"a-test-secret-of-enough-bytes"
 
 
@@ -103,7 +103,7 @@ def ev_main(argv: list[str]) -> None:
     import numpy as np
 
     from client.envs.remote_grid import READ_MARGIN_S, RemoteGridLink
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     s = json.loads(argv[0])
     margin = READ_MARGIN_S if s["read_margin_s"] is None else s["read_margin_s"]
@@ -181,7 +181,7 @@ def learning_ev_main(argv: list[str]) -> None:
     from client.training import LoopConfig, run_episode
     from common import task
     from common.run_spec import RunSpec
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     s = json.loads(argv[0])
     cfg, k = RunSpec.from_text(s["run_config"]), s["k"]

@@ -12,7 +12,7 @@ from pathlib import Path
 from service_helpers import free_port
 
 from common.run_spec import run_config_text
-from fedv2g.launch import REPO, ProcessGroup, flower_env, wait_for_port
+from fedv2g.loopback_launcher import REPO, ProcessGroup, flower_env, wait_for_port
 
 
 def flwr_sim_run(tmp_path: Path, evs: int, run_config: Mapping[str, object], *, timeout_s: float = 900,

@@ -10,7 +10,7 @@ from client.agents import SACConfig, make_agent
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 
 
 def _world(n: int) -> EVWorldConfig:

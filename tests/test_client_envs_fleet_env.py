@@ -10,8 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from client.envs import EVEnv, FleetEnv, FleetParallelEnv, InProcessGridLink, OneDay, WeekdayTrip
-from common import ev_model as em
-from common.ev_config import BatteryConfig, EVWorldConfig, PriceConfig
+from common.ev_world import battery as em
+from common.ev_world.config import BatteryConfig, EVWorldConfig, PriceConfig
 
 # Synthetic prices keep these tests apart from the price files; the price tests cover the real ones.
 CFG = EVWorldConfig(prices=PriceConfig(source="synthetic"))
@@ -234,7 +234,7 @@ def test_real_prices_label(grid):
 
 
 def test_request_below_the_piles_minimum_is_idle():
-    from common.ev_config import BatteryConfig, EVWorldConfig
+    from common.ev_world.config import BatteryConfig, EVWorldConfig
 
     env = FleetEnv(CFG.model_copy(update={"battery": BatteryConfig(min_rate=0.05)}), grid=InProcessGridLink())
     env.reset(seed=4)

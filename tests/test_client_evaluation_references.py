@@ -23,8 +23,8 @@ from client.evaluation import (
     reference_reports,
     requested,
 )
-from common.ev_config import EVWorldConfig
-from common.spaces import OBS_DIM_EXTRA, action_space
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.spaces import OBS_DIM_EXTRA, action_space
 
 A_MIN, A_MAX = -0.2, 1.0
 SLOW = 0.1  # a slow charger: 0.1 SoC per hour, so a need of 0.3 is three slots

@@ -13,8 +13,8 @@ import pytest
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.evaluation import RuleBasedPolicy, reference_reports
-from common.ev_config import EVWorldConfig
-from common.spaces import OBS_DIM_EXTRA, action_space
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.spaces import OBS_DIM_EXTRA, action_space
 
 A_MIN, A_MAX = -0.2, 1.0
 RULE = RuleBasedPolicy(A_MIN, A_MAX)

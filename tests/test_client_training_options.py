@@ -11,9 +11,9 @@ from client.agents.config import run_agent_config
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.training import LoopConfig, run_episode
-from common.ev_config import world_config
+from common.ev_world.config import world_config
+from common.ev_world.spaces import ObservationLayout
 from common.run_spec import RunSpec
-from common.spaces import ObservationLayout
 
 
 def test_observe_grid_puts_the_last_broadcast_in_the_state():

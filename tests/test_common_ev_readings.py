@@ -8,8 +8,8 @@ from pydantic import ValidationError
 
 from client.envs import FleetEnv, InProcessGridLink, OneDay
 from client.evaluation import ConstantPolicy, evaluate
-from common import ev_model as em
-from common.ev_config import WORLD_PRESETS, EVWorldConfig, world_config
+from common.ev_world import battery as em
+from common.ev_world.config import WORLD_PRESETS, EVWorldConfig, world_config
 from common.run_spec import build_spec
 
 SYNTH = {"source": "synthetic"}

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from common.grpc_tuning import CLIENT_ENV, client_env, tune_this_process
-from fedv2g.launch import flower_env
+from fedv2g.loopback_launcher import flower_env
 
 # A server and one client channel in a fresh process: gRPC core starts with GRPC_EXPERIMENTS as given.
 CONNECT = """

@@ -40,8 +40,8 @@ import math
 
 import numpy as np
 
-from common.ev_config import EVWorldConfig
-from common.ev_model import cut_rate_to_soc_bounds, ev_power_mw, power_limits_mw, soc_transition
+from common.ev_world.battery import cut_rate_to_soc_bounds, ev_power_mw, power_limits_mw, soc_transition
+from common.ev_world.config import EVWorldConfig
 
 N_EVS = 30
 SLOTS_PER_DAY = 24
@@ -176,7 +176,7 @@ def test_simulated_schedules_stay_below_the_bound() -> None:
 
 def test_bound_with_the_networks_losses() -> None:
     from client.envs.grid_link import InProcessGridLink
-    from common.drivers import assign_buses
+    from common.ev_world.drivers import assign_buses
 
     cfg = EVWorldConfig()
     b = cfg.battery

@@ -8,19 +8,12 @@ import numpy as np
 import pytest
 from repo_paths import REPO
 
-from common.ev_config import PriceConfig
-from common.prices import (
-    MIN_STD_USD_PER_MWH,
-    DailyPrices,
-    PriceReport,
-    load_price_files,
-    price_centre,
-    price_files_in,
-    price_scale,
-    station_price_table,
-)
+from common.ev_world.config import PriceConfig
+from common.ev_world.daily_prices import DailyPrices, PriceReport, load_price_files
+from common.ev_world.price_files import price_files_in
+from common.ev_world.price_scale import MIN_STD_USD_PER_MWH, price_centre, price_scale, station_price_table
 
-PACKAGED_DIR = REPO / "common" / "data" / "isone"
+PACKAGED_DIR = REPO / "common" / "ev_world" / "data" / "isone"
 CLEAN = {"station_noise_usd_per_mwh": 0.0, "station_offset_max_h": 0}  # the hub price at every station
 
 

@@ -19,7 +19,7 @@ from flwr.common.config import fuse_dicts
 from repo_paths import REPO
 from spec_helpers import other_value
 
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 from common.run_spec import (
     PROFILES,
     RunSpec,

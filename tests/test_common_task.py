@@ -11,8 +11,9 @@ from client.training import LoopConfig
 from common import task
 from common.algorithms import ALGOS, algorithm
 from common.run_spec import RunSpec
+from grid.clock import GridClock
 from grid.physics.network import load_case
-from grid.world import GridServiceConfig, GridWorld
+from grid.service_config import GridServiceConfig
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -34,11 +35,11 @@ def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
     assert (world.fleet.n_evs, world.fleet.fleet_seed, world.preset) == (6, 5, "alternative")
     grid_cfg = GridServiceConfig(**task.grid_settings(run))
     assert (grid_cfg.n_evs, grid_cfg.world_seed, grid_cfg.fleet_seed) == (6, 2, 5)
-    grid = GridWorld(load_case(world.fleet.case), grid_cfg, None)
+    grid = GridClock(load_case(world.fleet.case), grid_cfg, None)
     env = FleetEnv(world, InProcessGridLink(world.fleet.case))
     evs = [[int(env.station_bus_ids[env.home[k]]), int(env.station_bus_ids[env.office[k]])] for k in range(6)]
     assert [grid.fleet_buses(f"ev-{k}") for k in range(6)] == evs
-    other = GridWorld(load_case(world.fleet.case), GridServiceConfig(**task.grid_settings(
+    other = GridClock(load_case(world.fleet.case), GridServiceConfig(**task.grid_settings(
         run.model_copy(update={"fleet_seed": 0}))), None)
     assert [other.fleet_buses(f"ev-{k}") for k in range(6)] != evs  # the seed matters, so the test can fail
 

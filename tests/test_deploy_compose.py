@@ -252,7 +252,7 @@ class LocalCompose:
 
 
 def free_ports(n: int) -> list[int]:
-    from fedv2g.launch import free_ports as launch_free_ports
+    from fedv2g.loopback_launcher import free_ports as launch_free_ports
 
     return launch_free_ports(n)
 
@@ -363,7 +363,7 @@ def test_every_ev_took_part_with_its_own_token(local_run):
     replies = json.loads((out / "round-000.json").read_text())["replies"]
     assert sorted(r["ev"] for r in replies) == list(range(EVS))  # the grid accepted each EV's credential
     from grid.bootstrap import read_secret
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     volumes = local_run["system"].tmp / "volumes"
     secret = read_secret(volumes / "grid-secret" / "grid.secret")

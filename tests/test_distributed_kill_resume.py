@@ -34,7 +34,7 @@ from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
 
 from bench.chaos import KILLED_PARENT
 from common.processes import process_tree, processes_of_folder, start_time
-from fedv2g.launch import command_line
+from fedv2g.loopback_launcher import command_line
 from fedv2g.run_check import check_run
 from server.checkpoints import arrays_sha256
 

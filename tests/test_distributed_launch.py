@@ -21,7 +21,7 @@ from common.processes import processes_of_folder
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from common.run_spec import RunSpec
-from fedv2g.launch import launch_local
+from fedv2g.loopback_launcher import launch_local
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 

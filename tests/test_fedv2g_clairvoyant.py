@@ -8,8 +8,8 @@ import pytest
 from client.envs.fleet_env import FleetEnv
 from client.envs.grid_link import InProcessGridLink
 from client.evaluation import ConstantPolicy, evaluate, reference_reports
-from common.ev_config import world_config
-from common.scenarios import OneDay
+from common.ev_world.config import world_config
+from common.ev_world.scenarios import OneDay
 from fedv2g.clairvoyant import TANGENTS, ClairvoyantPolicy, plan_day, plan_ev, reference_report
 
 DAYS = 2

@@ -11,7 +11,7 @@ from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from common.prices import load_price_files
+from common.ev_world.daily_prices import load_price_files
 from fedv2g.commands import data as data_cmd
 
 H24 = [f"{h:02d}" for h in range(1, 25)]

@@ -14,7 +14,7 @@ from pydantic import ValidationError
 
 from client.agents.config import run_agent_config
 from common.algorithms import ALGOS, algorithm
-from common.ev_config import world_config
+from common.ev_world.config import world_config
 from common.run_spec import RunSpec, build_spec, world_text
 from fedv2g.engine import LocalEngine, agent_from_checkpoint, load_checkpoint
 from fedv2g.results import read_eval

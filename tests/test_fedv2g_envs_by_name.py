@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
 import fedv2g.envs
-from fedv2g.launch import REPO
+from fedv2g.loopback_launcher import REPO
 
 
 def test_ev_by_name_passes_gymnasium_check_and_carries_the_world_fields():

@@ -79,7 +79,7 @@ def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_pa
     """experiment.json as the local engine's earlier config wrote it (rounds, loop, agent and the whole world
     under "train") holds the same runs as the profile's spec: accepted, then recorded in the spec's layout;
     a setting changed in it is refused, named as the spec names it."""
-    from common.ev_config import world_config
+    from common.ev_world.config import world_config
     from fedv2g.experiment import EXPERIMENT_FILE, check_settings
 
     train = {"rounds": 2, "episodes_per_round": 1,

@@ -23,7 +23,7 @@ from service_helpers import free_port, wait_until
 
 from common.processes import stop_tree
 from common.run_spec import run_config_text
-from fedv2g.launch import REPO
+from fedv2g.loopback_launcher import REPO
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,10 @@ import pytest
 from service_helpers import SECRET, grid_service
 
 from client.envs.remote_grid import GridServiceError, GridUnavailableError, RemoteGridLink
-from grid.world import GridServiceConfig, GridWorld, WorldError, ev_token
+from grid.clock import GridClock
+from grid.errors import ClockError
+from grid.membership import ev_token
+from grid.service_config import GridServiceConfig
 
 DEADLINE_S, MARGIN_S = 1.0, 2.0
 
@@ -95,19 +98,19 @@ def test_a_stalled_grid_does_not_count_the_stall_against_an_open_slot(net74):
     """The grid's event loop held for 1.5 s (a stall, as a SIGSTOP or a long solve is) while slot 1, of a
     0.2 s deadline, waits for ev-1, whose submission is read 0.05 s after the loop runs again: it is
     counted, not refused as stale (the deadline's timer, due during the stall, would otherwise fire first)."""
-    async def scenario() -> tuple[list[str], list[WorldError]]:
+    async def scenario() -> tuple[list[str], list[ClockError]]:
         cfg = GridServiceConfig(n_evs=2, slots_per_episode=4, slot_deadline_s=0.2, first_slot_deadline_s=0.5)
-        world = GridWorld(net74, cfg, SECRET)
+        world = GridClock(net74, cfg, SECRET)
         for i, ev in enumerate(("ev-0", "ev-1")):
             world.join(ev, [2 + 2 * i, 40], ev_token(SECRET, ev))
         results: list = []
         world.listen("ev-0", results.extend)
-        refused: list[WorldError] = []
+        refused: list[ClockError] = []
 
         def submit(ev: str, t: int) -> None:
             try:
                 world.submit(ev, ev_token(SECRET, ev), 0, [(t, world.evs[ev].bus_ids[0], 0.01)])
-            except WorldError as exc:
+            except ClockError as exc:
                 refused.append(exc)
 
         submit("ev-0", 0)

@@ -28,9 +28,9 @@ from grid.admission import (
     REFUSALS_PER_S,
     caller_address,
 )
+from grid.membership import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 from grid.rate_limit import TokenBuckets
 from grid.service import MAX_REQUEST_BYTES
-from grid.world import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, ev_token
 
 
 def rss_mb(pid: int) -> float:
@@ -116,7 +116,7 @@ def test_an_ev_holds_at_most_two_broadcast_streams(service):
 
 def test_the_episode_rpc_keeps_a_bounded_cache(service):
     """Anyone may ask for any episode's days: the answers stay right, the memory does not grow with them."""
-    from common.ev_config import PriceConfig
+    from common.ev_world.config import PriceConfig
     from grid.price_schedule import CACHED_EPISODES, PriceSchedule
 
     target, proc = service

@@ -16,7 +16,7 @@ import pytest
 from service_helpers import SECRET, ev_events, ev_finished, grid_service, start_learning_ev, wait_until
 
 from common.run_spec import RunSpec
-from fedv2g.launch import ProcessGroup
+from fedv2g.loopback_launcher import ProcessGroup
 
 pytestmark = pytest.mark.slow
 

@@ -18,7 +18,7 @@ import grpc
 import pytest
 from service_helpers import SECRET, ev_events, ev_finished, grid_service, start_ev, tcp_proxy, wait_until
 
-from fedv2g.launch import ProcessGroup
+from fedv2g.loopback_launcher import ProcessGroup
 
 pytestmark = pytest.mark.slow
 

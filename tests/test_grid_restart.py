@@ -25,7 +25,7 @@ from service_helpers import SECRET, free_port, wait_until
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
 from common.run_spec import RunSpec
-from fedv2g.launch import ProcessGroup
+from fedv2g.loopback_launcher import ProcessGroup
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 
@@ -51,7 +51,7 @@ def ev_round_main(cfg: RunSpec, k: int, out: str, pause: tuple[int | str, str] |
 
     from client.envs.remote_grid import RemoteGridLink
     from client.rounds import train_round
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     def wait_here(episode: int, where: int | str) -> None:
         if pause is not None and (episode, where) == (1, pause[0]) and not (Path(pause[1]) / "go").exists():

@@ -14,7 +14,7 @@ from client.envs.grid_link import GridReply
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from grid.world import ev_token
+from grid.membership import ev_token
 
 
 def stub(target):
@@ -275,8 +275,8 @@ def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(servic
     run (link and environment) works without reading the MATPOWER case."""
     from client.envs.fleet_env import FleetEnv
     from client.rounds import check_same_stations
-    from common.drivers import ev_station_buses
-    from common.ev_config import world_config
+    from common.ev_world.config import world_config
+    from common.ev_world.drivers import ev_station_buses
     from grid.physics import cases
     from grid.physics.network import load_case
 

@@ -22,7 +22,7 @@ from client.client_app import grid_tls
 from client.envs.remote_grid import GridServiceError, RemoteGridLink
 from common.proto import grid_pb2 as pb
 from common.proto import grid_pb2_grpc as pb_grpc
-from grid.world import ev_token
+from grid.membership import ev_token
 
 SECRET = b"0123456789abcdef-tls-test-secret"
 

@@ -102,7 +102,7 @@ def test_a_run_with_central_dp_clips_each_round_from_the_first_model_the_nodes_r
     clipped to a norm has at most that norm)."""
     from client.agents.config import run_agent_config
     from client.training import first_global_model
-    from fedv2g.launch import launch_local
+    from fedv2g.loopback_launcher import launch_local
 
     clip = 0.05
     run = RunSpec(num_evs=3, num_server_rounds=1, episodes_per_round=2, gradient_steps=4, learning_starts=24,

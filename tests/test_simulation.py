@@ -13,7 +13,7 @@ import pytest
 from service_helpers import free_port
 from sim_helpers import flwr_sim_run
 
-from fedv2g.launch import resolve_prices
+from fedv2g.loopback_launcher import resolve_prices
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
 

@@ -28,7 +28,7 @@ from torch import nn
 
 from client.agents.config import AnyAgentConfig
 from client.agents.replay import Batch, ReplayBuffer
-from common.deadline import read_need
+from common.ev_world.deadline import read_need
 
 CHECKPOINT_FORMAT = 1
 

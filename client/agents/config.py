@@ -1,7 +1,7 @@
 """Pydantic configs of the learning agents, one model per algorithm (defaults = the paper's §IV.A).
 
 The shape fields (obs_dim, act_dim, action_low, action_high) default to the spaces of the default world
-(common.spaces); a run on another world passes its own (`space_fields`).
+(common.ev_world.spaces); a run on another world passes its own (`space_fields`).
 
 ``AgentConfig`` is the discriminated union on ``algo``; ``parse_agent_config`` validates a plain mapping
 (from a TOML/JSON file or a Flower message) into the right model. Validation errors name the field, the
@@ -17,9 +17,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, model_validator
 
 from common import task
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.spaces import space_fields, world_spaces
 from common.run_spec import RunSpec
-from common.spaces import space_fields, world_spaces
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
 PAPER_CRITIC_HIDDEN: tuple[int, ...] = (128, 128, 128)
@@ -32,7 +32,7 @@ class _AgentConfigBase(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     obs_dim: int = Field(_DEFAULT_SHAPES["obs_dim"], gt=0,
-                         description="State size: the observation space's (common.spaces.ObservationLayout).")
+                         description="State size: the observation space's (common.ev_world.spaces.ObservationLayout).")
     act_dim: int = Field(_DEFAULT_SHAPES["act_dim"], gt=0,
                          description="Action size: the EV's charging rate a_t (one number).")
     action_low: float = Field(_DEFAULT_SHAPES["action_low"],
@@ -52,7 +52,8 @@ class _AgentConfigBase(BaseModel):
         "other request pays eq. (16)'s full charger's or discharger's penalty; replay keeps the policy's action.")
     deadline_guard: bool = Field(
         False, description="The EV's controller requests a_max whatever the policy chose where it cannot wait this "
-        "slot and still reach SoC^d by its anxiety onset (least laxity's test, common.deadline): a shield an EV "
+        "slot and still reach SoC^d by its anxiety onset (least laxity's test, common.ev_world.deadline): a shield "
+        "an EV "
         "computes from its own observation, beyond the paper. The learner then chooses only where there is slack; "
         "replay keeps the policy's action, as for the idle band (the guard is part of the EV's response to it).")
     history_hours: int | None = Field(None, ge=1, description="The state's price history, where the guard reads "

@@ -3,7 +3,7 @@
 from client.envs.ev_env import EVEnv
 from client.envs.fleet_env import FleetEnv, FleetParallelEnv
 from client.envs.grid_link import GridLink, GridReply, InProcessGridLink
-from common.scenarios import OneDay, WeekdayTrip
+from common.ev_world.scenarios import OneDay, WeekdayTrip
 
 __all__ = ["EVEnv", "FleetEnv", "FleetParallelEnv", "GridLink", "GridReply", "InProcessGridLink", "OneDay",
            "WeekdayTrip"]

@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 
 from client.envs.fleet_env import RENDER_MODES, FleetEnv
 from client.envs.grid_link import GridLink, InProcessGridLink
-from common.ev_config import EVWorldConfig
-from common.prices import DailyPrices
-from common.scenarios import Scenario
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.daily_prices import DailyPrices
+from common.ev_world.scenarios import Scenario
 
 
 class EVEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):

@@ -10,7 +10,7 @@ Modelling choices (docs/modeling-choices.md gives each reading of the paper and 
   destination station while driving), then (t_d - t)/24 clipped to [0, 2], (t_x - t)/24 clipped to
   [-1, 1], SoC_t, SoC^x_t (eq. (10) on [t_x, t_d), else 0), SoC^d = beta1 of the current or next session;
   with EVWorldConfig.observe_grid (beyond the paper) two more: g_{t-1} / (N P_max) and g_i,{t-1} / P_max.
-  common.spaces.ObservationLayout (FleetEnv.layout) gives the index of each.
+  common.ev_world.spaces.ObservationLayout (FleetEnv.layout) gives the index of each.
 * Action a_t in [-0.2, 1.0] SoC/h. NaN/inf raise ValueError; finite out-of-range values are clipped
   (BatteryConfig.out_of_range_action). While driving the applied rate is 0. The part of a rate that
   would leave SoC outside [0, 1] is cut (neither paid nor delivered). info has requested and applied.
@@ -38,12 +38,15 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from client.envs.grid_link import GridLink, GridReply
-from common import ev_model as em
-from common.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slot_tables
-from common.ev_config import EVWorldConfig
-from common.prices import DailyPrices, load_prices, split_weekdays, station_price_table
-from common.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
-from common.spaces import OBS_DIM_GRID, observation_layout, world_spaces
+from common.ev_world import battery as em
+from common.ev_world.config import EVWorldConfig
+from common.ev_world.daily_prices import DailyPrices
+from common.ev_world.day_split import split_weekdays
+from common.ev_world.drivers import Carry, assign_buses, kind_of_ev, sample_sessions, slot_tables
+from common.ev_world.price_scale import station_price_table
+from common.ev_world.prices import load_prices
+from common.ev_world.scenarios import SPLIT_EPISODE_DAYS, OneDay, Scenario, resolve, world_rng
+from common.ev_world.spaces import OBS_DIM_GRID, observation_layout, world_spaces
 
 RENDER_MODES: tuple[str, ...] = ("human", "rgb_array")
 

@@ -63,7 +63,7 @@ CHANNEL_OPTIONS: list[tuple[str, int]] = [
 T = TypeVar("T")
 log = logging.getLogger("fedv2g.client")
 # Broadcasts a late EV may hold for slots it has not reached: the grid's kept episodes are a round's
-# plus one (grid.world), and a round of 31-day episodes is far beyond any run; more is a faulty grid.
+# plus one (grid.catch_up), and a round of 31-day episodes is far beyond any run; more is a faulty grid.
 MAX_EARLY_BROADCASTS = 4096
 LEAVE_TIMEOUT_S = 2.0  # how long closing waits for the grid to take this EV's leaving
 
@@ -77,7 +77,7 @@ class GridUnavailableError(GridServiceError):
     request it refused: the episode in flight is lost, and the run may try again once it is back."""
 
 
-# The statuses the grid gives on purpose (grid.world.WorldError, gRPC's own size limit): a refusal.
+# The statuses the grid gives on purpose (grid.errors.ClockError, gRPC's own size limit): a refusal.
 # Anything else, on any call (Join, Episode, the session stream: UNAVAILABLE, INTERNAL after a reset
 # connection, CANCELLED, ...), means the service is not there to answer. ALREADY_EXISTS (a slot the grid
 # closed with this EV's power counted) is one: a round replayed against a grid that did not die meets it,
@@ -321,7 +321,7 @@ class RemoteGridLink:
     async def _close(self) -> None:
         if self._call is not None:
             # Say this EV leaves by choice (its round is over), so that the next episode waits for
-            # its next session; a stream that just drops is a vanished EV (grid.world.listen). A
+            # its next session; a stream that just drops is a vanished EV (grid.membership.Membership.listen). A
             # grid that is gone, or a stream that already ended, has nothing to be told.
             with contextlib.suppress(TimeoutError, grpc.RpcError, asyncio.InvalidStateError):
                 await asyncio.wait_for(self._leave(self._call), timeout=LEAVE_TIMEOUT_S)

@@ -26,7 +26,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from common.prices import PriceFormatError, read_price_file
+from common.ev_world.price_files import PriceFormatError, read_price_file
 
 DEFAULT_BASE_URL = "https://www.iso-ne.com/static-transform/csv/histRpts/da-lmp"
 DEFAULT_REFERER = "https://www.iso-ne.com/isoexpress/web/reports/pricing/-/tree/lmps-da-hourly"

@@ -1,4 +1,4 @@
-"""`fedv2g grid`: solve (one slot's power flow / OPF), serve (the grid service: grid.cli's options, run by
+"""`fedv2g grid`: solve (one slot's power flow / OPF), serve (the grid service: grid.serve_options's options, run by
 grid.bootstrap) and token (an EV's credential for a grid secret)."""
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the grid service (gRPC): the world clock of a distributed run",
         description="Serve the grid over gRPC: per-slot barrier, one batched solve per slot, broadcasts.",
     )
-    from grid.cli import add_serve_arguments  # the options grid.spawn's serve_command writes, in one place
+    from grid.serve_options import add_serve_arguments  # the options grid.spawn's serve_command writes, in one place
 
     add_serve_arguments(serve)
     serve.set_defaults(func=run_serve)
@@ -145,10 +145,10 @@ def _print_table(out: dict[str, object]) -> None:
 def run_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from common.scenarios import OneDay
+    from common.ev_world.scenarios import OneDay
     from grid.bootstrap import read_secret, serve, stop_with_parent
-    from grid.cli import serve_settings
     from grid.price_schedule import PriceSchedule
+    from grid.serve_options import serve_settings
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     try:
@@ -198,7 +198,7 @@ def run_serve(args: argparse.Namespace) -> int:
 
 def run_token(args: argparse.Namespace) -> int:
     from grid.bootstrap import read_secret
-    from grid.world import ev_token
+    from grid.membership import ev_token
 
     try:
         secret = read_secret(args.secret_file)

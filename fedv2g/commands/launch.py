@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 # What a launch takes from its options: every setting of a distributed run but where its processes meet
-# and write, which the launcher decides (fedv2g.launch.launch_local).
+# and write, which the launcher decides (fedv2g.loopback_launcher.launch_local).
 LAUNCH_SETTINGS = tuple(n for n in spec_names("distributed") if n not in ("grid_address", "grid_spawn",
                                                                           "grid_secret_file", "out_dir", "state_dir"))
 
@@ -53,7 +53,7 @@ def run_of(args: argparse.Namespace) -> RunSpec:
 
 
 def run_launch(args: argparse.Namespace) -> int:
-    from fedv2g.launch import launch_local
+    from fedv2g.loopback_launcher import launch_local
 
     try:
         run = run_of(args)

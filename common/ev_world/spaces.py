@@ -14,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 
 _EV_PARTS = ("departure", "onset", "soc", "soc_x", "soc_d")  # t_d, t_x, SoC, SoC^x, SoC^d, in this order
 OBS_DIM_EXTRA = len(_EV_PARTS)

@@ -1,8 +1,8 @@
 """Compute the synthetic price generator's calibration from the real ISO-NE files.
 
-    python -m common.calibrate_prices [--data-dir DIR] [--first 2021-07-01] [--last 2022-06-30]
+    python -m common.ev_world.calibrate_prices [--data-dir DIR] [--first 2021-07-01] [--last 2022-06-30]
 
-Prints the numbers as a Python literal to paste into common/price_synth.py (CALIBRATION) and, as its
+Prints the numbers as a Python literal to paste into common/ev_world/price_synth.py (CALIBRATION) and, as its
 last line, the same numbers as JSON. The model they calibrate (see price_synth):
 
     price[d, h] = level_d * shape[h] * (1 + hour_sd[h] * z[d, h])
@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.ev_config import PriceConfig
-from common.prices import DailyPrices, load_prices
+from common.ev_world.config import PriceConfig
+from common.ev_world.daily_prices import DailyPrices
+from common.ev_world.prices import load_prices
 
 
 def calibrate(prices: DailyPrices, first: dt.date, last: dt.date) -> dict[str, object]:
@@ -64,7 +65,7 @@ def calibrate(prices: DailyPrices, first: dt.date, last: dt.date) -> dict[str, o
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m common.calibrate_prices", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m common.ev_world.calibrate_prices", description=__doc__.split("\n")[0])
     ap.add_argument("--data-dir", type=Path, default=None, help="folder of ISO-NE price files")
     ap.add_argument("--first", default="2021-07-01")
     ap.add_argument("--last", default="2022-06-30")

@@ -78,10 +78,10 @@ def test_serve_command_and_its_parser_agree():
     """The command a launcher builds is read back into the same service config by the same module."""
     import argparse
 
-    from common.ev_config import EVWorldConfig
-    from grid.cli import add_serve_arguments, service_config
+    from common.ev_world.config import EVWorldConfig
+    from grid.serve_options import add_serve_arguments, service_config
+    from grid.service_config import GridServiceConfig
     from grid.spawn import serve_command
-    from grid.world import GridServiceConfig
 
     config = GridServiceConfig(case="case33bw", solver="ipopt", n_evs=7, slots_per_episode=48, slot_deadline_s=2.5,
                                first_slot_deadline_s=40.0, world_seed=3)
@@ -103,9 +103,9 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
 
     from common import task
     from common.run_spec import RunSpec
-    from grid.cli import add_serve_arguments, serve_settings
+    from grid.serve_options import add_serve_arguments, serve_settings
+    from grid.service_config import GridServiceConfig
     from grid.spawn import run_serve_command
-    from grid.world import GridServiceConfig
 
     run = RunSpec(num_evs=4, seed=7, slot_deadline_s=1.5, first_slot_deadline_s=30.0, world="alternative",
                   price_source="synthetic", grid_address="10.0.0.2:50777", out_dir="runs/a b")
@@ -137,7 +137,7 @@ def test_a_grid_that_finds_its_restart_marker_serves_as_a_resumed_runs_grid(tmp_
     a resumed run's grid, which opens at a round's first episode, and says so in its log."""
     import argparse
 
-    from grid.cli import add_serve_arguments, serve_settings
+    from grid.serve_options import add_serve_arguments, serve_settings
 
     marker = tmp_path / "grid-started"
     parser = argparse.ArgumentParser()

@@ -1,13 +1,13 @@
 """Make the project's packaged price file from the EIA's ISO-NE hub files.
 
-    python -m common.trim_prices --src ../shared/data/isone --out common/data/isone
+    python -m common.ev_world.trim_prices --src ../shared/data/isone --out common/ev_world/data/isone
 
 The EIA publishes ISO-NE's hourly real-time hub LMPs as one CSV per year (public data, "Source: EIA
 collected from ISONE"). The runs need only the Internal Hub's prices of the study window (Jul 2021 -
 Jun 2022, paper §IV.A) with room around it: the 48 h price history and the stations' +-4 h offsets
 before the first day, the offsets and the five-weekday trip after the last. This keeps those local
 days, whole, and only the columns a reader needs, in the EIA's own format, so the one parser in
-common.prices reads the packaged file, the EIA's files and ISO-NE's day-ahead files alike.
+common.ev_world.prices reads the packaged file, the EIA's files and ISO-NE's day-ahead files alike.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import datetime as dt
 import sys
 from pathlib import Path
 
-from common.prices import EIA_TIME_COLUMN, price_files_in
+from common.ev_world.price_files import EIA_TIME_COLUMN, price_files_in
 
 FIRST_LOCAL_DAY = dt.date(2021, 6, 27)  # 2021-07-01 minus the 48 h history and the 4 h offset, with a spare day
 LAST_LOCAL_DAY = dt.date(2022, 7, 10)  # 2022-06-30 plus a five-weekday trip and the 4 h offset, with spare days
@@ -50,7 +50,7 @@ def trim(src_files: list[Path], out_file: Path, first: dt.date = FIRST_LOCAL_DAY
         f.write("ISONE Hourly Real-Time Locational Marginal Prices ($/megawatt) for Hubs: Internal Hub, "
                 f"local days {first} to {last}\n")
         f.write("Hourly real-time locational marginal prices for ISO-NE\n")
-        f.write("Source: EIA collected from ISONE (trimmed by python -m common.trim_prices)\n")
+        f.write("Source: EIA collected from ISONE (trimmed by python -m common.ev_world.trim_prices)\n")
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(KEPT_COLUMNS)
         writer.writerows(rows)
@@ -58,9 +58,9 @@ def trim(src_files: list[Path], out_file: Path, first: dt.date = FIRST_LOCAL_DAY
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m common.trim_prices", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m common.ev_world.trim_prices", description=__doc__.splitlines()[0])
     p.add_argument("--src", type=Path, required=True, help="folder of the EIA's isone_lmp_rt_hr_hubs_<year>.csv")
-    p.add_argument("--out", type=Path, required=True, help="output folder (common/data/isone)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (common/ev_world/data/isone)")
     args = p.parse_args(argv)
     files = price_files_in(args.src)
     if not files:

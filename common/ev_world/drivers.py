@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from common.ev_config import DriverConfig, DriverKind, FleetConfig
+from common.ev_world.config import DriverConfig, DriverKind, FleetConfig
 
 IntArray = NDArray[np.int64]
 

@@ -15,7 +15,7 @@ from google.protobuf.message import DecodeError
 
 from common.proto import grid_pb2 as pb
 from grid.price_schedule import PriceSchedule
-from grid.world import SlotResult
+from grid.slot_result import SlotResult
 
 _G_I_TAG = bytes([(pb.Broadcast.DESCRIPTOR.fields_by_name["g_i_mw"].number << 3) | 1])  # field 4, 64-bit
 _DOUBLE = struct.Struct("<d")

@@ -38,8 +38,8 @@ from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
 from common.run_spec import RunSpec, check_resume
 from fedv2g.app_bundle import APP_FOLDER, stage_app
+from grid.membership import ev_token
 from grid.spawn import kept_grid
-from grid.world import ev_token
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -210,8 +210,8 @@ def stopped_on_exit(group: ProcessGroup) -> Iterator[ProcessGroup]:
 
 def resolve_prices() -> tuple[str, str]:
     """(price source, folder) as this process finds them, for every process of the run to use."""
-    from common.ev_config import PriceConfig
-    from common.prices import load_prices
+    from common.ev_world.config import PriceConfig
+    from common.ev_world.prices import load_prices
 
     report = load_prices(PriceConfig()).report
     return ("synthetic", "") if report.synthetic else ("isone", str(Path(report.source).resolve()))

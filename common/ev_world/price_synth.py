@@ -3,9 +3,9 @@
 For a fresh offline machine without the real files. Every DailyPrices made here is marked
 synthetic=True and its report says SYNTHETIC; the environments put price_source in their info.
 
-The numbers in CALIBRATION were computed from the real files by ``python -m common.calibrate_prices``
+The numbers in CALIBRATION were computed from the real files by ``python -m common.ev_world.calibrate_prices``
 (EIA hub CSVs isone_lmp_rt_hr_hubs_2021/2022.csv, wall-clock days after gap filling and DST handling)
-and pasted here; tests/test_common_prices.py recomputes them when the files are present. The model:
+and pasted here; tests/test_common_ev_world_prices.py recomputes them when the files are present. The model:
 
     price[d, h] = level_d * shape[h] * (1 + hour_sd[h] * z[d, h])
     level_d     = month_mean[month(d)] * (weekend_factor on Sat/Sun) * exp(x_d - var(x) / 2)
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.prices import DailyPrices, PriceReport
+from common.ev_world.daily_prices import DailyPrices, PriceReport
 
 # Days of synthetic data made before first_day and after last_day (history, station offsets, trips).
 MARGIN_DAYS = 10

@@ -1,11 +1,11 @@
-"""common.model_wire: a model travels as one flat array and its layout, and comes back exactly."""
+"""common.model_record: a model travels as one flat array and its layout, and comes back exactly."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from common.model_wire import from_records, pack, to_records, unpack
+from common.model_record import from_records, pack, to_records, unpack
 
 MODEL = {"actor.0.weight": np.arange(6, dtype=np.float32).reshape(1, 2, 3),
          "actor.0.bias": np.array([[7.5, -1.0]], np.float32), "q1.scale": np.array([[0.25]], np.float32)}

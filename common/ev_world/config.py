@@ -69,7 +69,7 @@ class PriceConfig(_Frozen):
     source: Literal["auto", "isone", "synthetic"] = Field(
         "auto",
         description="'isone' and 'auto': real ISO-NE prices, from data_dir or $FEDV2G_PRICE_DIR when set, else "
-        "the trimmed EIA file shipped with the project (common/data/isone); 'synthetic': the embedded "
+        "the trimmed EIA file shipped with the project (common/ev_world/data/isone); 'synthetic': the embedded "
         "generator calibrated to ISO-NE Jul 2021-Jun 2022.",
     )
     data_dir: Path | None = Field(

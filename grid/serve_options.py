@@ -13,9 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from common import task
-from common.ev_config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig
 from common.run_spec import GRID_PORT, RunSpec, add_spec_options, build_spec, parse_run_config_text, spec_options
-from grid.world import GridServiceConfig, recorded_episode
+from grid.restart_marker import recorded_episode
+from grid.service_config import GridServiceConfig
 
 # The run settings a grid alone takes as options (common.run_spec.add_spec_options: --num-evs or --evs, ...);
 # with `--run-config` the run sets them, and they, --config and --wire are not given.

@@ -1,4 +1,4 @@
-"""Hand-checked values of the EV equations (5)-(8), (10)-(14), (16), (17) in common.ev_model."""
+"""Hand-checked values of the EV equations (5)-(8), (10)-(14), (16), (17) in common.ev_world.battery."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common import ev_model as em
+from common.ev_world import battery as em
 
 C, ETA = 0.03, 0.98
 

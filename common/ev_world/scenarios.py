@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from common.prices import DaySplit
+from common.ev_world.day_split import DaySplit
 
 # The train/test split leaves room after every usable weekday for the longest scenario (the 5-day
 # trip), so that one split serves every scenario, in the environments and on the grid alike.

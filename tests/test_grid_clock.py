@@ -8,18 +8,21 @@ import math
 import numpy as np
 import pytest
 
-from grid.world import GridServiceConfig, GridWorld, WorldError, ev_token
+from grid.clock import GridClock
+from grid.errors import ClockError
+from grid.membership import ev_token
+from grid.service_config import GridServiceConfig
 
 SECRET = b"0123456789abcdef-test-secret"
 
 
-def make_world(net74, **overrides) -> GridWorld:
+def make_world(net74, **overrides) -> GridClock:
     cfg = GridServiceConfig(**{"n_evs": 3, "slots_per_episode": 4, "slot_deadline_s": 0.2,
                                "first_slot_deadline_s": 0.5, **overrides})
-    return GridWorld(net74, cfg, SECRET)
+    return GridClock(net74, cfg, SECRET)
 
 
-def joined(world: GridWorld, n: int, connected: bool = False) -> list[tuple[str, str]]:
+def joined(world: GridClock, n: int, connected: bool = False) -> list[tuple[str, str]]:
     """Join EVs ev-0..ev-{n-1}; `connected`: each also has an open stream (a listener that drops broadcasts)."""
     evs = []
     for i in range(n):
@@ -141,7 +144,7 @@ def test_refusals(net74, call, code, text):
     async def scenario():
         world = make_world(net74)
         joined(world, 3)
-        with pytest.raises(WorldError) as err:
+        with pytest.raises(ClockError) as err:
             call(world, ev_token(SECRET, "ev-0"))
         assert err.value.code == code and text in str(err.value)
         # the world is unharmed: a good submission still works
@@ -155,13 +158,13 @@ def test_duplicate_and_stale(net74):
         world = make_world(net74)
         evs = joined(world, 3, connected=True)
         world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
-        with pytest.raises(WorldError, match="already submitted slot 0") as err:
+        with pytest.raises(ClockError, match="already submitted slot 0") as err:
             world.submit("ev-0", evs[0][1], 0, [(0, 2, 0.01)])
         assert err.value.code == "ALREADY_EXISTS"
         for e, tok in evs[1:]:
             world.submit(e, tok, 0, [(0, world.evs[e].bus_ids[0], 0.0)])
         # A slot that closed with the EV counted, submitted again: a duplicate, not a late EV.
-        with pytest.raises(WorldError, match="already submitted slot 0 of episode 0: it closed with this EV's "
+        with pytest.raises(ClockError, match="already submitted slot 0 of episode 0: it closed with this EV's "
                            "power counted") as err:
             world.submit("ev-1", evs[1][1], 0, [(0, 4, 0.0)])
         assert err.value.code == "ALREADY_EXISTS"
@@ -182,7 +185,7 @@ def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net
         for episode, text, code in [(8, "episode 8 is in the future: the grid is at episode 6", "FAILED_PRECONDITION"),
                                     (5, "episode 5 is already over", "FAILED_PRECONDITION"),
                                     (6, "already submitted slot 0 of episode 6", "ALREADY_EXISTS")]:
-            with pytest.raises(WorldError, match=text) as err:
+            with pytest.raises(ClockError, match=text) as err:
                 world.submit("ev-0", evs[0][1], episode, [(0, 2, 0.0)])
             assert err.value.code == code
         world.submit("ev-0", evs[0][1], 7, [(0, 2, 0.0)])
@@ -215,12 +218,12 @@ def test_between_episodes_a_dropped_connection_is_absent_a_clean_leave_is_waited
 def test_leaving_needs_a_known_ev_and_its_credential(net74):
     world = make_world(net74)
     joined(world, 1)
-    with pytest.raises(WorldError, match="not its credential") as err:
+    with pytest.raises(ClockError, match="not its credential") as err:
         world.leave("ev-0", "wrong")
     assert err.value.code == "UNAUTHENTICATED"
-    with pytest.raises(WorldError, match="not its credential"):
+    with pytest.raises(ClockError, match="not its credential"):
         world.leave("ev-9", "x")
-    with pytest.raises(WorldError, match="unknown EV"):
+    with pytest.raises(ClockError, match="unknown EV"):
         world.leave("ev-9", ev_token(SECRET, "ev-9"))
 
 
@@ -233,7 +236,7 @@ def test_one_ev_cannot_move_the_clock_where_the_run_never_goes(net74):
         for episode, code, text in [(2**62, "INVALID_ARGUMENT", "beyond the run's episodes 0..5"),
                                     (6, "INVALID_ARGUMENT", "beyond the run's episodes"),
                                     (2, "FAILED_PRECONDITION", "this run starts at episode 0")]:
-            with pytest.raises(WorldError, match=text) as err:
+            with pytest.raises(ClockError, match=text) as err:
                 fresh.submit(ev, tok, episode, [(0, 2, 0.0)])
             assert err.value.code == code
         assert fresh.episode == -1
@@ -241,7 +244,7 @@ def test_one_ev_cannot_move_the_clock_where_the_run_never_goes(net74):
         assert fresh.episode == 0
         resumed = make_world(net74, run_episodes=6, episodes_per_round=2, resumed=True)
         (ev, tok), *_ = joined(resumed, 3)
-        with pytest.raises(WorldError, match="resumes at a round's first episode"):
+        with pytest.raises(ClockError, match="resumes at a round's first episode"):
             resumed.submit(ev, tok, 3, [(0, 2, 0.0)])
         resumed.submit(ev, tok, 4, [(0, 2, 0.0)])
         assert resumed.episode == 4
@@ -256,7 +259,7 @@ def test_a_grid_of_no_run_opens_episode_0_first_so_no_ev_sets_the_clock(net74):
         world = make_world(net74)  # GridServiceConfig's defaults: no run, not resumed
         (ev, tok), (other, other_tok), _ = joined(world, 3)
         for episode in (2**62, 6, 1):
-            with pytest.raises(WorldError, match="this run starts at episode 0") as err:
+            with pytest.raises(ClockError, match="this run starts at episode 0") as err:
                 world.submit(ev, tok, episode, [(0, 2, 0.0)])
             assert err.value.code == "FAILED_PRECONDITION"
         assert world.episode == -1
@@ -269,7 +272,7 @@ def test_a_grid_of_no_run_opens_episode_0_first_so_no_ev_sets_the_clock(net74):
 def test_a_restarted_grid_opens_the_round_its_marker_recorded(net74, tmp_path):
     """The grid records each episode it opens in its restart marker; one started again with that marker
     opens the first episode of the recorded round (where the EVs replay) or of the next round."""
-    from grid.cli import restarted
+    from grid.serve_options import restarted
 
     marker = tmp_path / "grid-started"
 
@@ -290,9 +293,9 @@ def test_a_restarted_grid_opens_the_round_its_marker_recorded(net74, tmp_path):
     assert (config.first_episode, config.episode_record) == (4, str(marker))
 
     async def second_life(first: int, refused: int):
-        world = GridWorld(net74, config, SECRET)
+        world = GridClock(net74, config, SECRET)
         (ev, tok), *_ = joined(world, 3)
-        with pytest.raises(WorldError, match="started again and opens episode 4 .* or 6") as err:
+        with pytest.raises(ClockError, match="started again and opens episode 4 .* or 6") as err:
             world.submit(ev, tok, refused, [(0, 2, 0.0)])
         assert err.value.code == "FAILED_PRECONDITION"
         world.submit(ev, tok, first, [(0, 2, 0.0)])
@@ -303,7 +306,7 @@ def test_a_restarted_grid_opens_the_round_its_marker_recorded(net74, tmp_path):
     assert restarted(make_world(net74).config, tmp_path / "none").first_episode is None  # no record yet
 
 
-def joined_tokens(world: GridWorld) -> list[tuple[str, str]]:
+def joined_tokens(world: GridClock) -> list[tuple[str, str]]:
     return [(e, ev_token(SECRET, e)) for e in world.evs]
 
 
@@ -318,14 +321,14 @@ def test_the_wire_is_the_grids_a_per_slot_ev_cannot_hold_a_batched_episode(net74
         world.listen(a, out.extend)
         n = world.config.slots_per_episode
         world.submit(a, a_tok, 0, [(s, world.evs[a].bus_ids[0], 0.01) for s in range(n)])
-        with pytest.raises(WorldError, match="this grid's wire is 'batch'") as err:
+        with pytest.raises(ClockError, match="this grid's wire is 'batch'") as err:
             world.submit(b, b_tok, 0, [(0, world.evs[b].bus_ids[0], 0.01)])
         assert err.value.code == "FAILED_PRECONDITION"
         await asyncio.sleep(world.config.first_slot_deadline_s + 0.3)
         assert [r.slot for r in out] == list(range(n)) and all(set(r.idle) == {"ev-1", "ev-2"} for r in out)
         slots = make_world(net74)
         (c, c_tok), *_ = joined(slots, 3)
-        with pytest.raises(WorldError, match="this grid's wire is 'slots'") as err:
+        with pytest.raises(ClockError, match="this grid's wire is 'slots'") as err:
             slots.submit(c, c_tok, 0, [(s, slots.evs[c].bus_ids[0], 0.0) for s in range(n)])
         assert err.value.code == "FAILED_PRECONDITION" and slots.episode == -1
 
@@ -384,7 +387,7 @@ def test_late_submissions_are_bounded_and_a_repeat_is_refused(net74):
         await until(lambda: world.slot == 1)
         for _ in range(world.config.slots_per_episode):
             assert world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)]) == 0
-        with pytest.raises(WorldError, match="late submissions for episode 0") as err:
+        with pytest.raises(ClockError, match="late submissions for episode 0") as err:
             world.submit("ev-2", evs[2][1], 0, [(0, 6, 0.0)])
         assert err.value.code == "RESOURCE_EXHAUSTED"
 

@@ -11,19 +11,16 @@ import numpy as np
 import pytest
 from repo_paths import REPO
 
-from common.calibrate_prices import calibrate
-from common.ev_config import PriceConfig
-from common.price_synth import CALIBRATION
-from common.prices import (
-    PriceFormatError,
-    load_price_files,
-    load_prices,
-    price_files_in,
-    split_weekdays,
-    station_price_table,
-)
+from common.ev_world.calibrate_prices import calibrate
+from common.ev_world.config import PriceConfig
+from common.ev_world.daily_prices import load_price_files
+from common.ev_world.day_split import split_weekdays
+from common.ev_world.price_files import PriceFormatError, price_files_in
+from common.ev_world.price_scale import station_price_table
+from common.ev_world.price_synth import CALIBRATION
+from common.ev_world.prices import load_prices
 
-PACKAGED_DIR = REPO / "common" / "data" / "isone"  # the trimmed EIA file shipped with the project
+PACKAGED_DIR = REPO / "common" / "ev_world" / "data" / "isone"  # the trimmed EIA file shipped with the project
 EIA_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"  # the EIA's own files
 
 HEADER = ('"H","Date","Hour Ending","Location ID","Location Name","Location Type","Locational Marginal Price",'
@@ -97,7 +94,7 @@ def test_real_missing_hours_filled_and_listed(real):
 
 @pytest.mark.skipif(not EIA_DIR.is_dir(), reason=f"the EIA's own files are not at {EIA_DIR} (set FEDV2G_SHARED)")
 def test_packaged_file_is_the_eia_files_trimmed(tmp_path):
-    from common.trim_prices import OUT_NAME, trim
+    from common.ev_world.trim_prices import OUT_NAME, trim
 
     trim(price_files_in(EIA_DIR), tmp_path / OUT_NAME)
     assert (tmp_path / OUT_NAME).read_bytes() == (PACKAGED_DIR / OUT_NAME).read_bytes()
@@ -134,7 +131,7 @@ def test_price_file_without_the_hub_column_names_it(tmp_path):
 
 
 def test_price_centres(real):
-    from common.prices import price_centre
+    from common.ev_world.price_scale import price_centre
 
     flat = real.flat()
     window = real.usd_per_mwh[real.day_index(dt.date(2021, 7, 1)):real.day_index(dt.date(2022, 6, 30)) + 1]

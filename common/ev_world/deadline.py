@@ -2,7 +2,7 @@
 
 The one reading every deadline charger shares: the hand-written references (client.evaluation's
 RuleBasedPolicy, LeastLaxityPolicy, SpreadPolicy), the least-laxity warm-up prior (client.training) and
-the learners' deadline guard (client.agents.base). Plain numpy over common.spaces.ObservationLayout.
+the learners' deadline guard (client.agents.base). Plain numpy over common.ev_world.spaces.ObservationLayout.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.spaces import OBS_DIM_EXTRA, ObservationLayout
+from common.ev_world.spaces import OBS_DIM_EXTRA, ObservationLayout
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from common.ev_config import BatteryConfig, DriverConfig, DriverKind, EVWorldConfig, PriceConfig, RewardConfig
+from common.ev_world.config import BatteryConfig, DriverConfig, DriverKind, EVWorldConfig, PriceConfig, RewardConfig
 
 
 def test_paper_defaults():
