@@ -58,7 +58,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.processes import process_tree, processes_of_folder  # noqa: E402
-from common.run_spec import RunSpec, parse_run_config_text, run_config_text  # noqa: E402
+from common.run_config_text import parse_run_config_text, run_config_text  # noqa: E402
+from common.run_spec import RunSpec  # noqa: E402
 from fedv2g.loopback_launcher import command_line  # noqa: E402
 from fedv2g.run_check import check_run, file_sha256, read_rounds  # noqa: E402
 from grid.service_config import GridServiceConfig  # noqa: E402

@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from client.training import run_episode
-    from common.run_spec import build_spec
+    from common.run_profiles import build_spec
     from fedv2g.engine import LocalEngine
 
     p = argparse.ArgumentParser(prog="python -m bench.paper_gpu", description=__doc__.splitlines()[0])

@@ -78,7 +78,7 @@ def run_world(name: str, seed: int, train: bool, out: Path) -> dict[str, Any]:
     world = world_of(name)
     rows: dict[str, Any] = references(name, seed)
     if train:
-        from common.run_spec import build_spec
+        from common.run_profiles import build_spec
         from fedv2g.engine import LocalEngine
 
         t0 = time.perf_counter()

@@ -106,7 +106,7 @@ def run_one(name: str, world: str, seed: int) -> dict[str, Any]:
     import csv
 
     from client.evaluation import SAMPLED_TEST_SEED, evaluate_trained
-    from common.run_spec import build_spec
+    from common.run_profiles import build_spec
     from fedv2g.engine import LocalEngine
 
     algo, overrides = VARIANTS[name]

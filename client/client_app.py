@@ -26,9 +26,9 @@ from client.agents.config import run_agent_config
 from client.envs.remote_grid import RemoteGridLink
 from client.rounds import train_round
 from client.training import first_global_model
-from common.files import replacing
+from common.files import numbered_files, replacing
 from common.model_record import ARRAYS, CONFIG, METRICS, from_records, layout_key, to_records
-from common.run_spec import RunSpec, numbered_files
+from common.run_spec import RunSpec
 
 app = ClientApp()
 

@@ -45,3 +45,10 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str, mode: int | No
     with replacing(path, mode) as f:
         f.write(data.encode() if isinstance(data, str) else data)
     return Path(path)
+
+
+def numbered_files(folder: Path, pattern: str) -> list[tuple[int, Path]]:
+    """(round, path) of the files in `folder` matching `pattern` whose name ends in -NNN, by round number
+    (round-1000 after round-999); a name that does not end in a number is not a round's file."""
+    found = ((p.stem.rsplit("-", 1)[-1], p) for p in Path(folder).glob(pattern))
+    return sorted((int(r), p) for r, p in found if r.isdigit())

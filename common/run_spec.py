@@ -17,12 +17,8 @@ A field marked `identity` decides what a run computes: a resumed run must keep i
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
-import tomllib
-import types
-import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -31,12 +27,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from common.algorithms import ALGOS, algorithm
 from common.ev_world.config import EVWorldConfig, FleetConfig
+from common.run_config_text import parse_run_config_text, run_config_text
 
 GRID_PORT = 50151  # the grid service's port, wherever a run does not name another
 # The run config a ServerApp or the local engine records in its out-dir, for a resumed run to be checked against.
 RUN_CONFIG_FILE = "run-config.json"
 # What a field of the world may not set: the run's own fields set it in every form of run.
-_WORLD_FROM_RUN = {("fleet", "n_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
+WORLD_FROM_RUN = {("fleet", "n_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
                    ("prices", "source"): "price-source", ("prices", "data_dir"): "price-dir",
                    ("observe_grid",): "observe-grid"}
 
@@ -187,7 +184,7 @@ class RunSpec(BaseModel):
     @classmethod
     def _world_leaves_the_run_its_fields(cls, world: EVWorldConfig) -> EVWorldConfig:
         plain = EVWorldConfig(preset=world.preset)
-        for path, key in _WORLD_FROM_RUN.items():
+        for path, key in WORLD_FROM_RUN.items():
             if _at(world, path) != _at(plain, path):
                 raise ValueError(f"world sets {'.'.join(path)}: the run's {key} sets it")
         return world
@@ -303,164 +300,6 @@ def identity_keys() -> tuple[str, ...]:
                  if (f.json_schema_extra or {}).get("identity"))  # type: ignore[union-attr]
 
 
-# The settings a policy head (common.algorithms.head) learns with, over any budget: `quick-discrete` is quick with
-# the discrete head's, and the studies (`fedv2g experiment run`) run every algorithm of a head with its own. The
-# discrete head's learned reward is scaled by 0.1 so that the temperature keeps the policy stochastic, each EV has its
-# own phase in its state, and the policy is tested by its seeded draws (docs/modeling-choices.md, "The discrete head,
-# priors and a fleet out of lockstep, measured"). One torch thread: these small networks gain nothing from a second
-# one on 2 cores, and the run computes the same numbers on a machine of any core count.
-HEAD_TUNING: dict[str, dict[str, Any]] = {
-    "discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
-}
-
-# The named runs: overrides of RunSpec's defaults (field names), each written once.
-PROFILES: dict[str, dict[str, Any]] = {
-    # The defaults: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's settings
-    # is measured in docs/modeling-choices.md ("Learning on the quick budget").
-    "quick": {},
-    # The README's main job: quick's budget with the discrete head's tuning (fedsac-discrete).
-    "quick-discrete": HEAD_TUNING["discrete"],
-    # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
-    "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
-              "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},
-    # `flwr run .` in Flower's Simulation Engine (pyproject's [tool.flwr.app.config]): the ServerApp spawns the grid.
-    "simulation": {"episodes_per_round": 4, "grid_spawn": True},
-    # `fedv2g launch` on one machine: 3 EVs, 2 rounds of 4 episodes, so that each EV's warm-up ends in round 1.
-    "launch": {"num_evs": 3, "num_server_rounds": 2, "episodes_per_round": 4},
-    # The studies (`fedv2g experiment run`): quick's learning over the paper's six federated rounds, in the default
-    # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
-    "study": {"num_server_rounds": 6, "episodes_per_round": 50},
-    "study-table-i": {"num_server_rounds": 6, "episodes_per_round": 50, "world": "table-i"},
-    # The tests' experiment: 4 EVs, two episodes, three test days.
-    "tiny": {"num_server_rounds": 2, "episodes_per_round": 1, "eval_days": 3, "num_evs": 4, "batch_size": 16,
-             "learning_starts": 24, "gradient_steps": 2},
-}
-
-
-def from_train_config(old: Mapping[str, Any]) -> dict[str, Any]:
-    """RunSpec fields of the local engine's earlier config layout (its checkpoints' and experiment files'
-    "train_config": rounds, a loop and an agent section, a whole world that held the fleet and prices);
-    agent fields that are not run settings are left out. A mapping without those sections is returned as is."""
-    if not {"rounds", "loop", "agent"} & set(old):
-        return dict(old)
-    rest = {k: v for k, v in old.items() if k not in ("rounds", "loop", "agent", "world")}
-    out: dict[str, Any] = {**rest, **({"num_server_rounds": old["rounds"]} if "rounds" in old else {})}
-    out.update({"gradient_steps" if k == "gradient_steps_per_episode" else k: v
-                for k, v in old.get("loop", {}).items()})
-    out.update({k: v for k, v in old.get("agent", {}).items() if k in RunSpec.model_fields and k != "algo"})
-    world = old.get("world")
-    if isinstance(world, Mapping):
-        world = json.loads(json.dumps(world))
-        for path, key in _WORLD_FROM_RUN.items():
-            *parents, leaf = path
-            section = world
-            for name in parents:
-                section = section.get(name, {})
-            if leaf in section:
-                value = section.pop(leaf)
-                out[key.replace("-", "_")] = "" if value is None and key == "price-dir" else value
-    if world is not None:
-        out["world"] = world
-    return out
-
-
-def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = None) -> RunSpec:
-    """The run of a profile with `overrides` (field names or run-config keys); ValueError naming a bad one."""
-    if profile not in PROFILES:
-        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    # by run-config key, so that an error names the setting as the user gave it (batch-size)
-    data = {run_key(k): v for k, v in {**PROFILES[profile], **{k.replace("-", "_"): v
-                                                               for k, v in (overrides or {}).items()}}.items()}
-    try:
-        return RunSpec.model_validate(data)
-    except ValidationError as exc:
-        raise ValueError(f"run spec: {exc}") from None
-
-
-# ---------------------------------------------------------------- command-line options of the fields
-def spec_names(form: Literal["distributed", "local"]) -> tuple[str, ...]:
-    """The fields a form of run reads: those of any form and its own."""
-    return tuple(name for name, f in RunSpec.model_fields.items()
-                 if (f.json_schema_extra or {}).get("form") in ("any", form))  # type: ignore[union-attr]
-
-
-def add_spec_options(parser: argparse.ArgumentParser, names: tuple[str, ...] | None = None) -> None:
-    """One option per RunSpec field (all, or `names`): `--num-evs` for num_evs, the field's aliases beside
-    it, its description as help. Every option defaults to None, so that only what is given overrides."""
-    group = parser.add_argument_group("run settings (common.run_spec.RunSpec; pyproject's [tool.flwr.app.config])")
-    for name, f in RunSpec.model_fields.items():
-        if names is not None and name not in names:
-            continue
-        extra: dict[str, Any] = f.json_schema_extra or {}  # type: ignore[assignment]
-        flags = [f"--{run_key(name)}", *extra.get("aliases", [])]
-        default = world_text(f.default) if name == "world" else f.default
-        help_text = f"{f.description} (default {default!r})".replace("%", "%%")
-        kind, choices = _option_type(f.annotation)
-        if kind is bool:
-            group.add_argument(*flags, dest=name, action=argparse.BooleanOptionalAction, default=None,
-                               help=help_text)
-        else:
-            group.add_argument(*flags, dest=name, type=kind, choices=choices, default=None, help=help_text)
-
-
-def _option_type(annotation: Any) -> tuple[type, tuple[Any, ...] | None]:
-    if typing.get_origin(annotation) is Literal:
-        return str, typing.get_args(annotation)
-    if annotation in (bool, int, float):
-        return annotation, None
-    if isinstance(annotation, types.UnionType):
-        raise TypeError(f"no option type for {annotation}")
-    return str, None  # str, and the world (a preset or JSON text)
-
-
-def spec_options(args: argparse.Namespace, names: tuple[str, ...] | None = None) -> dict[str, Any]:
-    """The RunSpec fields given on the command line (those `add_spec_options` added)."""
-    fields = RunSpec.model_fields if names is None else names
-    return {name: getattr(args, name) for name in fields if getattr(args, name, None) is not None}
-
-
-# ---------------------------------------------------------------- `flwr run --run-config` text
-def run_config_text(values: Mapping[str, Any]) -> str:
-    """`key=value ...` in `flwr run --run-config` syntax: TOML values (strings quoted, booleans lower case;
-    a string holding double quotes, such as JSON, as a literal string in single quotes)."""
-
-    def toml(v: object) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            if '"' not in v:
-                return f'"{v}"'
-            if "'" in v:
-                raise ValueError(f"run config value {v!r}: both kinds of quote cannot pass through --run-config")
-            return f"'{v}'"
-        return repr(v)
-
-    return " ".join(f"{k}={toml(v)}" for k, v in values.items())
-
-
-# A pair of `flwr run --run-config` text: Flower's own pattern (flwr.common.config.parse_config_args).
-_PAIR = re.compile(r"(\S+?)=('[^']*'|\"[^\"]*\"|\S+)")
-
-
-def parse_run_config_text(text: str) -> dict[str, Any]:
-    """The pairs of `flwr run --run-config` text, read as Flower reads them (TOML values)."""
-    pairs = _PAIR.findall(text)
-    leftover = _PAIR.sub("", text).strip()
-    if leftover:
-        raise ValueError(f"run config text: {leftover[:80]!r} is not a key=value pair")
-    try:
-        return tomllib.loads("\n".join(f"{k} = {v}" for k, v in pairs))
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"run config text: {exc}") from None
-
-
-def numbered_files(folder: Path, pattern: str) -> list[tuple[int, Path]]:
-    """(round, path) of the files in `folder` matching `pattern` whose name ends in -NNN, by round number
-    (round-1000 after round-999); a name that does not end in a number is not a round's file."""
-    found = ((p.stem.rsplit("-", 1)[-1], p) for p in Path(folder).glob(pattern))
-    return sorted((int(r), p) for r, p in found if r.isdigit())
-
-
 def check_resume(spec: RunSpec, out_dir: Path) -> None:
     """ValueError naming each identity field in which `spec` differs from the run recorded in `out_dir`."""
     path = Path(out_dir) / RUN_CONFIG_FILE
@@ -469,15 +308,3 @@ def check_resume(spec: RunSpec, out_dir: Path) -> None:
     conflicts = spec.resume_conflicts(json.loads(path.read_text()))
     if conflicts:
         raise ValueError(f"resume of the run in {out_dir} with other settings: " + "; ".join(conflicts))
-
-
-def pyproject_table(profile: str = "simulation") -> str:
-    """pyproject's `[tool.flwr.app.config]`: every setting of `profile` (Flower's run config must list each
-    key a `--run-config` may set). `python -m common.run_spec` prints it."""
-    import tomli_w  # flwr's own dependency
-
-    return "[tool.flwr.app.config]\n" + tomli_w.dumps(build_spec(profile).to_flower())
-
-
-if __name__ == "__main__":
-    print(pyproject_table(), end="")

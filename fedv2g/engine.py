@@ -29,8 +29,9 @@ from common import task
 from common.algorithms import algorithm
 from common.ev_world.drivers import Carry
 from common.fedavg import fedavg_agent_axis
-from common.files import replacing
-from common.run_spec import RunSpec, from_train_config, numbered_files
+from common.files import numbered_files, replacing
+from common.legacy_run_config import from_train_config
+from common.run_spec import RunSpec
 from common.tracking import WandbRun, add_scalars, tensorboard
 
 CHECKPOINT_FORMAT = 2  # 2: the run's RunSpec under "run_spec"; 1 (read too): the earlier "train_config" layout

@@ -5,7 +5,7 @@
     fedv2g experiment figures --out results/study
 
 A run is one (algorithm, seed) pair: `fedv2g train`'s local engine with the profile's settings and its policy
-head's tuning (common.run_spec.HEAD_TUNING), then the held-out evaluation of its last round on the world's test
+head's tuning (common.run_profiles.HEAD_TUNING), then the held-out evaluation of its last round on the world's test
 protocol, by its mean action and by its seeded draws. Every run keeps
 its own folder under `<out>/runs/<algo>-seed<S>/` (checkpoints, metrics.csv, eval.json in the layout of
 fedv2g.results); a finished run (one with eval.json) is never redone, a stopped one resumes from its last
@@ -27,11 +27,13 @@ from typing import Any
 from client.evaluation import REFERENCES
 from common.algorithms import ALGOS, head
 from common.files import atomic_write
-from common.run_spec import HEAD_TUNING, RunSpec, build_spec, from_train_config, run_key
+from common.legacy_run_config import from_train_config
+from common.run_profiles import HEAD_TUNING, build_spec
+from common.run_spec import RunSpec, run_key
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, EXPERIMENT_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
-PROFILES = ("tiny", "study", "study-table-i")  # common.run_spec.PROFILES: what each sets
+PROFILES = ("tiny", "study", "study-table-i")  # common.run_profiles.PROFILES: what each sets
 # What the runs of one experiment may differ in: their algorithm and seed, and where they run.
 PER_RUN = ("algo", "seed", "device", "torch-threads")
 

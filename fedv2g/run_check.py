@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from common.run_spec import RUN_CONFIG_FILE, RunSpec, numbered_files
+from common.files import numbered_files
+from common.run_spec import RUN_CONFIG_FILE, RunSpec
 
 EPISODE_LINE = re.compile(r"episode (\d+): (\d+) EVs, (\d+) slots in [\d.]+ s, (\d+) idle EV-slots of (\d+)")
 

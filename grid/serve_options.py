@@ -14,11 +14,14 @@ from typing import Any
 
 from common import task
 from common.ev_world.config import EVWorldConfig
-from common.run_spec import GRID_PORT, RunSpec, add_spec_options, build_spec, parse_run_config_text, spec_options
+from common.run_config_text import parse_run_config_text
+from common.run_options import add_spec_options, spec_options
+from common.run_profiles import build_spec
+from common.run_spec import GRID_PORT, RunSpec
 from grid.restart_marker import recorded_episode
 from grid.service_config import GridServiceConfig
 
-# The run settings a grid alone takes as options (common.run_spec.add_spec_options: --num-evs or --evs, ...);
+# The run settings a grid alone takes as options (common.run_options.add_spec_options: --num-evs or --evs, ...);
 # with `--run-config` the run sets them, and they, --config and --wire are not given.
 GRID_SETTINGS = ("num_evs", "seed", "slot_deadline_s", "first_slot_deadline_s", "world", "price_source", "price_dir")
 

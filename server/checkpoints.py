@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.files import atomic_write, replacing
-from common.run_spec import RUN_CONFIG_FILE, RunSpec, check_resume, numbered_files
+from common.files import atomic_write, numbered_files, replacing
+from common.run_spec import RUN_CONFIG_FILE, RunSpec, check_resume
 
 METRICS_FILE = "metrics.csv"
 

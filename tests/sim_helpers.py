@@ -11,7 +11,7 @@ from pathlib import Path
 
 from service_helpers import free_port
 
-from common.run_spec import run_config_text
+from common.run_config_text import run_config_text
 from fedv2g.loopback_launcher import REPO, ProcessGroup, flower_env, wait_for_port
 
 

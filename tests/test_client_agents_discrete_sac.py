@@ -11,7 +11,7 @@ from pydantic import ValidationError
 
 from client.agents import DiscreteSACAgent, DiscreteSACConfig, make_agent
 from client.agents.discrete_sac import discrete_actor_loss, discrete_soft_value
-from common.run_spec import build_spec
+from common.run_profiles import build_spec
 from common.task import agent_settings
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

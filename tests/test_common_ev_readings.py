@@ -10,7 +10,7 @@ from client.envs import FleetEnv, InProcessGridLink, OneDay
 from client.evaluation import ConstantPolicy, evaluate
 from common.ev_world import battery as em
 from common.ev_world.config import WORLD_PRESETS, EVWorldConfig, world_config
-from common.run_spec import build_spec
+from common.run_profiles import build_spec
 
 SYNTH = {"source": "synthetic"}
 

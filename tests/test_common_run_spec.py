@@ -20,17 +20,10 @@ from repo_paths import REPO
 from spec_helpers import other_value
 
 from common.ev_world.config import EVWorldConfig
-from common.run_spec import (
-    PROFILES,
-    RunSpec,
-    build_spec,
-    identity_keys,
-    parse_run_config_text,
-    pyproject_table,
-    spec_names,
-    spec_options,
-    world_text,
-)
+from common.run_config_text import parse_run_config_text
+from common.run_options import spec_names, spec_options
+from common.run_profiles import PROFILES, build_spec, pyproject_table
+from common.run_spec import RunSpec, identity_keys, world_text
 from fedv2g.cli import build_parser
 from fedv2g.commands.launch import LAUNCH_SETTINGS
 
@@ -52,7 +45,7 @@ def as_options(values: dict[str, Any]) -> list[str]:
 def test_pyproject_lists_every_setting_at_the_simulation_profile():
     table = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["flwr"]["app"]["config"]
     expected = build_spec("simulation").to_flower()
-    assert list(table) == list(expected) and table == expected, "run: python -m common.run_spec"
+    assert list(table) == list(expected) and table == expected, "run: python -m common.run_profiles"
     assert tomllib.loads(pyproject_table())["tool"]["flwr"]["app"]["config"] == expected
 
 

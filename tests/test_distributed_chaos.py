@@ -13,7 +13,7 @@ import pytest
 from distributed_helpers import EPISODES, EVS, ROUNDS, SETTINGS
 
 from bench import chaos
-from common.run_spec import parse_run_config_text, run_config_text
+from common.run_config_text import parse_run_config_text, run_config_text
 
 pytestmark = pytest.mark.slow  # real processes: outside the fast lane
 

@@ -15,7 +15,8 @@ from pydantic import ValidationError
 from client.agents.config import run_agent_config
 from common.algorithms import ALGOS, algorithm
 from common.ev_world.config import world_config
-from common.run_spec import RunSpec, build_spec, world_text
+from common.run_profiles import build_spec
+from common.run_spec import RunSpec, world_text
 from fedv2g.engine import LocalEngine, agent_from_checkpoint, load_checkpoint
 from fedv2g.results import read_eval
 
@@ -144,7 +145,7 @@ def test_the_agent_is_the_algorithms_and_no_setting_contradicts_it():
 
 
 def test_resume_takes_the_last_round_by_number(tmp_path):
-    from common.run_spec import numbered_files
+    from common.files import numbered_files
 
     for name in ["round-999.pt", "round-1000.pt", "round-010.pt", "round-best.pt"]:
         (tmp_path / name).touch()

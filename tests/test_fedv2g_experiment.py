@@ -104,7 +104,7 @@ def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_pa
 def test_each_head_runs_with_its_tuning_and_a_changed_tuning_is_refused(tmp_path: Path) -> None:
     """A study runs the discrete head with HEAD_TUNING's settings over the profile's and the Gaussian as the profile
     sets it; experiment.json records the tuning, and a folder whose tuning differs is refused, naming it."""
-    from common.run_spec import HEAD_TUNING, build_spec
+    from common.run_profiles import HEAD_TUNING, build_spec
     from fedv2g.experiment import EXPERIMENT_FILE, check_settings, run_config
 
     discrete, gaussian = run_config("study", "fedsac-discrete", 1), run_config("study", "fedsac", 1)

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from background import REPO, SEEDS
 
-from common.run_spec import build_spec
+from common.run_profiles import build_spec
 from fedv2g.results import read_eval
 
 PLACE = 0.62  # the main job's least place between random (0) and the clairvoyant schedule (1)

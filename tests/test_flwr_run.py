@@ -22,7 +22,7 @@ import pytest
 from service_helpers import free_port, wait_until
 
 from common.processes import stop_tree
-from common.run_spec import run_config_text
+from common.run_config_text import run_config_text
 from fedv2g.loopback_launcher import REPO
 
 pytestmark = pytest.mark.slow

@@ -124,7 +124,7 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     with pytest.raises(ValueError, match="^--world, --config, --wire: the run config"):
         serve_settings(parser.parse_args([*cmd[5:], "--wire", "batch", "--config", "w.json", "--world", "paper"]))
     # a run text that names some settings: the others are pyproject's, as for every process of that run
-    from common.run_spec import build_spec
+    from common.run_profiles import build_spec
 
     partial, _ = serve_settings(parser.parse_args(["--run-config", "num-evs=5 seed=2"]))
     assert partial == GridServiceConfig(**task.grid_settings(build_spec("simulation", {"num_evs": 5, "seed": 2})))

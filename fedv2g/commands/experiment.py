@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     run.add_argument("--algos", nargs="+", default=None,
                      help="algorithms to run (default: the paper's five, sac sac-marl ddpg-marl td3-marl fedsac; "
                      "also fedsac-per, and the discrete head's fedsac-discrete sac-marl-discrete sac-discrete, which "
-                     "run with its tuning: common.run_spec.HEAD_TUNING)")
+                     "run with its tuning: common.run_profiles.HEAD_TUNING)")
     run.add_argument("--out", type=Path, default=Path("results/study"))
     run.add_argument("--device", default="cpu")
     run.add_argument("--no-progress", action="store_true")

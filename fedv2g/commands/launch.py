@@ -9,7 +9,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from common.run_spec import RunSpec, add_spec_options, build_spec, parse_run_config_text, spec_names, spec_options
+from common.run_config_text import parse_run_config_text
+from common.run_options import add_spec_options, spec_names, spec_options
+from common.run_profiles import build_spec
+from common.run_spec import RunSpec
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,7 +44,7 @@ LAUNCH_SETTINGS = tuple(n for n in spec_names("distributed") if n not in ("grid_
 
 
 def run_of(args: argparse.Namespace) -> RunSpec:
-    """The run of the options: the `launch` profile (common.run_spec.PROFILES), --run-config's keys and the
+    """The run of the options: the `launch` profile (common.run_profiles.PROFILES), --run-config's keys and the
     options' own; ValueError for a bad value or a setting given both ways."""
     given = {k.replace("-", "_"): v for k, v in parse_run_config_text(args.run_config).items()}
     flags = spec_options(args, LAUNCH_SETTINGS)

@@ -1,0 +1,71 @@
+"""The named runs (`PROFILES`): overrides of the run spec's defaults (common.run_spec.RunSpec), each written
+once, and a profile's run (`build_spec`). `python -m common.run_profiles` prints pyproject's
+`[tool.flwr.app.config]`, the `simulation` profile's every setting."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from pydantic import ValidationError
+
+from common.run_spec import RunSpec, run_key
+
+# The settings a policy head (common.algorithms.head) learns with, over any budget: `quick-discrete` is quick with
+# the discrete head's, and the studies (`fedv2g experiment run`) run every algorithm of a head with its own. The
+# discrete head's learned reward is scaled by 0.1 so that the temperature keeps the policy stochastic, each EV has its
+# own phase in its state, and the policy is tested by its seeded draws (docs/modeling-choices.md, "The discrete head,
+# priors and a fleet out of lockstep, measured"). One torch thread: these small networks gain nothing from a second
+# one on 2 cores, and the run computes the same numbers on a machine of any core count.
+HEAD_TUNING: dict[str, dict[str, Any]] = {
+    "discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
+}
+
+# The named runs: overrides of RunSpec's defaults (field names), each written once.
+PROFILES: dict[str, dict[str, Any]] = {
+    # The defaults: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's settings
+    # is measured in docs/modeling-choices.md ("Learning on the quick budget").
+    "quick": {},
+    # The README's main job: quick's budget with the discrete head's tuning (fedsac-discrete).
+    "quick-discrete": HEAD_TUNING["discrete"],
+    # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
+    "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
+              "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},
+    # `flwr run .` in Flower's Simulation Engine (pyproject's [tool.flwr.app.config]): the ServerApp spawns the grid.
+    "simulation": {"episodes_per_round": 4, "grid_spawn": True},
+    # `fedv2g launch` on one machine: 3 EVs, 2 rounds of 4 episodes, so that each EV's warm-up ends in round 1.
+    "launch": {"num_evs": 3, "num_server_rounds": 2, "episodes_per_round": 4},
+    # The studies (`fedv2g experiment run`): quick's learning over the paper's six federated rounds, in the default
+    # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
+    "study": {"num_server_rounds": 6, "episodes_per_round": 50},
+    "study-table-i": {"num_server_rounds": 6, "episodes_per_round": 50, "world": "table-i"},
+    # The tests' experiment: 4 EVs, two episodes, three test days.
+    "tiny": {"num_server_rounds": 2, "episodes_per_round": 1, "eval_days": 3, "num_evs": 4, "batch_size": 16,
+             "learning_starts": 24, "gradient_steps": 2},
+}
+
+
+def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = None) -> RunSpec:
+    """The run of a profile with `overrides` (field names or run-config keys); ValueError naming a bad one."""
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    # by run-config key, so that an error names the setting as the user gave it (batch-size)
+    data = {run_key(k): v for k, v in {**PROFILES[profile], **{k.replace("-", "_"): v
+                                                               for k, v in (overrides or {}).items()}}.items()}
+    try:
+        return RunSpec.model_validate(data)
+    except ValidationError as exc:
+        raise ValueError(f"run spec: {exc}") from None
+
+
+def pyproject_table(profile: str = "simulation") -> str:
+    """pyproject's `[tool.flwr.app.config]`: every setting of `profile` (Flower's run config must list each
+    key a `--run-config` may set). `python -m common.run_profiles` prints it."""
+    import tomli_w  # flwr's own dependency
+
+    return "[tool.flwr.app.config]\n" + tomli_w.dumps(build_spec(profile).to_flower())
+
+
+if __name__ == "__main__":
+    print(pyproject_table(), end="")
+
