@@ -12,7 +12,7 @@ import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from grid.clock import OpenSlot
+    from grid.barrier import OpenSlot
     from grid.membership import EVMember
     from grid.service_config import GridServiceConfig
 
