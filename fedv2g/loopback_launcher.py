@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import random
 import re
 import secrets
 import shutil
@@ -44,16 +45,44 @@ from grid.spawn import kept_grid
 REPO = Path(__file__).resolve().parents[1]
 
 
+# Where the launcher's listening ports come from: below the kernel's ephemeral range, which the source ports of
+# outgoing connections are taken from. A port bound and released to be handed to a process (port 0's way) is
+# free again until that process binds it, and meanwhile any connection on the machine (a gRPC channel of a run
+# beside this one) can be given it as its source port; a SuperNode then dies at start, "address already in use".
+# Below that range only a process that names a port can take it.
+LISTEN_PORTS_FROM = 20000
+
+
+def ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range of source ports for outgoing connections (Linux's default where it is not readable)."""
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
 def free_ports(n: int) -> list[int]:
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket()
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(int(s.getsockname()[1]))
-    for s in socks:
-        s.close()
-    return ports
+    """`n` distinct ports free on 127.0.0.1 now, drawn at random below the ephemeral range (LISTEN_PORTS_FROM)."""
+    low = ephemeral_ports()[0]
+    pool = range(LISTEN_PORTS_FROM, low) if low - LISTEN_PORTS_FROM >= 1000 else range(1024, low)
+    draw = random.SystemRandom()
+    ports: list[int] = []
+    for _ in range(50 * n):
+        if len(ports) == n:
+            break
+        port = draw.choice(pool)
+        if port in ports:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        ports.append(port)
+    if len(ports) == n:
+        return ports
+    raise RuntimeError(f"found {len(ports)} free ports of {n} in {pool.start}..{pool.stop - 1} on 127.0.0.1")
 
 
 def wait_for_port(port: int, timeout_s: float, proc: subprocess.Popen | None = None, what: str = "") -> None:
@@ -296,6 +325,10 @@ def launch_local(run: RunSpec, out: Path, *, timeout_s: float = 3600.0, on_start
         flwr_run = group.start("flwr-run", [flwr, "run", str(app), "fedv2g-local", "--run-config", run.to_text(),
                                             "--stream"], env=env)
         try:
+            # Each SuperNode listens before it connects to the SuperLink: one that died at start (its port taken)
+            # would leave the ServerApp waiting `nodes-timeout-s` for a fleet that never completes.
+            for k, port in enumerate(node_ports):
+                wait_for_port(port, 120, group.proc(f"supernode-{k}"), f"supernode-{k} (flower-supernode)")
             return wait_for_run(group, flwr_run, env, log, log_from, timeout_s, grid)
         except (RuntimeError, TimeoutError) as exc:
             raise type(exc)(f"{exc}; every process it started is stopped; logs in {out / 'logs'}") from None

@@ -219,3 +219,47 @@ def test_evaluate_reads_the_distributed_runs_global_model(run, tmp_path) -> None
     done = subprocess.run([*cmd, "--checkpoint", str(alone / model.name)], capture_output=True, text=True,
                           timeout=300)
     assert done.returncode == 2 and "no run-config.json beside it" in done.stderr, done.stderr
+
+
+def test_listening_ports_are_drawn_below_the_ephemeral_range_and_free() -> None:
+    """An outgoing connection's source port comes from the ephemeral range: a port handed to a process from
+    there can be taken before the process binds it."""
+    import socket
+
+    from fedv2g.loopback_launcher import LISTEN_PORTS_FROM, ephemeral_ports, free_ports
+
+    ports = free_ports(40)
+    assert len(set(ports)) == 40 and all(LISTEN_PORTS_FROM <= p < ephemeral_ports()[0] for p in ports)
+    for port in ports:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", port))
+
+
+def test_a_supernode_that_cannot_listen_ends_the_launch_at_once_naming_it(tmp_path, monkeypatch) -> None:
+    """A SuperNode whose port another process holds dies at start: the launch ends with its name instead of
+    the ServerApp waiting `nodes-timeout-s` for it, and leaves nothing running."""
+    import socket
+
+    import fedv2g.loopback_launcher as launcher
+
+    holder = socket.socket()  # bound, not listening: as an outgoing connection's source port holds it
+    holder.bind(("127.0.0.1", 0))
+    taken = holder.getsockname()[1]
+    drawn = launcher.free_ports
+
+    def with_a_taken_port(n: int) -> list[int]:  # the grid's, the SuperLink's, then the SuperNodes' ports
+        ports = drawn(n)
+        return ports[:2] + [taken] + ports[3:] if n > 2 else ports
+
+    monkeypatch.setattr(launcher, "free_ports", with_a_taken_port)
+    out = tmp_path / "run"
+    started = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match=r"supernode-0 \(flower-supernode\) exited with code 1 before "
+                                               rf"listening on {taken}.*every process it started is stopped"):
+            launch_local(RunSpec.from_flower({"num-evs": 2, "num-server-rounds": 1, "episodes-per-round": 1}), out)
+    finally:
+        holder.close()
+    assert time.monotonic() - started < 120
+    assert processes_of_folder(out) == []
+    assert "address already in use" in (out / "logs" / "supernode-0.log").read_text()
