@@ -734,9 +734,9 @@ def grid_sources() -> str:
     """A digest of the grid's code as this run found it (the figures are of that code)."""
     import hashlib
 
-    files = ("grid/world.py", "grid/service.py", "grid/admission.py", "grid/service_codec.py", "grid/bootstrap.py",
-             "grid/serve_options.py", "grid/spawn.py", "grid/physics/power_change.py", "grid/physics/sweep.py")
-    return hashlib.sha1(b"".join((ROOT / f).read_bytes() for f in files)).hexdigest()[:12]
+    physics = [ROOT / "grid" / "physics" / name for name in ("power_change.py", "sweep.py")]
+    files = [*sorted((ROOT / "grid").glob("*.py")), *physics]
+    return hashlib.sha1(b"".join(f.read_bytes() for f in files)).hexdigest()[:12]
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
