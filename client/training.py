@@ -20,8 +20,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from client.agents import AnyAgentConfig, BatchedAgent, make_agent
+from client.envs.episode import Choose, SlotStep, play_episode
 from client.envs.fleet_env import FleetEnv
-from client.evaluation import LeastLaxityPolicy, Policy
+from client.evaluation import LeastLaxityPolicy
 from common.ev_world.scenarios import episode_seed
 from common.run_spec import RunSpec
 
@@ -111,17 +112,6 @@ def warmup_actions(run_seed: int, episode: int, ev_indices: np.ndarray, n_slots:
                      for k in ev_indices], axis=1)
 
 
-class SlotStep(NamedTuple):
-    """One slot of an episode, arrays over the fleet's N EVs."""
-
-    obs: np.ndarray  # (N, obs_dim) the state the action was chosen in
-    action: np.ndarray  # (N, act_dim) the action chosen (the policy's or a warm-up one)
-    reward: np.ndarray  # (N,) eq. (17) without the grid part: lambda_p r^p + lambda_a r^a
-    reward_grid: np.ndarray  # (N,) the grid part lambda_g r^g
-    next_obs: np.ndarray  # (N, obs_dim)
-    terminated: np.ndarray  # (N,) bool: the return ends after this slot
-
-
 class Transition(NamedTuple):
     """One slot's n-step transition for the replay buffers, arrays over the fleet's N EVs."""
 
@@ -130,16 +120,6 @@ class Transition(NamedTuple):
     reward: np.ndarray  # (N,) the discounted reward of the m slots it spans
     next_obs: np.ndarray  # (N, obs_dim) the state m slots on
     done: np.ndarray  # (N,) the no-bootstrap weight d of the target r + gamma (1 - d) V(s')
-
-
-class SteppedEpisode(NamedTuple):
-    """What `_step_episode` records of an episode."""
-
-    steps: list[SlotStep]
-    comps: dict[str, np.ndarray]  # 'r_power', 'r_anxiety': (N,) summed over slots, with the paper's weights
-    g_mw: np.ndarray  # (L,) g_t
-    v_min_pu: np.ndarray  # (L,) the lowest voltage
-    counted: np.ndarray  # (L, N) whether the grid counted each EV's power
 
 
 def n_step_transitions(steps: list[SlotStep], rewards: list[np.ndarray], n: int,
@@ -161,31 +141,6 @@ def n_step_transitions(steps: list[SlotStep], rewards: list[np.ndarray], n: int,
     return out
 
 
-def _step_episode(env: FleetEnv, agent: BatchedAgent, obs: np.ndarray, actions: list[np.ndarray] | None,
-                  deterministic: bool, prior: Policy | None = None) -> SteppedEpisode:
-    """Step every slot from `obs`, with the given (N, 1) actions, the prior's or the agent's: each slot's step,
-    the reward components summed, and per slot g_t, the lowest voltage and whether the grid counted each EV."""
-    slots = env.n_slots
-    steps: list[SlotStep] = []
-    g, v_min, counted = np.empty(slots), np.full(slots, np.inf), np.ones((slots, env.n), dtype=bool)
-    comps = {k: np.zeros(env.n) for k in ("r_power", "r_anxiety")}
-    w = env.config.reward
-    for t in range(slots):
-        if actions is not None:
-            a = actions[t]
-        else:
-            a = prior.act(obs) if prior is not None else agent.act(obs, deterministic=deterministic)
-        next_obs, _, terminated, _, info = env.step(agent.request(a, obs)[:, 0])
-        r_power, r_anxiety = w.lambda_p * info["r_power"], w.lambda_a * info["r_anxiety"]
-        comps["r_power"] += r_power
-        comps["r_anxiety"] += r_anxiety
-        # r = (lambda_p r^p + lambda_a r^a) + lambda_g r^g, eq. (17), added in the order sum_reward adds.
-        steps.append(SlotStep(obs, a, r_power + r_anxiety, w.lambda_g * info["r_grid"], next_obs, terminated))
-        g[t], v_min[t], counted[t] = info["g_mw"], info["v_min_pu"], info["grid_counted"]
-        obs = next_obs
-    return SteppedEpisode(steps, comps, g, v_min, counted)
-
-
 def run_episode(
     env: FleetEnv,
     agent: BatchedAgent,
@@ -205,29 +160,21 @@ def run_episode(
     carry = learn and env.config.train_protocol == "continuous" and env.can_carry
     obs = env.reset(seed=episode_seed(run_seed, episode),
                     options={"episode": episode, "carry": carry, **(options or {})})
-    slots = env.n_slots
+    # Who chooses the actions: before `learning_starts` transitions, the warm-up (uniform random actions, or the
+    # least-laxity prior); then the policy.
     exploring = learn and len(agent.replay) < loop.learning_starts
-    actions, prior = None, None
+    choose: Choose
     if exploring and loop.warmup == "uniform":
         cfg = agent.config
-        random_a = warmup_actions(run_seed, episode, env.ev_indices, slots, cfg.action_low, cfg.action_high)
-        actions = [agent.from_uniform(random_a[t][:, None]) for t in range(slots)]
+        random_a = warmup_actions(run_seed, episode, env.ev_indices, env.n_slots, cfg.action_low, cfg.action_high)
+        warmup = iter([agent.from_uniform(random_a[t][:, None]) for t in range(env.n_slots)])
+        choose = lambda _obs: next(warmup)  # noqa: E731
     elif exploring:
-        prior = LeastLaxityPolicy.for_env(env)
-    stepped = _step_episode(env, agent, obs, actions, deterministic, prior)
-    steps, comps, g, v_min, counted = stepped.steps, stepped.comps, stepped.g_mw, stepped.v_min_pu, stepped.counted
-    if env.episode_batching:
-        # One grid call for the whole episode; the rewards are complete before any gradient step.
-        settled = env.settle_grid()
-        if not settled["counted"].all():
-            # The grid closed the episode before this EV's batch arrived (a late EV): it took power 0
-            # there, so the episode is stepped again with the same actions at power 0 where not counted.
-            obs = env.rewind(~settled["counted"])
-            replayed = _step_episode(env, agent, obs, [s.action for s in steps], deterministic)
-            steps, comps = replayed.steps, replayed.comps
-            settled = env.settle_grid()
-        g, v_min, counted = settled["g_mw"], settled["v_min_pu"], settled["counted"]
-        steps = [s._replace(reward_grid=settled["r_sum_grid"][t]) for t, s in enumerate(steps)]
+        choose = LeastLaxityPolicy.for_env(env).act
+    else:
+        choose = lambda obs: agent.act(obs, deterministic=deterministic)  # noqa: E731
+    played = play_episode(env, obs, choose, agent.request)
+    steps, comps, g, v_min, counted = played.steps, played.comps, played.g_mw, played.v_min_pu, played.counted
     comps["r_grid"] = np.sum([s.reward_grid for s in steps], axis=0)
     comps["r_sum"] = np.sum([s.reward + s.reward_grid for s in steps], axis=0)
     comps["learn"] = comps["r_sum"] if grid_reward else comps["r_sum"] - comps["r_grid"]
