@@ -26,7 +26,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from common.algorithms import ALGOS, algorithm
-from common.ev_world.config import EVWorldConfig, FleetConfig
+from common.ev_world.config import EVWorldConfig, FleetConfig, world_fields
 from common.run_config_text import parse_run_config_text, run_config_text
 
 GRID_PORT = 50151  # the grid service's port, wherever a run does not name another
@@ -177,7 +177,7 @@ class RunSpec(BaseModel):
     def _world_of(cls, value: Any) -> Any:
         # "paper" is the preset alone; JSON text (Flower's run config) or a mapping overrides single readings.
         if isinstance(value, str):
-            return json.loads(value) if value.lstrip().startswith("{") else {"preset": value}
+            return world_fields(value)
         return value
 
     @field_validator("world")

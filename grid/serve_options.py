@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from common import task
-from common.ev_world.config import EVWorldConfig
+from common.ev_world.config import EVWorldConfig, world_fields
 from common.run_config_text import parse_run_config_text
 from common.run_options import add_spec_options, spec_options
 from common.run_profiles import build_spec
@@ -84,7 +84,7 @@ def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorld
         return restarted(config, args.restart_marker), run.world_config()
     world_data = json.loads(args.config.read_text()) if args.config else {}
     if args.world:  # a preset, or JSON of world fields
-        world_data.update(json.loads(args.world) if args.world.lstrip().startswith("{") else {"preset": args.world})
+        world_data.update(world_fields(args.world))
     world = EVWorldConfig.model_validate(world_data)
     price_fields = {**({"source": args.price_source} if args.price_source else {}),
                     **({"data_dir": args.price_dir} if args.price_dir else {})}

@@ -6,8 +6,9 @@ its description; pydantic errors name the field, the value and the limit.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -315,3 +316,9 @@ class EVWorldConfig(_Frozen):
 def world_config(preset: str = "paper", **overrides: object) -> EVWorldConfig:
     """The world of a preset with some sections overridden, e.g. world_config("paper", battery={"min_rate": 0.05})."""
     return EVWorldConfig.model_validate({"preset": preset, **overrides})
+
+
+def world_fields(text: str) -> dict[str, Any]:
+    """The world as a user writes it (`--world`, the run config's `world`): a preset's name ("paper"), or JSON of
+    world fields over their preset's ('{"preset": "paper", "battery": {"min_rate": 0.05}}')."""
+    return json.loads(text) if text.lstrip().startswith("{") else {"preset": text}

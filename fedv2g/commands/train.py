@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from common.ev_world.config import world_fields
 from common.legacy_run_config import from_train_config
 from common.run_options import add_spec_options, spec_names, spec_options
 from common.run_profiles import PROFILES, build_spec
@@ -77,8 +78,7 @@ def run_train(args: argparse.Namespace) -> int:
         flags = spec_options(args, spec_names("local"))
         if "world" in flags and isinstance(overrides.get("world"), dict):  # over the file's readings
             given = flags["world"]
-            flags["world"] = {**overrides["world"], **(json.loads(given) if given.lstrip().startswith("{")
-                                                       else {"preset": given})}
+            flags["world"] = {**overrides["world"], **world_fields(given)}
         config = build_spec(args.profile, {**overrides, **flags})
         if args.out.exists() and any(args.out.glob("checkpoints/*.pt")) and not config.resume:
             raise ValueError(f"{args.out} already holds a run; pass --resume to continue it or choose another --out")
