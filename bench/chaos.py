@@ -61,7 +61,7 @@ from common.processes import process_tree, processes_of_folder  # noqa: E402
 from common.run_config_text import parse_run_config_text, run_config_text  # noqa: E402
 from common.run_spec import RunSpec  # noqa: E402
 from fedv2g.loopback_launcher import command_line  # noqa: E402
-from fedv2g.run_check import check_run, file_sha256, read_rounds  # noqa: E402
+from fedv2g.run_check import KILLED_PARENT, check_run, file_sha256, read_rounds  # noqa: E402
 from grid.service_config import GridServiceConfig  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,12 +85,6 @@ EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPi
 # What the ClientApp of an EV whose link froze past the keepalive prints: the live grid's refusal of the
 # slots it had already submitted when it joins again (the fault's path).
 REFUSED_REPLAY = r"GridServiceError: grid service refused slot \d+ of episode \d+: ALREADY_EXISTS"
-
-
-# What a SuperExec whose SuperLink was killed may print: it raises SIGINT in itself once its parent is gone
-# (Flower's parent monitor), and the launcher's SIGTERM, should it come inside that exit's handler (on a
-# loaded machine, past common.processes.stop_tree's settle time), is reported by Python as a race.
-KILLED_PARENT = r"Signal 15 ignored due to race condition"
 
 
 def expected_tracebacks(plan: Plan) -> list[str]:

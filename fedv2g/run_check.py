@@ -279,6 +279,12 @@ def _check_twin(found: RunCheck, rounds: Mapping[int, dict[str, Any]], twin: Map
             found.problems.append(f"round {rnd}: EVs {differ}' rewards differ from the twin's")
 
 
+# What a SuperExec whose SuperLink was killed may print: it raises SIGINT in itself once its parent is gone
+# (Flower's parent monitor), and the launcher's SIGTERM, should it come inside that exit's handler (on a
+# loaded machine, past common.processes.stop_tree's settle time), is reported by Python as a race.
+KILLED_PARENT = r"Signal 15 ignored due to race condition"
+
+
 def _check_logs(found: RunCheck, logs: Path, allow: Sequence[str]) -> None:
     patterns = [re.compile(p) for p in allow]
     for path in sorted(logs.glob("*.log")):

@@ -32,10 +32,9 @@ import numpy as np
 import pytest
 from distributed_helpers import EPISODES, EVS, REPO, ROUNDS, launch_cmd
 
-from bench.chaos import KILLED_PARENT
 from common.processes import process_tree, processes_of_folder, start_time
 from fedv2g.loopback_launcher import command_line
-from fedv2g.run_check import check_run
+from fedv2g.run_check import KILLED_PARENT, check_run
 from server.checkpoints import arrays_sha256
 
 pytestmark = pytest.mark.slow  # real processes or whole runs: outside the fast lane
