@@ -12,8 +12,9 @@ client.rounds), and names it in an error only when it is left down after 5 resta
 ServerApp ends neither `flwr run` nor the run in the SuperLink until the SuperLink misses its
 heartbeats, about a minute later, and `flwr run` then exits 0; so the launcher asks the SuperLink for
 the run's status (`flwr ls`) when the ServerApp process is gone, and once more when `flwr run` ends,
-and a run not `finished:completed` is an error. A SuperNode that dies is no error: the ServerApp
-goes on without its EV (server.server_app).
+and a run not `finished:completed` is an error. A SuperNode that dies before it listens (its port
+taken) is an error naming it, as the ServerApp would otherwise wait `nodes-timeout-s` for it; one that
+dies later is no error: the ServerApp goes on without its EV (server.server_app).
 """
 
 from __future__ import annotations

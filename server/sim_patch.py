@@ -32,10 +32,10 @@ VCE_API = "flwr.server.superlink.fleet.vce.vce_api"
 def widen_simulation_thread_pool(workers: int | None = None) -> bool:
     """Give the simulation runtime `workers` threads (env FEDV2G_SIM_WORKERS, default 256), in the Simulation
     Engine's process only (the one that has imported its runtime)."""
-    import flwr
-
     if VCE_API not in sys.modules:
         return False
+    import flwr
+
     if flwr.__version__ != PATCHED_FOR:
         log.warning("flwr %s: the simulation thread-pool patch was written for %s and is not applied; "
                     "at most min(32, cpus + 4) ClientApps will run at once", flwr.__version__, PATCHED_FOR)

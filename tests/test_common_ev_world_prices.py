@@ -18,9 +18,9 @@ from common.ev_world.day_split import split_weekdays
 from common.ev_world.price_files import PriceFormatError, price_files_in
 from common.ev_world.price_scale import station_price_table
 from common.ev_world.price_synth import CALIBRATION
-from common.ev_world.prices import load_prices
+from common.ev_world.prices import PACKAGED_FOLDER, load_prices
 
-PACKAGED_DIR = REPO / "common" / "ev_world" / "data" / "isone"  # the trimmed EIA file shipped with the project
+PACKAGED_DIR = REPO / PACKAGED_FOLDER  # the trimmed EIA file shipped with the project
 EIA_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"  # the EIA's own files
 
 HEADER = ('"H","Date","Hour Ending","Location ID","Location Name","Location Type","Locational Marginal Price",'
