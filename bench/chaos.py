@@ -74,9 +74,12 @@ FREEZE_S = 15.0
 LINK_FREEZE_S = {"link-freeze-short": 10.0, "link-freeze-long": 45.0}
 # How long a recovery may take (docs/reliability.md): a killed grid answers again (the launcher restarts it
 # 1 s after its death; its start is a Python process on a loaded machine), and a launch whose SuperLink or
-# ServerApp died has exited for its resume (the kill-resume tests' bound).
+# ServerApp died has exited for its resume (`flwr ls` and the stop: 1-30 s on a loaded machine).
 RECOVERY_BOUND_S = {"grid-kill-mid": 30.0, "grid-kill-between": 30.0, "grid-kill-late": 30.0,
                     "superlink-kill": 90.0, "serverapp-kill": 90.0}
+# What the launcher's error says when the SuperLink or the ServerApp died (fedv2g.loopback_launcher), by the pid.
+LAUNCHER_SAYS = {"superlink-kill": "flower-superlink was killed by SIGKILL (pid {pid}) during the run",
+                 "serverapp-kill": "the ServerApp (flwr-serverapp, pid {pid}) ended but the SuperLink has the run"}
 # Exceptions a fault is expected to print: a ClientApp or ServerApp whose peer died.
 EXPECTED_TRACEBACKS = (r"grpc|GridUnavailable|StatusCode|Connection|EOF|BrokenPipe|socket closed|"
                        r"RpcError|UNAVAILABLE|KeyboardInterrupt|SystemExit")
@@ -188,10 +191,20 @@ class Run:
                "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else []),
                *(a for k in sorted({f.ev for f in self.plan.faults if f.kind in LINK_FREEZE_S})
                  for a in ("--forward-ev", str(k)))]
-        log = (self.out.parent / f"{self.out.name}-launcher.log").open("a")
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
+        self.log = self.out.parent / f"{self.out.name}-launcher.log"
+        self.log_from = self.log.stat().st_size if self.log.exists() else 0  # this launch's output starts here
+        with self.log.open("a") as log:
+            self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, text=True)
         self.port = 0
         self.thaw: list[tuple[float, int, Fault]] = []  # frozen forwarders: (when to continue, pid, fault)
+        self.restarting: list[tuple[Fault, int, float]] = []  # killed grids: (fault, dead pid, when killed)
+
+    def launcher_error(self) -> str:
+        """The last error line of the latest launch's output ("fedv2g launch: error: ...")."""
+        with self.log.open("rb") as f:
+            f.seek(self.log_from)
+            lines = f.read().decode(errors="replace").splitlines()
+        return next((line for line in reversed(lines) if line.startswith("fedv2g launch: error:")), "")
 
     def processes(self, needle: str) -> list[int]:
         assert self.proc is not None
@@ -217,8 +230,18 @@ class Run:
         try:
             h = self.stub.Health(pb.HealthRequest(), timeout=1)
         except grpc.RpcError:
+            self.port = 0  # a new channel next time: a channel that failed waits out gRPC's reconnect backoff
             return None
         return int(h.episode), int(h.slot)
+
+    def check_restarts(self) -> None:
+        """Each killed grid's recovery time, once the launcher's new grid answers."""
+        for due in list(self.restarting):
+            fault, pid, killed_at = due
+            new = self.grid_pid()
+            if new not in (None, pid) and self.health() is not None:
+                fault.recovery_s = round(time.monotonic() - killed_at, 1)
+                self.restarting.remove(due)
 
     def forwarder_of(self, ev: int) -> int | None:
         """EV `ev`'s forwarder: the one listening on the port of its SuperNode's grid address."""
@@ -259,6 +282,7 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
                     seen[path.name] = file_sha256(path)
                     samples.append({"round": int(path.stem.split("-")[1]), "t_s": round(time.monotonic() - t0, 1),
                                     **resources(run)})
+            run.check_restarts()
             for due in [t for t in run.thaw if t[0] <= time.monotonic()]:
                 run.thaw.remove(due)
                 os.kill(due[1], signal.SIGCONT)
@@ -273,6 +297,7 @@ def supervise(plan: Plan, out: Path, *, settings: str) -> dict[str, Any]:
             for f in (f for f in plan.faults if f.kind in RESUMED):
                 if f.landed is not None and not f.recovery:
                     f.recovery, f.landed["relaunched_s"] = "resume", round(time.monotonic() - t0, 1)
+                    f.landed["launcher_error"] = run.launcher_error()
                     f.recovery_s = round(f.landed["relaunched_s"] - f.landed["at_s"], 1)
             run.start(resume=True)
             continue
@@ -331,8 +356,11 @@ def took(fault: Fault, rounds: dict[int, dict[str, Any]], grid_log: str, plan: P
         ok = len(this) == plan.evs and (min(r["tries"] for r in this.values()) > 1 or found["round_started_again"])
     elif fault.kind == "grid-freeze":
         ok = len(this) == plan.evs and not found["idle"]
-    else:  # the SuperLink's or the ServerApp's death: resumed, the round once with every reply
-        ok = len(this) == plan.evs and "relaunched_s" in (fault.landed or {})
+    else:  # the SuperLink's or the ServerApp's death: the launcher named it, resumed, the round once with every reply
+        landed = fault.landed or {}
+        found["launcher_named_it"] = LAUNCHER_SAYS[fault.kind].format(pid=landed.get("pid")) in landed.get(
+            "launcher_error", "")
+        ok = len(this) == plan.evs and "relaunched_s" in landed and found["launcher_named_it"]
     return {"expected": fault.recovery, "found": found, "ok": bool(ok)}
 
 
@@ -494,12 +522,7 @@ def _kill_grid(run: Run, fault: Fault, episode: int, slot: int, t0: float, *, in
                     "at_s": round(killed_at - t0, 1), "at_unix": round(time.time(), 3)}
     fault.recovery = "replay"
     run.port = 0
-    while run.proc is not None and run.proc.poll() is None:  # the launcher's restart: a new grid answers
-        new = run.grid_pid()
-        if new not in (None, pid) and run.health() is not None:
-            fault.recovery_s = round(time.monotonic() - killed_at, 1)
-            return
-        time.sleep(0.1)
+    run.restarting.append((fault, pid, killed_at))  # the launcher's restart: timed as the run goes on
 
 
 def _make_late_then_kill(run: Run, fault: Fault, t0: float) -> bool:

@@ -1,9 +1,10 @@
-"""Long checks whose work starts when the suite is collected, in the background (`conftest`).
+"""Long checks whose work starts with the suite's first test, in the background (`conftest`).
 
 Some checks wait minutes for work whose result does not depend on what runs beside it: the README's
 main job on three seeds (7-9 minutes of both cores; the same seed and one torch thread each give the
-same numbers) and a plain `pip install` into a fresh venv. That work starts as soon as the suite
-knows it holds the check's module, at the lowest CPU priority (nice 19): it takes the cores the rest
+same numbers) and a plain `pip install` into a fresh venv. That work starts as soon as the process that
+runs the check's module (the xdist worker of the main group) starts its first test, at the lowest CPU
+priority (nice 19): it takes the cores the rest
 of the suite leaves idle (processes starting, deadlines waited out) and yields them to every other
 test, whose timing is then what it is alone. The checks themselves run last and wait for what is left.
 """

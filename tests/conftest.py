@@ -1,10 +1,17 @@
 """Shared fixtures: networks are loaded once per session (they are immutable); long checks' work
-starts in the background as soon as the suite holds them (tests/background.py)."""
+starts in the background as soon as the suite's first test starts (tests/background.py); the tests that
+mostly wait run in a lane of their own beside the rest (`WAITING`)."""
 
 from __future__ import annotations
 
 import background
 import pytest
+
+# Modules whose tests mostly wait, a core idle: keepalive timers and frozen connections, refusals paced at
+# 1 a second, deadlines waited out (each uses under 0.3 of a core). pyproject's addopts run the suite in
+# two pytest-xdist workers, grouped (`--dist loadgroup`): these modules in one, in their order, and every
+# other test in the other, in the order below. Without xdist (`-n 0`) the suite runs as one lane.
+WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "test_fedv2g_data_fetch")
 
 
 def _module(item: pytest.Item) -> str:
@@ -12,16 +19,23 @@ def _module(item: pytest.Item) -> str:
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """Checks with background work last: they wait for it, and it uses the time the others leave idle."""
+    """Checks with background work last: they wait for it, and it uses the time the others leave idle.
+    The waiting modules form a group of their own (a worker of their own under --dist loadgroup)."""
     items[:] = ([i for i in items if _module(i) not in background.JOBS]
                 + [i for i in items if _module(i) in background.JOBS])
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group("waiting" if _module(item) in WAITING else "main"))
 
 
-def pytest_collection_finish(session):
-    if session.config.option.collectonly:
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """The background work starts with the first test of the main group in this process (the xdist worker
+    that runs that group, or the one process without xdist): for each check module the session holds."""
+    config = item.config
+    if background.KEY in config.stash or _module(item) in WAITING:
         return
-    wanted = {_module(i) for i in session.items} & set(background.JOBS)
-    session.config.stash[background.KEY] = {name: background.JOBS[name]() for name in sorted(wanted)}
+    wanted = {_module(i) for i in item.session.items} & set(background.JOBS)
+    config.stash[background.KEY] = {name: background.JOBS[name]() for name in sorted(wanted)}
 
 
 def pytest_sessionfinish(session):
@@ -82,7 +96,7 @@ def local_engine_rewards(tmp_path_factory):
 @pytest.fixture(scope="session")
 def reference_launch(tmp_path_factory):
     """The distributed tests' small run, launched once (distributed_helpers.ReferenceLaunch): the
-    equivalence test's per-slot schedule and the kill-and-resume tests' uninterrupted run."""
+    equivalence test's per-slot schedule and the fault schedule's short form's twin (test_distributed_chaos)."""
     from distributed_helpers import ReferenceLaunch
 
     launch = ReferenceLaunch(tmp_path_factory.mktemp("reference-launch") / "run")

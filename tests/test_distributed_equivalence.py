@@ -37,7 +37,7 @@ SCHEDULES = {"per-slot": (), "episode-batching": ("--episode-batching", "--episo
 def distributed(tmp_path_factory, reference_launch) -> dict[str, np.ndarray]:
     """Each schedule's distributed run, the three side by side: their numbers do not depend on timing
     (the deadlines are far above any wait, no EV is late), so they need not wait for each other. The
-    per-slot run is the session's reference launch (the kill-and-resume tests' uninterrupted run)."""
+    per-slot run is the session's reference launch (the fault schedule's short form's twin)."""
     base = tmp_path_factory.mktemp("distributed")
 
     def launched(name: str) -> Path:

@@ -1,6 +1,6 @@
 """What a distributed run's resume reads: each EV's state of the round before the one it runs, and the run's
-recorded settings, which a resume must keep. A resumed launch itself, killed mid-run and ending where the
-uninterrupted run ends, is tests/test_distributed_kill_resume.py."""
+recorded settings, which a resume must keep. A resumed launch itself, its ServerApp and
+then its SuperLink killed mid-round and ending where the uninterrupted run ends, is tests/test_distributed_chaos.py."""
 
 from __future__ import annotations
 
