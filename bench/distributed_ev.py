@@ -43,9 +43,9 @@ from common.files import atomic_write  # noqa: E402
 from common.run_spec import RunSpec  # noqa: E402
 
 
-def world_config(n_evs: int) -> EVWorldConfig:
+def world_config(num_evs: int) -> EVWorldConfig:
     """The world of bench.distributed's run (its grid reads the same run config)."""
-    return RunSpec(num_evs=n_evs).world_config()
+    return RunSpec(num_evs=num_evs).world_config()
 
 
 class TimedLink:
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.nice:
         os.nice(args.nice)
     torch.set_num_threads(1)
-    world = world_config(args.n_evs)
+    world = world_config(args.num_evs)
     k = args.ev
     agent = make_agent(SACConfig(), [k], args.seed)
     if args.policy == "sac-numpy":

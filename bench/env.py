@@ -72,7 +72,7 @@ def run_vector(cfg: EVWorldConfig, grid: InProcessGridLink, episodes: int, actio
                prices: object) -> float:
     """Steps per second of SyncVectorEnv over one EVEnv per EV (one step = every EV one slot)."""
     vec = gym.vector.SyncVectorEnv(
-        [lambda k=k: EVEnv(cfg, k, grid=grid, prices=prices) for k in range(cfg.fleet.n_evs)],  # type: ignore[misc]
+        [lambda k=k: EVEnv(cfg, k, grid=grid, prices=prices) for k in range(cfg.fleet.num_evs)],  # type: ignore[misc]
         autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     steps = 0
     t0 = time.perf_counter()
@@ -91,7 +91,7 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--prices", default="synthetic", choices=["synthetic", "auto", "isone"])
     args = ap.parse_args()
-    cfg = EVWorldConfig(prices=PriceConfig(source=args.prices), fleet=FleetConfig(n_evs=args.evs))
+    cfg = EVWorldConfig(prices=PriceConfig(source=args.prices), fleet=FleetConfig(num_evs=args.evs))
     grid = InProcessGridLink(cfg.fleet.case)
     env = FleetEnv(cfg, grid=grid)
     bare = FleetEnv(cfg, grid=_ZeroGrid(grid.station_bus_ids), prices=env.prices)
@@ -110,7 +110,7 @@ def main() -> int:
     run_vector(cfg, grid, 1, actions, env.prices)  # warm-up
     vector_sps = run_vector(cfg, grid, max(2, args.episodes // 4), actions, env.prices)
     result = {
-        "bench": "env", "case": cfg.fleet.case, "n_evs": args.evs, "scenarios_per_step": args.evs + 1,
+        "bench": "env", "case": cfg.fleet.case, "num_evs": args.evs, "scenarios_per_step": args.evs + 1,
         "episodes": args.episodes, "steps": args.episodes * 24, "price_source": env.price_source,
         "fleet_steps_per_s": round(sps, 1), "env_only_steps_per_s": round(bare_sps, 1),
         "grid_call_ms": round(grid_ms, 4), "env_overhead_ms": round(1e3 / bare_sps, 4),

@@ -428,8 +428,8 @@ class Stage:
         self.logs.append(open(self.tmp / f"{self.name}-{name}.log", "w"))  # noqa: SIM115 - closed by stop()
         return self.logs[-1]
 
-    def start_grid(self, n_evs: int, episodes: int, args: argparse.Namespace) -> tuple[str, bytes]:
-        """The grid of a run of `n_evs` EVs and `episodes` episodes; (target, secret)."""
+    def start_grid(self, num_evs: int, episodes: int, args: argparse.Namespace) -> tuple[str, bytes]:
+        """The grid of a run of `num_evs` EVs and `episodes` episodes; (target, secret)."""
         from common.run_spec import RunSpec
         from fedv2g.loopback_launcher import free_ports
         from grid.spawn import run_serve_command
@@ -439,7 +439,7 @@ class Stage:
         secret_file.write_bytes(secret)
         secret_file.chmod(0o600)
         target = f"127.0.0.1:{free_ports(1)[0]}"
-        run = RunSpec(num_evs=n_evs, seed=args.seed, slot_deadline_s=args.deadline, first_slot_deadline_s=600,
+        run = RunSpec(num_evs=num_evs, seed=args.seed, slot_deadline_s=args.deadline, first_slot_deadline_s=600,
                               grid_address=target, num_server_rounds=1, episodes_per_round=episodes)
         self.grid_log = self.tmp / f"{self.name}-grid.log"
         cmd = run_serve_command(run, secret_file=secret_file)

@@ -105,7 +105,7 @@ async def serve(port: int, clients: int, rounds: int, out: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- client
-def env_step(k: int, n_evs: int) -> Callable[[], None]:
+def env_step(k: int, num_evs: int) -> Callable[[], None]:
     """One EV's per-slot compute of bench.distributed: FleetEnv step plus the numpy SAC actor."""
     import numpy as np
     import torch
@@ -132,7 +132,7 @@ def env_step(k: int, n_evs: int) -> Callable[[], None]:
 
     agent = make_agent(SACConfig(), [k], 0)
     actor = NumpyActor(agent)
-    env = FleetEnv(world_config(n_evs), grid=ConstantGrid(), ev_indices=[k])  # type: ignore[arg-type]
+    env = FleetEnv(world_config(num_evs), grid=ConstantGrid(), ev_indices=[k])  # type: ignore[arg-type]
     episode = [0]
     obs = [env.reset(seed=0, options={"episode": 0})]
 

@@ -39,12 +39,12 @@ def first_global_model(config: AnyAgentConfig, seed: int) -> dict[str, np.ndarra
 
 class LoopConfig(BaseModel):
     """How episodes turn into gradient steps: the run's loop settings (common.task.loop_settings; each
-    default is the RunSpec field's: gradient_steps for gradient_steps_per_episode, the others by name)."""
+    field is the RunSpec field of its name, and its default is that field's)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    gradient_steps_per_episode: int = Field(_SPEC["gradient_steps"].default, ge=0, le=10_000,
-                                            description=_SPEC["gradient_steps"].description)
+    gradient_steps: int = Field(_SPEC["gradient_steps"].default, ge=0, le=10_000,
+                                description=_SPEC["gradient_steps"].description)
     day_end: Literal["auto", "truncate", "terminate"] = Field(
         _SPEC["day_end"].default,
         description="how the learner treats an episode's end at midnight: 'truncate' bootstraps from the next "
@@ -70,7 +70,7 @@ class LoopConfig(BaseModel):
         description="transitions per EV before learning starts; until then actions are the warm-up's "
         "(uniform random: exploration, as SB3 and CleanRL do); at least the batch size",
     )
-    warmup: Literal["uniform", "least-laxity"] = Field(
+    warmup_policy: Literal["uniform", "least-laxity"] = Field(
         _SPEC["warmup_policy"].default,
         description="the warm-up's actions: uniform random, or a prior each EV computes from its own "
         "observation alone, least laxity (client.evaluation.LeastLaxityPolicy), whose transitions then fill "
@@ -164,7 +164,7 @@ def run_episode(
     # least-laxity prior); then the policy.
     exploring = learn and len(agent.replay) < loop.learning_starts
     choose: Choose
-    if exploring and loop.warmup == "uniform":
+    if exploring and loop.warmup_policy == "uniform":
         cfg = agent.config
         random_a = warmup_actions(run_seed, episode, env.ev_indices, env.n_slots, cfg.action_low, cfg.action_high)
         warmup = iter([agent.from_uniform(random_a[t][:, None]) for t in range(env.n_slots)])
@@ -192,7 +192,7 @@ def run_episode(
             agent.replay.add(tr.obs, tr.action.astype(np.float32), tr.reward.astype(np.float32), tr.next_obs,
                              tr.done.astype(np.float32))
     if learn and len(agent.replay) >= max(loop.learning_starts, agent.config.batch_size):
-        for _ in range(loop.gradient_steps_per_episode):
+        for _ in range(loop.gradient_steps):
             agent.update(agent.sample_batch())
     return EpisodeMetrics(
         episode=episode, date=str(env.start_date),

@@ -1,6 +1,7 @@
-"""The named runs (`PROFILES`): overrides of the run spec's defaults (common.run_spec.RunSpec), each written
-once, and a profile's run (`build_spec`). `python -m common.run_profiles` prints pyproject's
-`[tool.flwr.app.config]`, the `simulation` profile's every setting."""
+"""The named runs (`PROFILES`): overrides of the run spec's defaults (common.run_spec.RunSpec: the paper's
+settings), each profile written as its departures from another (`DEPARTURES`), and a profile's run
+(`build_spec`). `python -m common.run_profiles` prints pyproject's `[tool.flwr.app.config]`, the `simulation`
+profile's every setting."""
 
 from __future__ import annotations
 
@@ -21,28 +22,40 @@ HEAD_TUNING: dict[str, dict[str, Any]] = {
     "discrete": {"reward_scale": 0.1, "ev_phase": True, "test_action": "sample", "torch_threads": 1},
 }
 
-# The named runs: overrides of RunSpec's defaults (field names), each written once.
-PROFILES: dict[str, dict[str, Any]] = {
-    # The defaults: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's settings
-    # is measured in docs/modeling-choices.md ("Learning on the quick budget").
-    "quick": {},
+# The quick budget's learning: about 3 minutes on 2 CPU cores with its evaluation. Every departure from the paper's
+# settings (the run spec's defaults) is measured in docs/modeling-choices.md ("Learning on the quick budget").
+QUICK: dict[str, Any] = {"num_server_rounds": 3, "episodes_per_round": 40, "gradient_steps": 12, "learning_starts": 128,
+                         "batch_size": 128, "init_alpha": 0.02, "gamma": 0.9, "idle_band": 0.05}
+
+# The named runs, each as (the profile it departs from, None for the run spec's defaults; its departures, field
+# names), each departure written once (tests/test_common_run_spec.py checks that none repeats its base's value).
+DEPARTURES: dict[str, tuple[str | None, dict[str, Any]]] = {
+    "quick": (None, QUICK),
     # The README's main job: quick's budget with the discrete head's tuning (fedsac-discrete).
-    "quick-discrete": HEAD_TUNING["discrete"],
-    # The paper's budget and agent (§IV.B, Table II): 6 rounds x 5000 episodes, one gradient step per slot.
-    "paper": {"num_server_rounds": 6, "episodes_per_round": 5000, "gradient_steps": 24, "learning_starts": 512,
-              "batch_size": 512, "init_alpha": 1.0, "gamma": 0.99, "idle_band": 0.0},
+    "quick-discrete": ("quick", HEAD_TUNING["discrete"]),
+    # The paper's budget and agent (§IV.B, Table II): the run spec's defaults, 6 rounds x 5000 episodes.
+    "paper": (None, {}),
     # `flwr run .` in Flower's Simulation Engine (pyproject's [tool.flwr.app.config]): the ServerApp spawns the grid.
-    "simulation": {"episodes_per_round": 4, "grid_spawn": True},
+    "simulation": ("quick", {"episodes_per_round": 4, "grid_spawn": True}),
     # `fedv2g launch` on one machine: 3 EVs, 2 rounds of 4 episodes, so that each EV's warm-up ends in round 1.
-    "launch": {"num_evs": 3, "num_server_rounds": 2, "episodes_per_round": 4},
+    "launch": ("quick", {"num_evs": 3, "num_server_rounds": 2, "episodes_per_round": 4}),
     # The studies (`fedv2g experiment run`): quick's learning over the paper's six federated rounds, in the default
     # world (one simulation carried from day to day) and in the table-i world (every day afresh at 00:00).
-    "study": {"num_server_rounds": 6, "episodes_per_round": 50},
-    "study-table-i": {"num_server_rounds": 6, "episodes_per_round": 50, "world": "table-i"},
+    "study": ("quick", {"num_server_rounds": 6, "episodes_per_round": 50}),
+    "study-table-i": ("study", {"world": "table-i"}),
     # The tests' experiment: 4 EVs, two episodes, three test days.
-    "tiny": {"num_server_rounds": 2, "episodes_per_round": 1, "eval_days": 3, "num_evs": 4, "batch_size": 16,
-             "learning_starts": 24, "gradient_steps": 2},
+    "tiny": ("quick", {"num_server_rounds": 2, "episodes_per_round": 1, "eval_days": 3, "num_evs": 4, "batch_size": 16,
+                       "learning_starts": 24, "gradient_steps": 2}),
 }
+
+
+def profile_overrides(name: str) -> dict[str, Any]:
+    """A profile's every override of the run spec's defaults: its base's, then its own departures."""
+    base, own = DEPARTURES[name]
+    return {**(profile_overrides(base) if base is not None else {}), **own}
+
+
+PROFILES: dict[str, dict[str, Any]] = {name: profile_overrides(name) for name in DEPARTURES}
 
 
 def build_spec(profile: str = "quick", overrides: Mapping[str, Any] | None = None) -> RunSpec:

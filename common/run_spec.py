@@ -2,38 +2,39 @@
 
 The local engine (`fedv2g train`), the ClientApp, the ServerApp, the grid service (`fedv2g grid
 serve --run-config`), the launcher (`fedv2g launch`) and compose all read one `RunSpec`; each
-field's default is written here once. Its names are Flower's run-config keys in kebab case
-(pyproject's `[tool.flwr.app.config]` holds them all: tests/test_common_run_spec.py checks it against the
-`simulation` profile), and the command-line options of `fedv2g train`, `fedv2g launch` and
-`fedv2g grid serve` are derived from the fields (`add_spec_options`): `--num-evs` for `num_evs`,
-with the older spellings (`--evs`, `--rounds`, `--episodes`) kept as aliases. `world` is a preset
-name, or the whole EV world as JSON text where single readings differ from the preset's.
+field's default is written here once, the paper's setting where it gives one (§IV, Table II), and the
+components' configs that hold a run setting take its default from here. Its names are Flower's
+run-config keys in kebab case (pyproject's `[tool.flwr.app.config]` holds them all:
+tests/test_common_run_spec.py checks it against the `simulation` profile), and the command-line
+options of `fedv2g train`, `fedv2g launch` and `fedv2g grid serve` are derived from the fields
+(`add_spec_options`): `--num-evs` for `num_evs`, with the older spellings (`--evs`, `--rounds`,
+`--episodes`) kept as aliases. `world` is a preset name, or the whole EV world as JSON text where
+single readings differ from the preset's.
 
-Profiles (`PROFILES`) are named sets of overrides of the defaults: `quick` (the defaults),
-`quick-discrete` (the README's main job: quick for the discrete head), `paper` (§IV.B's budget),
-`simulation` (the Simulation Engine's run, pyproject's), `launch` (a small run on loopback), and the studies'.
-A field marked `identity` decides what a run computes: a resumed run must keep it (`resume_conflicts`).
+Profiles (`common.run_profiles.PROFILES`) are named sets of overrides of the defaults: `paper` (the
+defaults), `quick` (a budget of minutes, and the learning settings measured for it), `quick-discrete`
+(the README's main job: quick for the discrete head), `simulation` (the Simulation Engine's run,
+pyproject's), `launch` (a small run on loopback), and the studies'. A field marked `identity` decides
+what a run computes: a resumed run must keep it (`resume_conflicts`).
 """
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from common.algorithms import ALGOS, algorithm
-from common.ev_world.config import EVWorldConfig, FleetConfig, world_fields
+from common.ev_world.config import EVWorldConfig, FleetConfig, PriceConfig, world_fields
 from common.run_config_text import parse_run_config_text, run_config_text
 
 GRID_PORT = 50151  # the grid service's port, wherever a run does not name another
 # The run config a ServerApp or the local engine records in its out-dir, for a resumed run to be checked against.
 RUN_CONFIG_FILE = "run-config.json"
 # What a field of the world may not set: the run's own fields set it in every form of run.
-WORLD_FROM_RUN = {("fleet", "n_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
+WORLD_FROM_RUN = {("fleet", "num_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
                    ("prices", "source"): "price-source", ("prices", "data_dir"): "price-dir",
                    ("observe_grid",): "observe-grid"}
 
@@ -73,37 +74,41 @@ class RunSpec(BaseModel):
     # --- the run
     algo: str = setting("fedsac", f"algorithm: {', '.join(ALGOS)} (§IV.D-E)", identity=True)
     seed: int = setting(0, "run seed: agents' weights, episodes' days and drivers", identity=True, ge=0)
-    num_server_rounds: int = setting(3, "federated rounds (paper: 6); a checkpoint after each", aliases=("--rounds",),
+    num_server_rounds: int = setting(6, "federated rounds (§IV.B); a checkpoint after each", aliases=("--rounds",),
                                      ge=1, le=10_000)
-    episodes_per_round: int = setting(40, "episodes each EV runs per round (paper: 5000)", identity=True,
+    episodes_per_round: int = setting(5000, "episodes each EV runs per round (§IV.B)", identity=True,
                                       aliases=("--episodes",), ge=1, le=1_000_000)
     # --- the EVs' world
     world: EVWorldConfig = setting(EVWorldConfig(), "the EV world: a preset (paper, table-i, alternative; "
                                    "docs/modeling-choices.md), or JSON of common.ev_world.config.EVWorldConfig fields",
                                    identity=True)
-    num_evs: int = setting(FleetConfig.model_fields["n_evs"].default, "EVs of the fleet (one SuperNode each)",
+    num_evs: int = setting(FleetConfig.model_fields["num_evs"].default, "EVs of the fleet (one SuperNode each)",
                            identity=True, aliases=("--evs",), ge=1, le=10_000)
-    fleet_seed: int = setting(0, "which stations each EV is given (common.ev_world.config.FleetConfig.fleet_seed)",
+    fleet_seed: int = setting(FleetConfig.model_fields["fleet_seed"].default,
+                              "which stations each EV is given (common.ev_world.config.FleetConfig.fleet_seed)",
                               identity=True, ge=0)
-    observe_grid: bool = setting(False, "g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the paper "
+    observe_grid: bool = setting(EVWorldConfig.model_fields["observe_grid"].default,
+                                 "g_{t-1} and the EV's own g_i,{t-1} in the state, beyond the paper "
                                  "(common.ev_world.config.EVWorldConfig.observe_grid); not with episode-batching",
                                  identity=True)
     price_source: Literal["auto", "isone", "synthetic"] = setting(
-        "auto", "prices: the real ISO-NE files, the synthetic year, or auto", identity=True)
+        PriceConfig.model_fields["source"].default, "prices: the real ISO-NE files, the synthetic year, or auto",
+        identity=True)
     price_dir: str = setting("", "folder of ISO-NE price files; empty: the default search")
     # --- learning (client.training, client.agents)
-    gradient_steps: int = setting(12, "gradient steps after each episode (Algorithm 1, lines 19-28)", identity=True,
+    gradient_steps: int = setting(24, "gradient steps after each episode (Algorithm 1, lines 19-28: one per slot)",
+                                  identity=True,
                                   ge=0, le=10_000)
-    learning_starts: int = setting(128, "transitions per EV of uniform random actions before learning starts",
+    learning_starts: int = setting(512, "transitions per EV of uniform random actions before learning starts",
                                    identity=True, ge=1, le=1_000_000)
     warmup_policy: Literal["uniform", "least-laxity"] = setting(
         "uniform", "the warm-up's actions: uniform random, or least laxity, a prior each EV computes from its own "
         "observation (beyond the paper)", identity=True)
-    batch_size: int = setting(128, "mini-batch per EV and update (paper: 512)", identity=True, ge=1)
-    init_alpha: float = setting(0.02, "SAC's initial temperature (algorithms on SAC only; paper: 1.0); "
-                                "docs/modeling-choices.md says why 0.02", identity=True, gt=0.0)
-    gamma: float = setting(0.9, "agents' discount factor (paper: 0.99)", identity=True, ge=0.0, le=1.0)
-    idle_band: float = setting(0.05, "EVs request 0 where the policy's action lies within this distance of 0 "
+    batch_size: int = setting(512, "mini-batch per EV and update (Table II)", identity=True, ge=1)
+    init_alpha: float = setting(1.0, "SAC's initial temperature (algorithms on SAC only); the quick profile's 0.02: "
+                                "docs/modeling-choices.md says why", identity=True, gt=0.0)
+    gamma: float = setting(0.99, "agents' discount factor (Table II)", identity=True, ge=0.0, le=1.0)
+    idle_band: float = setting(0.0, "EVs request 0 where the policy's action lies within this distance of 0 "
                                "(beyond the paper)", identity=True, ge=0.0, lt=0.2)
     deadline_guard: bool = setting(False, "EVs request a_max where they cannot wait and still reach SoC^d by t_x, "
                                    "whatever the policy chose (least laxity's test; beyond the paper)", identity=True)
@@ -192,7 +197,7 @@ class RunSpec(BaseModel):
     @field_validator("action_levels")
     @classmethod
     def _levels_are_numbers(cls, value: str) -> str:
-        _levels(value)
+        levels_of(value)
         return value
 
     @field_validator("algo")
@@ -230,22 +235,22 @@ class RunSpec(BaseModel):
     # --- what the run's pieces read
     def levels(self) -> tuple[float, ...]:
         """`action_levels` as numbers."""
-        return _levels(self.action_levels)
+        return levels_of(self.action_levels)
 
     def world_config(self) -> EVWorldConfig:
         """The EVs' world: `world` with the run's fleet, fleet seed, prices and grid signal."""
         world = self.world.with_prices(source=self.price_source, **({"data_dir": self.price_dir} if self.price_dir
                                                                      else {}))
-        fleet = world.fleet.model_copy(update={"n_evs": self.num_evs, "fleet_seed": self.fleet_seed})
+        fleet = world.fleet.model_copy(update={"num_evs": self.num_evs, "fleet_seed": self.fleet_seed})
         return world.model_copy(update={"fleet": fleet, "observe_grid": self.observe_grid})
 
     def resume_conflicts(self, saved: Mapping[str, Any]) -> list[str]:
-        """What this run changes of the run it continues (`saved`: that run's to_flower()): each identity
-        field that differs. Everything else (more rounds, deadlines, addresses, folders, how an EV meets
-        the clock, which gives the same rewards) may change."""
-        now, default = self.to_flower(), RunSpec().to_flower()  # a key the file lacks: its default then
-        return [f"{k} = {saved.get(k, default[k])!r} in the run, {now[k]!r} now" for k in identity_keys()
-                if saved.get(k, default[k]) != now[k]]
+        """What this run changes of the run it continues (`saved`: that run's whole run config,
+        common.saved_run_config.saved_run_config): each identity field that differs. Everything else (more
+        rounds, deadlines, addresses, folders, how an EV meets the clock, which gives the same rewards) may
+        change."""
+        now = self.to_flower()
+        return [f"{k} = {saved[k]!r} in the run, {now[k]!r} now" for k in identity_keys() if saved[k] != now[k]]
 
     # --- the run in Flower's terms
     def to_flower(self) -> dict[str, Any]:
@@ -271,7 +276,8 @@ class RunSpec(BaseModel):
             raise ValueError(f"run spec (pyproject [tool.flwr.app.config] / --run-config): {exc}") from None
 
 
-def _levels(text: str) -> tuple[float, ...]:
+def levels_of(text: str) -> tuple[float, ...]:
+    """An `action-levels` text as numbers; ValueError naming what is wrong."""
     try:
         levels = tuple(float(v) for v in text.replace(",", " ").split())
     except ValueError:
@@ -298,13 +304,3 @@ def identity_keys() -> tuple[str, ...]:
     """The run-config keys of the fields a resumed run must keep."""
     return tuple(run_key(name) for name, f in RunSpec.model_fields.items()
                  if (f.json_schema_extra or {}).get("identity"))  # type: ignore[union-attr]
-
-
-def check_resume(spec: RunSpec, out_dir: Path) -> None:
-    """ValueError naming each identity field in which `spec` differs from the run recorded in `out_dir`."""
-    path = Path(out_dir) / RUN_CONFIG_FILE
-    if not path.exists():
-        return
-    conflicts = spec.resume_conflicts(json.loads(path.read_text()))
-    if conflicts:
-        raise ValueError(f"resume of the run in {out_dir} with other settings: " + "; ".join(conflicts))

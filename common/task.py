@@ -48,22 +48,27 @@ def agent_settings(run: RunSpec) -> dict[str, Any]:
 
 def loop_settings(run: RunSpec) -> dict[str, Any]:
     """The training loop's settings (client.training.LoopConfig fields)."""
-    return {"gradient_steps_per_episode": run.gradient_steps, "learning_starts": run.learning_starts,
+    return {"gradient_steps": run.gradient_steps, "learning_starts": run.learning_starts,
             "reward_scale": run.reward_scale, "n_step": run.n_step, "day_end": run.day_end,
-            "warmup": run.warmup_policy}
+            "warmup_policy": run.warmup_policy}
 
 
 def grid_settings(run: RunSpec) -> dict[str, Any]:
     """The grid service's settings that the run decides (grid.service_config.GridServiceConfig fields): the
     fleet, the clock's seed, deadlines and episodes, and what the EVs' world decides (`world_grid_settings`)."""
-    return {"n_evs": run.num_evs, "world_seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
+    return {"num_evs": run.num_evs, "seed": run.seed, "slot_deadline_s": run.slot_deadline_s,
             "first_slot_deadline_s": run.first_slot_deadline_s,
             # the run's clock: no EV can move the grid to an episode the run does not have
             "run_episodes": run.num_server_rounds * run.episodes_per_round,
             "episodes_per_round": run.episodes_per_round, "resumed": run.resume,
-            # the episode's wire is the run's: a batch per episode only where the EVs plan and send it whole
-            "wire": "batch" if run.episode_batching and run.episode_wire == "batch" else "slots",
+            "wire": grid_wire(run),
             **world_grid_settings(run.world_config())}
+
+
+def grid_wire(run: RunSpec) -> str:
+    """How the run's EVs submit an episode to the grid: a batch per episode only where they plan it and send it
+    whole (episode-batching with episode-wire 'batch'), else slot by slot."""
+    return "batch" if run.episode_batching and run.episode_wire == "batch" else "slots"
 
 
 def world_grid_settings(world: EVWorldConfig) -> dict[str, Any]:

@@ -30,8 +30,8 @@ from common.algorithms import algorithm
 from common.ev_world.drivers import Carry
 from common.fedavg import fedavg_agent_axis
 from common.files import numbered_files, replacing
-from common.legacy_run_config import from_train_config
 from common.run_spec import RunSpec
+from common.saved_run_config import from_train_config, saved_run_config, saved_spec
 from common.tracking import WandbRun, add_scalars, tensorboard
 
 CHECKPOINT_FORMAT = 2  # 2: the run's RunSpec under "run_spec"; 1 (read too): the earlier "train_config" layout
@@ -88,7 +88,7 @@ class LocalEngine:
             self._truncate_metrics(0)
             return 0
         state = load_checkpoint(done[-1])
-        conflicts = self.config.resume_conflicts(state["run_spec"])
+        conflicts = self.config.resume_conflicts(saved_run_config(state["run_spec"]))
         if conflicts:
             raise ValueError(f"--resume: {done[-1]} was written by another run ({'; '.join(conflicts)}); "
                              "use a new --out")
@@ -174,7 +174,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint: {exc}") from None
     if isinstance(state, dict) and state.get("version") == 1 and "train_config" in state:  # format 1
         state = {**state, "format": CHECKPOINT_FORMAT,
-                 "run_spec": RunSpec.model_validate(from_train_config(state["train_config"])).to_flower()}
+                 "run_spec": saved_spec(from_train_config(state["train_config"])).to_flower()}
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "agent" not in state:
         raise ValueError(f"checkpoint {path} is not a fedv2g checkpoint (format {CHECKPOINT_FORMAT})")
     return state
@@ -189,7 +189,7 @@ def check_device(device: str) -> None:
 def agent_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[BatchedAgent, RunSpec]:
     check_device(device)
     state = load_checkpoint(path)
-    cfg = RunSpec.from_flower({**state["run_spec"], "device": device})
+    cfg = saved_spec({**state["run_spec"], "device": device})
     agent = make_agent(run_agent_config(cfg), state["ev_indices"], cfg.seed, device)
     agent.load_state_dict(state["agent"])
     return agent, cfg

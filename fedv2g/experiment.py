@@ -27,9 +27,9 @@ from typing import Any
 from client.evaluation import REFERENCES
 from common.algorithms import ALGOS, head
 from common.files import atomic_write
-from common.legacy_run_config import from_train_config
 from common.run_profiles import HEAD_TUNING, build_spec
 from common.run_spec import RunSpec, run_key
+from common.saved_run_config import from_train_config, saved_spec
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, EXPERIMENT_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
@@ -63,7 +63,7 @@ def _recorded(saved: dict[str, Any]) -> dict[str, Any]:
     before the heads' tuning was recorded holds only Gaussian and deterministic runs, which no tuning touches: it
     is read as holding today's (a discrete run of other settings is still refused, by its own checkpoint)."""
     if "train" in saved:
-        flower = RunSpec.model_validate(from_train_config(saved["train"])).to_flower()
+        flower = saved_spec(from_train_config(saved["train"])).to_flower()
         saved = {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
     return {"tuning": _tuning(), **saved}
 

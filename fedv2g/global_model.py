@@ -17,6 +17,7 @@ from client.agents import BatchedAgent, make_agent
 from client.agents.config import run_agent_config
 from common.algorithms import algorithm
 from common.run_spec import RUN_CONFIG_FILE, RunSpec
+from common.saved_run_config import saved_spec
 
 
 def is_global_round(path: Path) -> bool:
@@ -37,7 +38,7 @@ def agent_from_global_round(path: str | Path, device: str = "cpu") -> tuple[Batc
     if not record.is_file():
         raise ValueError(f"{path}: no {RUN_CONFIG_FILE} beside it (the ServerApp writes one per run), so the fleet "
                          "and world it was trained for are unknown")
-    cfg = RunSpec.from_flower(json.loads(record.read_text()))
+    cfg = saved_spec(json.loads(record.read_text()))
     if not algorithm(cfg.algo).federated:
         raise ValueError(f"{path}: a {cfg.algo} run has no global model (its EVs are not averaged); their own "
                          f"weights are in the run's state-dir {cfg.state_dir}")

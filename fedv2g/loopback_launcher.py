@@ -38,7 +38,8 @@ from typing import IO
 
 from common.grpc_tuning import client_env
 from common.processes import Restarting, ended, process_tree, start_time, stop_tree
-from common.run_spec import RunSpec, check_resume
+from common.run_spec import RunSpec
+from common.saved_run_config import check_resume
 from fedv2g.app_bundle import APP_FOLDER, stage_app
 from grid.membership import ev_token
 from grid.spawn import kept_grid

@@ -50,6 +50,7 @@ import numpy as np
 
 from common.files import numbered_files
 from common.run_spec import RUN_CONFIG_FILE, RunSpec
+from common.saved_run_config import saved_spec
 
 EPISODE_LINE = re.compile(r"episode (\d+): (\d+) EVs, (\d+) slots in [\d.]+ s, (\d+) idle EV-slots of (\d+)")
 
@@ -89,7 +90,7 @@ def check_run(out: Path, *, twin: Path | None = None, seen: Mapping[str, str] | 
     out = Path(out)
     found = RunCheck()
     server = out / "server"
-    cfg = RunSpec.from_flower(json.loads((server / RUN_CONFIG_FILE).read_text()))
+    cfg = saved_spec(json.loads((server / RUN_CONFIG_FILE).read_text()))
     rounds = read_rounds(server)
     _check_rounds(found, server, cfg, rounds, seen or {})
     _check_chain(found, server, out / "ev-state", rounds)

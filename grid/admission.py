@@ -19,7 +19,7 @@ JOIN_BURST_PER_EV_OF_FLEET, JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET = 4, 1
 # The tarpit. gRPC's Python layer costs the grid about 0.4-0.7 ms of CPU for every call it reads,
 # refused or not (bench.grid_load), on the event loop that serves the fleet: callers sending refused
 # requests back to back would take most of it. So refusals are counted per caller address (a caller
-# that opens a new connection keeps its count), and past n_evs + 16 of them a refusal is sent only
+# that opens a new connection keeps its count), and past num_evs + 16 of them a refusal is sent only
 # after a wait that holds the address to 1 refusal a second (at most 5 s each). A real EV is refused
 # a few times in a run at most (a submission for a slot that closed, before its re-join to a
 # restarted grid), a whole fleet behind one address once each without a wait; answers that are not
@@ -37,11 +37,11 @@ def caller_address(peer: str) -> str:
 
 
 class Admission:
-    """The join limit and the tarpit of one server, for a fleet of `n_evs`; it counts the refusals
+    """The join limit and the tarpit of one server, for a fleet of `num_evs`; it counts the refusals
     it sends (Health)."""
 
-    def __init__(self, n_evs: int):
-        n = n_evs
+    def __init__(self, num_evs: int):
+        n = num_evs
         self.joins = TokenBuckets(JOIN_BURST_PER_EV_OF_FLEET * n + JOIN_BURST_SPARE, JOINS_PER_S_PER_EV_OF_FLEET * n)
         self.refusals = TokenBuckets(REFUSAL_BURST_PER_EV_OF_FLEET * n + REFUSAL_BURST_SPARE, REFUSALS_PER_S,
                                      max_wait_s=MAX_REFUSAL_WAIT_S)

@@ -56,7 +56,7 @@ class Barrier:
     def _waiting_for(self, submitted: set[str]) -> list[str]:
         missing = [e for e in self.members if e not in submitted and not self.evs[e].absent]
         if self._awaits_fleet(self.members):
-            missing.append(f"<{self.config.n_evs - len(self.members)} EVs not yet joined>")
+            missing.append(f"<{self.config.num_evs - len(self.members)} EVs not yet joined>")
         return missing
 
 
@@ -98,8 +98,8 @@ class Barrier:
         grid has: one that did not come for the round's first episode (its ClientApp died, or it had finished
         the round before this grid was started again, the rest replaying it) does not come for a later one,
         and one that joins late rides along and catches up."""
-        return (self.slot == 0 and len(members) < self.config.n_evs and not self._first_deadline_passed
-                and self.episode % self.config.episodes_per_round == 0)
+        return (self.slot == 0 and len(members) < self.config.num_evs and not self._first_deadline_passed
+                and self.episode % self.config.round_length == 0)
 
     def _close_batch(self) -> None:
         n = self.config.slots_per_episode
@@ -133,7 +133,7 @@ class Barrier:
         self._closed[self.episode].extend(results)
         # Idle EV-slots of the fleet: the members that did not report and the EVs not in the episode at all
         # (joined late, or not yet), so that a late EV's slots count whichever way it missed them.
-        fleet = max(self.config.n_evs, len(self.evs))
+        fleet = max(self.config.num_evs, len(self.evs))
         self._episode_idle += sum(fleet - len(r.counted) for r in results)
         for listener in list(self._listeners.values()):
             listener(results)

@@ -87,7 +87,7 @@ async def serve(
     await server.start()
     channel = "mTLS" if mtls else ("TLS" if tls is not None else "plaintext")
     log.info("grid service on %s (%s): %s, %d EVs per episode, %d slots, solver %s%s", address, channel, config.case,
-             config.n_evs, config.slots_per_episode, config.solver, "" if secret else " (no credentials: open)")
+             config.num_evs, config.slots_per_episode, config.solver, "" if secret else " (no credentials: open)")
     if ready is not None:
         ready.set()
     stop = asyncio.Event()

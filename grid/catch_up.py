@@ -59,7 +59,7 @@ class CatchUp:
     def _keep_closed(self, episode: int) -> None:
         """A new episode opens: keep its closed slots, and those of the last `episodes_per_round` before it."""
         self._closed[episode] = []
-        while len(self._closed) > self.config.episodes_per_round + 1:
+        while len(self._closed) > self.config.round_length + 1:
             del self._closed[min(self._closed)]
         self._late = {key: n for key, n in self._late.items() if key[1] in self._closed}
 

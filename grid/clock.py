@@ -93,7 +93,7 @@ class GridClock(Membership, Deadlines, CatchUp, SubmissionRules, Barrier):
         # Absent EVs (disconnected, or late at a deadline) stay absent until they submit or join again,
         # but for those whose round ended early: a round's first episode waits for them.
         self.members = list(self.evs)
-        if episode % self.config.episodes_per_round == 0:
+        if episode % self.config.round_length == 0:
             for ev in self.evs.values():
                 if ev.back_next_round:
                     ev.absent = ev.back_next_round = False

@@ -81,7 +81,7 @@ class Deadlines:
             self._starting_logged = now
             log.info("episode %d: %d of %d EVs joined; its first slot waits for the rest (the fleet is still "
                      "starting), %.0f s after the last to join at most", self.episode, len(self.members),
-                     self.config.n_evs, self.config.first_slot_deadline_s)
+                     self.config.num_evs, self.config.first_slot_deadline_s)
 
     def _arm_deadline(self, episode: int, slot: int) -> None:
         first = slot <= 0
@@ -97,7 +97,7 @@ class Deadlines:
             return
         if slot <= 0 and self._awaits_fleet(self.members):
             log.warning("episode %d: its first slot closes at its deadline with %d of %d EVs joined; the rest "
-                        "catch up idle when they come", episode, len(self.members), self.config.n_evs)
+                        "catch up idle when they come", episode, len(self.members), self.config.num_evs)
         self._first_deadline_passed = True
         if slot == -1 and self._batched:
             for e in self._waiting_for(set(self._batched)):

@@ -137,12 +137,12 @@ class Membership:
         self._admit(ev_id)
 
     def fleet_buses(self, ev_id: str) -> list[int]:
-        """EV K's (home, office) station buses in the fleet of `n_evs` EVs (ev_id "ev-K")."""
+        """EV K's (home, office) station buses in the fleet of `num_evs` EVs (ev_id "ev-K")."""
         m = re.fullmatch(r"ev-(\d{1,5})", ev_id)
-        if m is None or int(m.group(1)) >= self.config.n_evs:
+        if m is None or int(m.group(1)) >= self.config.num_evs:
             raise ClockError("INVALID_ARGUMENT", f"EV {ev_id!r} names no station bus and is not ev-K of the fleet's "
-                             f"EVs 0..{self.config.n_evs - 1}, so the grid cannot assign its stations")
-        fleet = FleetConfig(n_evs=self.config.n_evs, case=self.config.case, fleet_seed=self.config.fleet_seed,
+                             f"EVs 0..{self.config.num_evs - 1}, so the grid cannot assign its stations")
+        fleet = FleetConfig(num_evs=self.config.num_evs, case=self.config.case, fleet_seed=self.config.fleet_seed,
                             distinct_home_buses=self.config.distinct_home_buses)
         return ev_station_buses(self.network.station_bus_ids, fleet, int(m.group(1)))
 

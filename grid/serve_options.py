@@ -101,15 +101,15 @@ def restarted(config: GridServiceConfig, marker: Path | None) -> GridServiceConf
     update: dict[str, Any] = {"episode_record": str(marker)}
     episode = recorded_episode(marker)
     if episode is not None:
-        update["first_episode"] = episode - episode % config.episodes_per_round
+        update["first_episode"] = episode - episode % config.round_length
     return config.model_copy(update=update)
 
 
 def service_config(args: argparse.Namespace, world: EVWorldConfig) -> GridServiceConfig:
     """The service config of parsed separate `grid serve` options and the EVs' world (its battery gives
     eq. (8)'s limits, its fleet the stations each EV is given at Join)."""
-    options = (("n_evs", "num_evs"), ("slot_deadline_s", "slot_deadline_s"),
-               ("first_slot_deadline_s", "first_slot_deadline_s"), ("world_seed", "seed"), ("wire", "wire"))
+    options = (("num_evs", "num_evs"), ("slot_deadline_s", "slot_deadline_s"),
+               ("first_slot_deadline_s", "first_slot_deadline_s"), ("seed", "seed"), ("wire", "wire"))
     given = {field: getattr(args, option) for field, option in options if getattr(args, option) is not None}
     return GridServiceConfig(case=args.case, solver=args.solver, slots_per_episode=args.slots, **given,
                              **task.world_grid_settings(world))

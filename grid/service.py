@@ -50,7 +50,7 @@ class GridServicer:
         self.cert_identity = cert_identity
         self.streams = 0  # broadcast streams open now (Health)
         self._streams_of: dict[str, int] = {}  # open streams per EV
-        self.admission = Admission(world.config.n_evs)
+        self.admission = Admission(world.config.num_evs)
         self.encoder = BroadcastEncoder(prices)
 
     async def _abort(self, context: grpc.aio.ServicerContext, exc: ClockError) -> None:
@@ -79,8 +79,8 @@ class GridServicer:
         cfg = self.world.config
         return pb.JoinReply(
             case_name=self.world.network.name, station_bus_ids=self.world.network.station_bus_ids.tolist(),
-            n_evs=cfg.n_evs, slots_per_episode=cfg.slots_per_episode, slot_deadline_s=cfg.slot_deadline_s,
-            first_slot_deadline_s=cfg.first_slot_deadline_s, world_seed=cfg.world_seed, bus_ids=list(buses),
+            num_evs=cfg.num_evs, slots_per_episode=cfg.slots_per_episode, slot_deadline_s=cfg.slot_deadline_s,
+            first_slot_deadline_s=cfg.first_slot_deadline_s, seed=cfg.seed, bus_ids=list(buses),
         )
 
     def _submit(self, request: Any, ev_id: str) -> int:

@@ -50,15 +50,15 @@ class SubmissionRules:
         # A restarted grid: the fleet replays the round it was in, or, if that round had just ended,
         # goes on with the next one; it cannot be anywhere else.
         if cfg.first_episode is not None and episode not in (cfg.first_episode,
-                                                             cfg.first_episode + cfg.episodes_per_round):
+                                                             cfg.first_episode + cfg.round_length):
             raise ClockError("FAILED_PRECONDITION", f"episode {episode}: this grid was started again and opens "
                              f"episode {cfg.first_episode} (the first of the round its restart marker recorded) or "
-                             f"{cfg.first_episode + cfg.episodes_per_round} (the next round's) first")
+                             f"{cfg.first_episode + cfg.round_length} (the next round's) first")
         if cfg.first_episode is None and not cfg.resumed and episode != 0:
             raise ClockError("FAILED_PRECONDITION", f"episode {episode}: this run starts at episode 0")
-        if episode % cfg.episodes_per_round:
+        if episode % cfg.round_length:
             raise ClockError("FAILED_PRECONDITION", f"episode {episode}: a run resumes at a round's first episode "
-                             f"(a multiple of {cfg.episodes_per_round})")
+                             f"(a multiple of {cfg.round_length})")
 
     def check_episode(self, episode: int, who: str = "") -> None:
         """An episode of the run: >= 0 and, for a grid given the run config, within the run's episodes

@@ -4,7 +4,7 @@ round-NNN.json (the replies' metrics, the sha256 of the global model the round s
 the one it made) and global-round-NNN.npz (what a resumed run reads), each written whole under
 another name and renamed, so that a kill leaves no half file; metrics.csv, one row per EV and
 episode, which a resumed run rebuilds from the round files; run-config.json, the run config a
-resumed run is checked against (common.run_spec.check_resume).
+resumed run is checked against (common.saved_run_config.check_resume).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from common.files import atomic_write, numbered_files, replacing
-from common.run_spec import RUN_CONFIG_FILE, RunSpec, check_resume
+from common.run_spec import RUN_CONFIG_FILE, RunSpec
+from common.saved_run_config import check_resume
 
 METRICS_FILE = "metrics.csv"
 

@@ -15,14 +15,14 @@ from repo_paths import REPO
 from common.ev_world.config import EVWorldConfig
 
 EVS, ROUNDS, EPISODES = 3, 2, 2
-LOOP = {"learning_starts": 24, "gradient_steps_per_episode": 2}
+LOOP = {"learning_starts": 24, "gradient_steps": 2}
 BATCH = 16
 
 
 # The small run's settings on the launcher's command line. The deadlines are far above any wait an EV
 # of these runs needs on a loaded machine, so that no EV is counted idle and every run of it computes
 # the same rounds, bit for bit (FedAvg averages in EV order; each EV trains on one thread).
-SETTINGS = (f"gradient-steps={LOOP['gradient_steps_per_episode']} learning-starts={LOOP['learning_starts']} "
+SETTINGS = (f"gradient-steps={LOOP['gradient_steps']} learning-starts={LOOP['learning_starts']} "
             f"batch-size={BATCH} first-slot-deadline-s=600 slot-deadline-s=60")
 
 
@@ -64,7 +64,7 @@ def local_rewards(folder: Path, algo: str = "fedsac") -> np.ndarray:
     assert (cfg.algo, cfg.seed, cfg.num_evs, cfg.num_server_rounds, cfg.episodes_per_round, cfg.world) == (
         algo, 0, EVS, ROUNDS, EPISODES, EVWorldConfig())
     assert (cfg.gradient_steps, cfg.learning_starts, cfg.batch_size) == (
-        LOOP["gradient_steps_per_episode"], LOOP["learning_starts"], BATCH)
+        LOOP["gradient_steps"], LOOP["learning_starts"], BATCH)
     LocalEngine(cfg, folder / "local", progress=False).train()
     with (folder / "local" / "metrics.csv").open() as f:
         return np.array([float(r["sum"]) for r in csv.DictReader(f)])

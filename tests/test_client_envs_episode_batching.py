@@ -15,13 +15,13 @@ from common.ev_world.config import EVWorldConfig
 
 def _world(n: int) -> EVWorldConfig:
     base = EVWorldConfig()
-    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": n})})
+    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"num_evs": n})})
 
 
 @pytest.mark.parametrize("learn", [False, True])
 def test_batched_episode_equals_per_slot(learn):
     world = _world(6)
-    loop = LoopConfig(learning_starts=24, gradient_steps_per_episode=2)
+    loop = LoopConfig(learning_starts=24, gradient_steps=2)
     out = {}
     for batching in (False, True):
         env = FleetEnv(world, InProcessGridLink(world.fleet.case), episode_batching=batching)

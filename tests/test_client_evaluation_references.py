@@ -129,7 +129,7 @@ def test_spread_is_seeded_never_later_than_least_laxity_and_never_discharges() -
 
 def small_env(n: int = 8) -> FleetEnv:
     base = EVWorldConfig(preset="table-i")
-    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": n})})
+    world = base.model_copy(update={"fleet": base.fleet.model_copy(update={"num_evs": n})})
     return FleetEnv(world, InProcessGridLink(world.fleet.case))
 
 

@@ -123,7 +123,7 @@ def test_a_batch_gets_one_rate_per_ev_in_order_and_other_history_lengths_work() 
 
 def small_world() -> EVWorldConfig:
     base = EVWorldConfig(preset="table-i")
-    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"n_evs": 4})})
+    return base.model_copy(update={"fleet": base.fleet.model_copy(update={"num_evs": 4})})
 
 
 def test_on_a_small_fleet_the_rule_is_finite_and_no_more_anxious_than_random() -> None:

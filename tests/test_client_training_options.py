@@ -17,7 +17,7 @@ from common.run_spec import RunSpec
 
 
 def test_observe_grid_puts_the_last_broadcast_in_the_state():
-    world = world_config("table-i", fleet={"n_evs": 3}, observe_grid=True)
+    world = world_config("table-i", fleet={"num_evs": 3}, observe_grid=True)
     env = FleetEnv(world, InProcessGridLink())
     lay = env.layout
     obs = env.reset(seed=1)
@@ -34,7 +34,7 @@ def test_observe_grid_puts_the_last_broadcast_in_the_state():
 
 
 def test_observe_grid_refuses_episode_batching():
-    world = world_config(fleet={"n_evs": 2}, observe_grid=True)
+    world = world_config(fleet={"num_evs": 2}, observe_grid=True)
     with pytest.raises(ValueError, match="episode batching"):
         FleetEnv(world, InProcessGridLink(), episode_batching=True)
     with pytest.raises(ValidationError, match="observe-grid"):
@@ -42,7 +42,7 @@ def test_observe_grid_refuses_episode_batching():
 
 
 def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
-    world = world_config("table-i", fleet={"n_evs": 2})
+    world = world_config("table-i", fleet={"num_evs": 2})
     cfg = RunSpec(algo="sac-marl", world="table-i", num_evs=2, idle_band=0.05, batch_size=16)
     assert cfg.world_config() == world
     agent = make_agent(run_agent_config(cfg), [0, 1], seed=0)
@@ -53,7 +53,7 @@ def test_the_idle_band_sends_zero_and_replay_keeps_the_policys_action():
     sent: list[np.ndarray] = []
     step = env.step
     env.step = lambda a: (sent.append(np.asarray(a).copy()), step(a))[1]  # record what the EVs request
-    loop = LoopConfig(learning_starts=1, gradient_steps_per_episode=0)
+    loop = LoopConfig(learning_starts=1, gradient_steps=0)
     run_episode(env, agent, 0, 0, grid_reward=True, learn=True, loop=loop)  # warm-up: uniform random actions
     stored = agent.replay.state_dict()
     actions = stored["actions"].numpy()[:, :24, 0].T  # (24 slots, 2 EVs): what the policy chose

@@ -91,7 +91,7 @@ def _expected_anxiety(env: FleetEnv, soc_path: np.ndarray, judged: str) -> tuple
 @pytest.mark.parametrize("judged", ["slot-start", "slot-end"])
 def test_anxiety_judged_at_slot_start_or_end(grid, judged):
     env = FleetEnv(world_config("table-i", prices=SYNTH, reward={"anxiety_judged": judged},
-                                fleet={"n_evs": 6}), grid=grid)
+                                fleet={"num_evs": 6}), grid=grid)
     env.reset(seed=3)
     soc = [env._soc.copy()]
     got_ta, got_ra = [], []
@@ -108,7 +108,7 @@ def test_anxiety_judged_at_slot_start_or_end(grid, judged):
 
 
 def test_carried_day_continues_soc_and_the_overnight_session(grid):
-    env = FleetEnv(world_config("paper", prices=SYNTH, fleet={"n_evs": 5}), grid=grid)
+    env = FleetEnv(world_config("paper", prices=SYNTH, fleet={"num_evs": 5}), grid=grid)
     env.reset(seed=1, options={"scenario": OneDay("test", date=env.split.test[0])})
     with pytest.raises(RuntimeError, match="continues one that has ended"):
         env.reset(seed=2, options={"carry": True})

@@ -17,7 +17,7 @@ def test_paper_defaults():
     assert [k.beta1_range for k in c.drivers.kinds] == [(0.85, 0.95), (0.85, 0.9), (0.9, 0.95)]
     assert [k.trip_hours_range for k in c.drivers.kinds] == [(1, 4), (1, 2), (2, 4)]
     assert c.drivers.kind_ratio == (3, 1, 1) and c.drivers.beta2_clip == (6, 12)
-    assert c.prices.history_hours == 48 and c.prices.n_test_days == 100 and c.fleet.n_evs == 30
+    assert c.prices.history_hours == 48 and c.prices.n_test_days == 100 and c.fleet.num_evs == 30
 
 
 @pytest.mark.parametrize(
@@ -30,7 +30,7 @@ def test_paper_defaults():
         (lambda: PriceConfig(history_hours=0), "history_hours"),
         (lambda: PriceConfig(source="nowhere"), "source"),
         (lambda: EVWorldConfig.model_validate({"battery": {"eta_d": "x"}}), "battery.eta_d"),
-        (lambda: EVWorldConfig.model_validate({"fleet": {"n_evs": 0}}), "fleet.n_evs"),
+        (lambda: EVWorldConfig.model_validate({"fleet": {"num_evs": 0}}), "fleet.num_evs"),
         (lambda: BatteryConfig(typo_field=1), "typo_field"),
     ],
 )

@@ -77,23 +77,23 @@ def daily_energy_max(h: int, loss_charge: float = 0.0) -> float:
     return e_c * (net + d) - e_d * d
 
 
-def sigma_g_range(n_evs: int = N_EVS, loss_charge: float = 0.0, loss_discharge: float = 0.0) -> tuple[float, float]:
+def sigma_g_range(num_evs: int = N_EVS, loss_charge: float = 0.0, loss_discharge: float = 0.0) -> tuple[float, float]:
     _, _, p_lo, p_hi, _, _ = _battery()
-    return n_evs * p_lo * (1.0 + loss_discharge), n_evs * p_hi * (1.0 + loss_charge)
+    return num_evs * p_lo * (1.0 + loss_discharge), num_evs * p_hi * (1.0 + loss_charge)
 
 
-def sigma_g_loose_bound(n_evs: int = N_EVS, loss_charge: float = 0.0, loss_discharge: float = 0.0) -> float:
+def sigma_g_loose_bound(num_evs: int = N_EVS, loss_charge: float = 0.0, loss_discharge: float = 0.0) -> float:
     """Step 2: (hi - lo) / 2."""
-    lo, hi = sigma_g_range(n_evs, loss_charge, loss_discharge)
+    lo, hi = sigma_g_range(num_evs, loss_charge, loss_discharge)
     return (hi - lo) / 2.0
 
 
-def sigma_g_bound(n_evs: int = N_EVS, max_driving_h: int = SLOTS_PER_DAY, loss_charge: float = 0.0,
+def sigma_g_bound(num_evs: int = N_EVS, max_driving_h: int = SLOTS_PER_DAY, loss_charge: float = 0.0,
                   loss_discharge: float = 0.0) -> float:
     """Steps 3-5: sqrt((hi - mu)(mu - lo)) with mu the energy balance's largest mean power."""
-    lo, hi = sigma_g_range(n_evs, loss_charge, loss_discharge)
+    lo, hi = sigma_g_range(num_evs, loss_charge, loss_discharge)
     energy = max(daily_energy_max(h, loss_charge) for h in range(max_driving_h + 1))
-    mu = min(n_evs * energy / SLOTS_PER_DAY, (hi + lo) / 2.0)
+    mu = min(num_evs * energy / SLOTS_PER_DAY, (hi + lo) / 2.0)
     return math.sqrt((hi - mu) * (mu - lo))
 
 

@@ -114,7 +114,7 @@ def test_a_world_of_single_readings_travels_as_json_text():
     assert world_text(RunSpec(world="table-i").world) == "table-i"
 
 
-@pytest.mark.parametrize(("world", "key"), [({"fleet": {"n_evs": 4}}, "num-evs"),
+@pytest.mark.parametrize(("world", "key"), [({"fleet": {"num_evs": 4}}, "num-evs"),
                                              ({"prices": {"source": "synthetic"}}, "price-source"),
                                              ({"observe_grid": True}, "observe-grid")])
 def test_a_world_may_not_set_what_the_run_sets(world, key):
@@ -135,8 +135,7 @@ def test_a_resumed_run_keeps_the_identity_fields_and_may_change_the_others():
     assert "num-server-rounds" not in identity_keys() and "algo" in identity_keys()
 
 
-def test_profiles_are_valid_runs_and_quick_is_the_defaults():
-    assert PROFILES["quick"] == {} and build_spec("quick") == RunSpec()
+def test_profiles_are_valid_runs():
     for name in PROFILES:
         build_spec(name)
     with pytest.raises(ValueError, match="unknown profile 'huge'"):

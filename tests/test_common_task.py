@@ -24,7 +24,7 @@ def test_every_algorithm_gets_its_agent_with_the_world_s_shapes(algo: str) -> No
     assert (agent.obs_dim, agent.act_dim, agent.action_low, agent.action_high) == (53, 1, -0.2, 1.0)
     assert getattr(agent, "init_alpha", 0.05) == 0.05  # SAC's temperature; DDPG and TD3 have none
     loop = LoopConfig(**task.loop_settings(run))
-    assert (loop.gradient_steps_per_episode, loop.learning_starts) == (run.gradient_steps, run.learning_starts)
+    assert (loop.gradient_steps, loop.learning_starts) == (run.gradient_steps, run.learning_starts)
 
 
 def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
@@ -32,9 +32,9 @@ def test_the_grid_and_the_evs_agree_on_the_fleet_of_a_run() -> None:
     EV's own world puts it (what client.rounds.check_same_stations checks in a real run)."""
     run = RunSpec(num_evs=6, fleet_seed=5, seed=2, world="alternative")
     world = run.world_config()
-    assert (world.fleet.n_evs, world.fleet.fleet_seed, world.preset) == (6, 5, "alternative")
+    assert (world.fleet.num_evs, world.fleet.fleet_seed, world.preset) == (6, 5, "alternative")
     grid_cfg = GridServiceConfig(**task.grid_settings(run))
-    assert (grid_cfg.n_evs, grid_cfg.world_seed, grid_cfg.fleet_seed) == (6, 2, 5)
+    assert (grid_cfg.num_evs, grid_cfg.seed, grid_cfg.fleet_seed) == (6, 2, 5)
     grid = GridClock(load_case(world.fleet.case), grid_cfg, None)
     env = FleetEnv(world, InProcessGridLink(world.fleet.case))
     evs = [[int(env.station_bus_ids[env.home[k]]), int(env.station_bus_ids[env.office[k]])] for k in range(6)]
@@ -64,8 +64,7 @@ def test_every_run_setting_of_an_agent_field_reaches_the_agents_and_the_loop() -
         for name in shared:
             run = RunSpec(algo="fedsac" if cls is SACConfig else "ddpg-marl", **{name: other_value(name)})
             assert getattr(parse_agent_config(task.agent_settings(run)), name) == getattr(run, name), name
-    loop_fields = {"gradient_steps": "gradient_steps_per_episode"} | {
-        n: n for n in set(RunSpec.model_fields) & set(LoopConfig.model_fields)}
-    for name, field in loop_fields.items():
+    assert set(LoopConfig.model_fields) <= set(RunSpec.model_fields)  # each loop setting is a run setting by name
+    for name in LoopConfig.model_fields:
         run = RunSpec(**{name: other_value(name)})
-        assert getattr(LoopConfig(**task.loop_settings(run)), field) == getattr(run, name), name
+        assert getattr(LoopConfig(**task.loop_settings(run)), name) == getattr(run, name), name

@@ -17,7 +17,7 @@ DAYS = 2
 
 @pytest.fixture(scope="module")
 def env() -> FleetEnv:
-    return FleetEnv(world_config("table-i", fleet={"n_evs": 6}), InProcessGridLink())
+    return FleetEnv(world_config("table-i", fleet={"num_evs": 6}), InProcessGridLink())
 
 
 def _first_test_day(env: FleetEnv, k: int = 0):
@@ -68,7 +68,7 @@ def test_coordination_lowers_the_grid_penalty(env: FleetEnv) -> None:
 def test_a_continuous_test_plans_each_day_from_where_the_plan_left_the_fleet() -> None:
     """test_protocol 'continuous': day k's plan starts from the SoC day k - 1's plan ended with, and the
     schedule beats the references over the days it carries."""
-    env = FleetEnv(world_config("paper", fleet={"n_evs": 6}), InProcessGridLink())
+    env = FleetEnv(world_config("paper", fleet={"num_evs": 6}), InProcessGridLink())
     assert env.config.test_protocol == "continuous"
     policy = ClairvoyantPolicy(env, sweeps=2)
     starts, ends = [], []
@@ -86,7 +86,7 @@ def test_a_continuous_test_plans_each_day_from_where_the_plan_left_the_fleet() -
 
 
 def test_refuses_what_it_does_not_model() -> None:
-    slot_end = FleetEnv(world_config("table-i", fleet={"n_evs": 2}, reward={"anxiety_judged": "slot-end"}),
+    slot_end = FleetEnv(world_config("table-i", fleet={"num_evs": 2}, reward={"anxiety_judged": "slot-end"}),
                         InProcessGridLink())
     slot_end.reset(seed=1)
     with pytest.raises(ValueError, match="slot start"):

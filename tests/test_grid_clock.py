@@ -17,7 +17,7 @@ SECRET = b"0123456789abcdef-test-secret"
 
 
 def make_world(net74, **overrides) -> GridClock:
-    cfg = GridServiceConfig(**{"n_evs": 3, "slots_per_episode": 4, "slot_deadline_s": 0.2,
+    cfg = GridServiceConfig(**{"num_evs": 3, "slots_per_episode": 4, "slot_deadline_s": 0.2,
                                "first_slot_deadline_s": 0.5, **overrides})
     return GridClock(net74, cfg, SECRET)
 
@@ -196,7 +196,7 @@ def test_a_fresh_grid_starts_at_the_first_episode_named_then_keeps_the_clock(net
 
 def test_between_episodes_a_dropped_connection_is_absent_a_clean_leave_is_waited_for(net74):
     async def scenario():
-        world = make_world(net74, n_evs=2)
+        world = make_world(net74, num_evs=2)
         evs = joined(world, 2, connected=True)
         for slot in range(4):
             for e, tok in evs:
@@ -485,7 +485,7 @@ def test_each_ev_that_joins_gives_a_starting_fleet_a_fresh_first_slot_deadline(n
     """The first slot waits while EVs keep joining (a fleet still starting), one full deadline after the
     last; an EV that joins again gives none."""
     async def scenario():
-        world = make_world(net74, n_evs=4, first_slot_deadline_s=0.6)
+        world = make_world(net74, num_evs=4, first_slot_deadline_s=0.6)
         (a, a_tok), = joined(world, 1)
         world.submit(a, a_tok, 0, [(0, world.evs[a].bus_ids[0], 0.0)])
         t0 = asyncio.get_running_loop().time()
@@ -530,7 +530,7 @@ def test_an_ev_refused_mid_round_is_waited_for_at_the_next_rounds_first_episode(
     it, and the next round's first episode waits for the fresh ClientApp that joins for it. A stream that
     just drops is a vanished EV, not waited for (test_grid_service)."""
     async def scenario(refused: bool) -> bool:
-        world = make_world(net74, n_evs=2, episodes_per_round=2, first_slot_deadline_s=5.0)
+        world = make_world(net74, num_evs=2, episodes_per_round=2, first_slot_deadline_s=5.0)
         evs = joined(world, 2, connected=True)
         (e0, t0), (e1, t1) = evs
         bus = {e: world.evs[e].bus_ids[0] for e, _ in evs}
@@ -565,7 +565,7 @@ def test_a_slot_solves_the_same_bits_whichever_order_the_evs_joined_in(net74):
     powers = rng.uniform(-0.005, 0.03, size=(4, len(ids)))  # four slots
 
     async def solve(order: list[str]):
-        world = make_world(net74, n_evs=len(order))
+        world = make_world(net74, num_evs=len(order))
         heard: list = []
         for e in order:
             world.join(e, [2 + 2 * (ids.index(e) % 2), 40], ev_token(SECRET, e))  # two EVs a bus

@@ -99,7 +99,7 @@ def test_a_stalled_grid_does_not_count_the_stall_against_an_open_slot(net74):
     0.2 s deadline, waits for ev-1, whose submission is read 0.05 s after the loop runs again: it is
     counted, not refused as stale (the deadline's timer, due during the stall, would otherwise fire first)."""
     async def scenario() -> tuple[list[str], list[ClockError]]:
-        cfg = GridServiceConfig(n_evs=2, slots_per_episode=4, slot_deadline_s=0.2, first_slot_deadline_s=0.5)
+        cfg = GridServiceConfig(num_evs=2, slots_per_episode=4, slot_deadline_s=0.2, first_slot_deadline_s=0.5)
         world = GridClock(net74, cfg, SECRET)
         for i, ev in enumerate(("ev-0", "ev-1")):
             world.join(ev, [2 + 2 * i, 40], ev_token(SECRET, ev))

@@ -203,7 +203,7 @@ def test_the_server_app_restarts_its_grid_and_the_run_ends_where_an_uninterrupte
 
     run = flwr_sim_run(tmp_path, EVS, {
         "num-server-rounds": ROUNDS, "episodes-per-round": EPISODES, "num-evs": EVS, "batch-size": BATCH,
-        "learning-starts": LOOP["learning_starts"], "gradient-steps": LOOP["gradient_steps_per_episode"],
+        "learning-starts": LOOP["learning_starts"], "gradient-steps": LOOP["gradient_steps"],
         "grid-spawn": True, "grid-address": f"127.0.0.1:{grid_port}", "first-slot-deadline-s": 150.0,
         "out-dir": str(tmp_path / "server"), "state-dir": str(tmp_path / "state"),
     }, during=lambda: kill_the_grid_in(f"127.0.0.1:{grid_port}", EPISODES, killed))

@@ -83,8 +83,8 @@ def test_serve_command_and_its_parser_agree():
     from grid.service_config import GridServiceConfig
     from grid.spawn import serve_command
 
-    config = GridServiceConfig(case="case33bw", solver="ipopt", n_evs=7, slots_per_episode=48, slot_deadline_s=2.5,
-                               first_slot_deadline_s=40.0, world_seed=3)
+    config = GridServiceConfig(case="case33bw", solver="ipopt", num_evs=7, slots_per_episode=48, slot_deadline_s=2.5,
+                               first_slot_deadline_s=40.0, seed=3)
     cmd = serve_command(config, port=50999, host="0.0.0.0", world="paper")
     assert cmd[1:5] == ["-m", "fedv2g", "grid", "serve"]
     parser = argparse.ArgumentParser()
@@ -116,7 +116,7 @@ def test_the_grid_of_a_run_reads_the_run_config_as_the_evs_do():
     assert (args.host, args.port, args.secret_file) == ("0.0.0.0", 50777, None)
     config, world = serve_settings(args)
     assert config == GridServiceConfig(solver="ipopt", **task.grid_settings(run))
-    assert (config.n_evs, config.world_seed, config.slot_deadline_s) == (4, 7, 1.5)
+    assert (config.num_evs, config.seed, config.slot_deadline_s) == (4, 7, 1.5)
     assert world == run.world_config() and world.preset == "alternative"
     # named as the run's fields are, in their order, whichever spelling was given
     with pytest.raises(ValueError, match="^--num-evs, --seed: the run config"):

@@ -281,7 +281,7 @@ def test_the_grid_assigns_an_evs_stations_and_the_ev_never_reads_the_case(servic
     from grid.physics.network import load_case
 
     stations = load_case("case74ds").station_bus_ids
-    world = world_config("table-i", fleet={"n_evs": 2})
+    world = world_config("table-i", fleet={"num_evs": 2})
 
     def no_case(*args, **kwargs):
         raise AssertionError("the EV read the MATPOWER case")

@@ -1,4 +1,5 @@
-"""Pydantic configs of the learning agents, one model per algorithm (defaults = the paper's §IV.A).
+"""Pydantic configs of the learning agents, one model per algorithm (defaults = the paper's §IV.A; those of the
+run's settings are the run spec's, common.run_spec.RunSpec).
 
 The shape fields (obs_dim, act_dim, action_low, action_high) default to the spaces of the default world
 (common.ev_world.spaces); a run on another world passes its own (`space_fields`).
@@ -19,11 +20,13 @@ from pydantic import BaseModel, ConfigDict, Field, PositiveInt, TypeAdapter, mod
 from common import task
 from common.ev_world.config import EVWorldConfig
 from common.ev_world.spaces import space_fields, world_spaces
-from common.run_spec import RunSpec
+from common.run_spec import RunSpec, levels_of
 
 PAPER_ACTOR_HIDDEN: tuple[int, ...] = (128, 128, 128, 128)
 PAPER_CRITIC_HIDDEN: tuple[int, ...] = (128, 128, 128)
 _DEFAULT_SHAPES = space_fields(*world_spaces(EVWorldConfig()))  # one EV of the default (paper) world
+# The run settings an agent holds: their defaults are the run spec's (the paper's; common.task.agent_settings).
+_RUN = RunSpec.model_fields
 
 
 class _AgentConfigBase(BaseModel):
@@ -46,33 +49,37 @@ class _AgentConfigBase(BaseModel):
         PAPER_CRITIC_HIDDEN, min_length=1, description="Critic hidden layer widths (paper: 3 x 128, ReLU)."
     )
     idle_band: float = Field(
-        0.0, ge=0.0, lt=0.2,
+        _RUN["idle_band"].default, ge=0.0, lt=0.2,
         description="The EV's controller requests no power (a = 0, eq. (16)'s idle case) when the policy's action "
         "lies within this distance of 0; beyond the paper. A squashed Gaussian never outputs 0 exactly, and any "
         "other request pays eq. (16)'s full charger's or discharger's penalty; replay keeps the policy's action.")
     deadline_guard: bool = Field(
-        False, description="The EV's controller requests a_max whatever the policy chose where it cannot wait this "
-        "slot and still reach SoC^d by its anxiety onset (least laxity's test, common.ev_world.deadline): a shield "
-        "an EV "
+        _RUN["deadline_guard"].default,
+        description="The EV's controller requests a_max whatever the policy chose where it cannot wait this slot "
+        "and still reach SoC^d by its anxiety onset (least laxity's test, common.ev_world.deadline): a shield an EV "
         "computes from its own observation, beyond the paper. The learner then chooses only where there is slack; "
         "replay keeps the policy's action, as for the idle band (the guard is part of the EV's response to it).")
     history_hours: int | None = Field(None, ge=1, description="The state's price history, where the guard reads "
                                       "it (None: the state's width less its 5 EV values).")
     slot_hours: float = Field(1.0, gt=0.0, description="The slot's length in hours, where the guard reads it.")
     critic_layer_norm: bool = Field(
-        False, description="LayerNorm (no affine parameters) before each hidden ReLU of the critics: a regularised "
+        _RUN["critic_layer_norm"].default,
+        description="LayerNorm (no affine parameters) before each hidden ReLU of the critics: a regularised "
         "critic (RLPD, CrossQ), beyond the paper; the federated weights are the same arrays either way.")
-    gamma: float = Field(0.99, ge=0.0, le=1.0, description="Discount factor gamma (paper: 0.99).")
+    gamma: float = Field(_RUN["gamma"].default, ge=0.0, le=1.0, description="Discount factor gamma (paper: 0.99).")
     tau: float = Field(
-        0.005,
+        _RUN["tau"].default,
         gt=0.0,
         le=1.0,
         description="Soft target update rate tau: target <- tau*online + (1-tau)*target.",
     )
-    actor_lr: float = Field(1e-4, gt=0.0, description="Actor Adam learning rate delta_pi (paper: 1e-4).")
-    critic_lr: float = Field(3e-4, gt=0.0, description="Critic Adam learning rate delta_Q (paper: 3e-4).")
+    actor_lr: float = Field(_RUN["actor_lr"].default, gt=0.0,
+                            description="Actor Adam learning rate delta_pi (paper: 1e-4).")
+    critic_lr: float = Field(_RUN["critic_lr"].default, gt=0.0,
+                             description="Critic Adam learning rate delta_Q (paper: 3e-4).")
     buffer_size: int = Field(10_000, gt=0, description="Replay buffer capacity per agent (paper: 10,000).")
-    batch_size: int = Field(512, gt=0, description="Mini-batch size per agent and update (paper: 512).")
+    batch_size: int = Field(_RUN["batch_size"].default, gt=0,
+                            description="Mini-batch size per agent and update (paper: 512).")
 
     @model_validator(mode="after")
     def _bounds_ordered(self) -> _AgentConfigBase:
@@ -86,7 +93,8 @@ class SACConfig(_AgentConfigBase):
 
     algo: Literal["sac"] = Field("sac", description="Algorithm tag.")
     alpha_lr: float = Field(2e-4, gt=0.0, description="Temperature Adam learning rate delta_alpha (2e-4).")
-    init_alpha: float = Field(1.0, gt=0.0, description="Initial temperature alpha (SB3/CleanRL default 1).")
+    init_alpha: float = Field(_RUN["init_alpha"].default, gt=0.0,
+                              description="Initial temperature alpha (SB3/CleanRL default 1).")
     target_entropy: float | None = Field(
         None, description="Target entropy H of Eq. (23); None means -act_dim (the SAC paper's heuristic)."
     )
@@ -129,7 +137,6 @@ class TD3Config(_AgentConfigBase):
     policy_delay: int = Field(2, ge=1, description="Critic updates per actor (and target) update.")
 
 
-PAPER_LEVELS: tuple[float, ...] = (-0.2, 0.0, 0.5, 1.0)  # a_min, idle, half and full charge of §IV.A's range
 
 
 class DiscreteSACConfig(_AgentConfigBase):
@@ -139,18 +146,20 @@ class DiscreteSACConfig(_AgentConfigBase):
     policy can make with certainty, where a squashed Gaussian never outputs 0 exactly."""
 
     algo: Literal["sac-discrete"] = Field("sac-discrete", description="Algorithm tag.")
-    levels: tuple[float, ...] = Field(PAPER_LEVELS, min_length=2,
+    levels: tuple[float, ...] = Field(levels_of(_RUN["action_levels"].default), min_length=2,
                                       description="The charging rates the policy chooses from, increasing, 0 among "
                                       "them, within [action_low, action_high].")
     alpha_lr: float = Field(2e-4, gt=0.0, description="Temperature Adam learning rate delta_alpha (2e-4).")
-    init_alpha: float = Field(1.0, gt=0.0, description="Initial temperature alpha.")
+    init_alpha: float = Field(_RUN["init_alpha"].default, gt=0.0, description="Initial temperature alpha.")
     target_entropy_scale: float = Field(
-        0.3, gt=0.0, le=1.0, description="Target entropy H of Eq. (23) as a fraction of the uniform policy's, "
-        "log K (CleanRL's sac_atari: 0.89)")
+        _RUN["target_entropy_scale"].default, gt=0.0, le=1.0,
+        description="Target entropy H of Eq. (23) as a fraction of the uniform policy's, log K (CleanRL's "
+        "sac_atari: 0.89)")
 
     ev_phase: bool = Field(
-        False, description="Each agent's own fixed random phase, a number in [0, 1) from (seed, agent id), as one "
-        "more input of its actor and critics: one averaged policy can then put EVs in the same state into "
+        _RUN["ev_phase"].default,
+        description="Each agent's own fixed random phase, a number in [0, 1) from (seed, agent id), as one more "
+        "input of its actor and critics: one averaged policy can then put EVs in the same state into "
         "different slots (beyond the paper).")
 
     @property

@@ -86,10 +86,10 @@ class FleetEnv:
         self.prices = prices if prices is not None else load_prices(cfg.prices)
         self.price_source = "synthetic" if self.prices.report.synthetic else "isone"
         self.split = split_weekdays(self.prices, cfg.prices, episode_days=SPLIT_EPISODE_DAYS)
-        n_fleet = cfg.fleet.n_evs
+        n_fleet = cfg.fleet.num_evs
         self.ev_indices = np.arange(n_fleet) if ev_indices is None else np.asarray(ev_indices, dtype=np.int64)
         if self.ev_indices.size == 0 or self.ev_indices.min() < 0 or self.ev_indices.max() >= n_fleet:
-            raise ValueError(f"ev_indices {self.ev_indices.tolist()} must lie in [0, fleet.n_evs = {n_fleet})")
+            raise ValueError(f"ev_indices {self.ev_indices.tolist()} must lie in [0, fleet.num_evs = {n_fleet})")
         self.n = int(self.ev_indices.size)
         self.station_bus_ids = np.asarray(self.grid.station_bus_ids, dtype=np.int64)
         home, office = assign_buses(self.station_bus_ids, cfg.fleet)

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
 
 class _Frozen(BaseModel):
@@ -218,7 +218,9 @@ class DriverConfig(_Frozen):
 class FleetConfig(_Frozen):
     """The fleet on the network."""
 
-    n_evs: int = Field(30, ge=1, le=10_000, description="Number of EVs (paper: 30).")
+    # also read as `n_evs`, its key in the config files of older runs (the committed results among them)
+    num_evs: int = Field(30, ge=1, le=10_000, validation_alias=AliasChoices("num_evs", "n_evs"),
+                         description="Number of EVs (paper: 30).")
     case: str = Field("case74ds", min_length=1, description="Grid case name for grid.physics.network.load_case.")
     fleet_seed: int = Field(0, description="Seed of the fixed per-EV draws: home and office buses.")
     distinct_home_buses: bool = Field(

@@ -34,10 +34,10 @@ from common.ev_world.config import DriverConfig, DriverKind, FleetConfig
 IntArray = NDArray[np.int64]
 
 
-def kind_of_ev(n_evs: int, cfg: DriverConfig) -> IntArray:
+def kind_of_ev(num_evs: int, cfg: DriverConfig) -> IntArray:
     """Kind index of EV 0..n-1: the ratio's pattern repeated (3:1:1 -> 0,0,0,1,2,0,0,0,1,2,...)."""
     pattern = np.repeat(np.arange(len(cfg.kind_ratio)), cfg.kind_ratio)
-    return pattern[np.arange(n_evs) % pattern.size].astype(np.int64)
+    return pattern[np.arange(num_evs) % pattern.size].astype(np.int64)
 
 
 def assign_buses(station_bus_ids: NDArray[np.integer], fleet: FleetConfig) -> tuple[IntArray, IntArray]:
@@ -45,7 +45,7 @@ def assign_buses(station_bus_ids: NDArray[np.integer], fleet: FleetConfig) -> tu
 
     Home stations are distinct while there are enough stations (distinct_home_buses).
     """
-    n_st, n = len(station_bus_ids), fleet.n_evs
+    n_st, n = len(station_bus_ids), fleet.num_evs
     if n_st < 2:
         raise ValueError(f"need at least 2 charging-station buses for home and office, got {n_st}")
     rng = np.random.default_rng([fleet.fleet_seed, 0xB05])

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17\x63ommon/proto/grid.proto\x12\x0e\x66\x65\x64v2g.grid.v1\"<\n\x0bJoinRequest\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\x0f\n\x07\x62us_ids\x18\x02 \x03(\x05\x12\r\n\x05token\x18\x03 \x01(\t\"\xbe\x01\n\tJoinReply\x12\x11\n\tcase_name\x18\x01 \x01(\t\x12\x17\n\x0fstation_bus_ids\x18\x02 \x03(\x05\x12\r\n\x05n_evs\x18\x03 \x01(\x05\x12\x19\n\x11slots_per_episode\x18\x04 \x01(\x05\x12\x17\n\x0fslot_deadline_s\x18\x05 \x01(\x01\x12\x12\n\nworld_seed\x18\x06 \x01(\x04\x12\x0f\n\x07\x62us_ids\x18\x07 \x03(\x05\x12\x1d\n\x15\x66irst_slot_deadline_s\x18\x08 \x01(\x01\"<\n\nSlotAction\x12\x0c\n\x04slot\x18\x01 \x01(\x05\x12\x0e\n\x06\x62us_id\x18\x02 \x01(\x05\x12\x10\n\x08power_mw\x18\x03 \x01(\x01\"y\n\nSubmission\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\r\n\x05token\x18\x02 \x01(\t\x12\x0f\n\x07\x65pisode\x18\x03 \x01(\x03\x12+\n\x07\x61\x63tions\x18\x04 \x03(\x0b\x32\x1a.fedv2g.grid.v1.SlotAction\x12\x0f\n\x07leaving\x18\x05 \x01(\x08\"0\n\x0bSubmitReply\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x02 \x01(\x05\"0\n\x10SubscribeRequest\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\r\n\x05token\x18\x02 \x01(\t\"\xc0\x01\n\tBroadcast\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x0c\n\x04slot\x18\x02 \x01(\x05\x12\x0c\n\x04g_mw\x18\x03 \x01(\x01\x12\x0e\n\x06g_i_mw\x18\x04 \x01(\x01\x12\r\n\x05price\x18\x05 \x01(\x01\x12\x0f\n\x07\x63ounted\x18\x06 \x03(\t\x12\x0c\n\x04idle\x18\x07 \x03(\t\x12\x10\n\x08v_min_pu\x18\x08 \x01(\x01\x12\x10\n\x08v_max_pu\x18\t \x01(\x01\x12\x10\n\x08\x66\x65\x61sible\x18\n \x01(\x08\x12\x12\n\nprice_date\x18\x0b \x01(\t\"!\n\x0e\x45pisodeRequest\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\"Q\n\x0b\x45pisodeInfo\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x12\n\nfirst_date\x18\x02 \x01(\t\x12\x0e\n\x06n_days\x18\x03 \x01(\x05\x12\r\n\x05price\x18\x04 \x03(\x01\"\x0f\n\rHealthRequest\"\xaa\x01\n\x0bHealthReply\x12\x0e\n\x06status\x18\x01 \x01(\t\x12\x0f\n\x07\x65pisode\x18\x02 \x01(\x03\x12\x0c\n\x04slot\x18\x03 \x01(\x05\x12\x0e\n\x06joined\x18\x04 \x01(\x05\x12\x14\n\x0csolve_ms_p50\x18\x05 \x01(\x01\x12\x11\n\tconnected\x18\x06 \x01(\x05\x12\x0f\n\x07streams\x18\x07 \x01(\x05\x12\x0f\n\x07refused\x18\x08 \x01(\x03\x12\x11\n\ttarpitted\x18\t \x01(\x03\x32\xa9\x03\n\x04Grid\x12>\n\x04Join\x12\x1b.fedv2g.grid.v1.JoinRequest\x1a\x19.fedv2g.grid.v1.JoinReply\x12\x41\n\x06Submit\x12\x1a.fedv2g.grid.v1.Submission\x1a\x1b.fedv2g.grid.v1.SubmitReply\x12\x44\n\x07Session\x12\x1a.fedv2g.grid.v1.Submission\x1a\x19.fedv2g.grid.v1.Broadcast(\x01\x30\x01\x12J\n\tSubscribe\x12 .fedv2g.grid.v1.SubscribeRequest\x1a\x19.fedv2g.grid.v1.Broadcast0\x01\x12\x46\n\x07\x45pisode\x12\x1e.fedv2g.grid.v1.EpisodeRequest\x1a\x1b.fedv2g.grid.v1.EpisodeInfo\x12\x44\n\x06Health\x12\x1d.fedv2g.grid.v1.HealthRequest\x1a\x1b.fedv2g.grid.v1.HealthReplyb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17\x63ommon/proto/grid.proto\x12\x0e\x66\x65\x64v2g.grid.v1\"<\n\x0bJoinRequest\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\x0f\n\x07\x62us_ids\x18\x02 \x03(\x05\x12\r\n\x05token\x18\x03 \x01(\t\"\xba\x01\n\tJoinReply\x12\x11\n\tcase_name\x18\x01 \x01(\t\x12\x17\n\x0fstation_bus_ids\x18\x02 \x03(\x05\x12\x0f\n\x07num_evs\x18\x03 \x01(\x05\x12\x19\n\x11slots_per_episode\x18\x04 \x01(\x05\x12\x17\n\x0fslot_deadline_s\x18\x05 \x01(\x01\x12\x0c\n\x04seed\x18\x06 \x01(\x04\x12\x0f\n\x07\x62us_ids\x18\x07 \x03(\x05\x12\x1d\n\x15\x66irst_slot_deadline_s\x18\x08 \x01(\x01\"<\n\nSlotAction\x12\x0c\n\x04slot\x18\x01 \x01(\x05\x12\x0e\n\x06\x62us_id\x18\x02 \x01(\x05\x12\x10\n\x08power_mw\x18\x03 \x01(\x01\"y\n\nSubmission\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\r\n\x05token\x18\x02 \x01(\t\x12\x0f\n\x07\x65pisode\x18\x03 \x01(\x03\x12+\n\x07\x61\x63tions\x18\x04 \x03(\x0b\x32\x1a.fedv2g.grid.v1.SlotAction\x12\x0f\n\x07leaving\x18\x05 \x01(\x08\"0\n\x0bSubmitReply\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x10\n\x08\x61\x63\x63\x65pted\x18\x02 \x01(\x05\"0\n\x10SubscribeRequest\x12\r\n\x05\x65v_id\x18\x01 \x01(\t\x12\r\n\x05token\x18\x02 \x01(\t\"\xc0\x01\n\tBroadcast\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x0c\n\x04slot\x18\x02 \x01(\x05\x12\x0c\n\x04g_mw\x18\x03 \x01(\x01\x12\x0e\n\x06g_i_mw\x18\x04 \x01(\x01\x12\r\n\x05price\x18\x05 \x01(\x01\x12\x0f\n\x07\x63ounted\x18\x06 \x03(\t\x12\x0c\n\x04idle\x18\x07 \x03(\t\x12\x10\n\x08v_min_pu\x18\x08 \x01(\x01\x12\x10\n\x08v_max_pu\x18\t \x01(\x01\x12\x10\n\x08\x66\x65\x61sible\x18\n \x01(\x08\x12\x12\n\nprice_date\x18\x0b \x01(\t\"!\n\x0e\x45pisodeRequest\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\"Q\n\x0b\x45pisodeInfo\x12\x0f\n\x07\x65pisode\x18\x01 \x01(\x03\x12\x12\n\nfirst_date\x18\x02 \x01(\t\x12\x0e\n\x06n_days\x18\x03 \x01(\x05\x12\r\n\x05price\x18\x04 \x03(\x01\"\x0f\n\rHealthRequest\"\xaa\x01\n\x0bHealthReply\x12\x0e\n\x06status\x18\x01 \x01(\t\x12\x0f\n\x07\x65pisode\x18\x02 \x01(\x03\x12\x0c\n\x04slot\x18\x03 \x01(\x05\x12\x0e\n\x06joined\x18\x04 \x01(\x05\x12\x14\n\x0csolve_ms_p50\x18\x05 \x01(\x01\x12\x11\n\tconnected\x18\x06 \x01(\x05\x12\x0f\n\x07streams\x18\x07 \x01(\x05\x12\x0f\n\x07refused\x18\x08 \x01(\x03\x12\x11\n\ttarpitted\x18\t \x01(\x03\x32\xa9\x03\n\x04Grid\x12>\n\x04Join\x12\x1b.fedv2g.grid.v1.JoinRequest\x1a\x19.fedv2g.grid.v1.JoinReply\x12\x41\n\x06Submit\x12\x1a.fedv2g.grid.v1.Submission\x1a\x1b.fedv2g.grid.v1.SubmitReply\x12\x44\n\x07Session\x12\x1a.fedv2g.grid.v1.Submission\x1a\x19.fedv2g.grid.v1.Broadcast(\x01\x30\x01\x12J\n\tSubscribe\x12 .fedv2g.grid.v1.SubscribeRequest\x1a\x19.fedv2g.grid.v1.Broadcast0\x01\x12\x46\n\x07\x45pisode\x12\x1e.fedv2g.grid.v1.EpisodeRequest\x1a\x1b.fedv2g.grid.v1.EpisodeInfo\x12\x44\n\x06Health\x12\x1d.fedv2g.grid.v1.HealthRequest\x1a\x1b.fedv2g.grid.v1.HealthReplyb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,25 +34,25 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_JOINREQUEST']._serialized_start=43
   _globals['_JOINREQUEST']._serialized_end=103
   _globals['_JOINREPLY']._serialized_start=106
-  _globals['_JOINREPLY']._serialized_end=296
-  _globals['_SLOTACTION']._serialized_start=298
-  _globals['_SLOTACTION']._serialized_end=358
-  _globals['_SUBMISSION']._serialized_start=360
-  _globals['_SUBMISSION']._serialized_end=481
-  _globals['_SUBMITREPLY']._serialized_start=483
-  _globals['_SUBMITREPLY']._serialized_end=531
-  _globals['_SUBSCRIBEREQUEST']._serialized_start=533
-  _globals['_SUBSCRIBEREQUEST']._serialized_end=581
-  _globals['_BROADCAST']._serialized_start=584
-  _globals['_BROADCAST']._serialized_end=776
-  _globals['_EPISODEREQUEST']._serialized_start=778
-  _globals['_EPISODEREQUEST']._serialized_end=811
-  _globals['_EPISODEINFO']._serialized_start=813
-  _globals['_EPISODEINFO']._serialized_end=894
-  _globals['_HEALTHREQUEST']._serialized_start=896
-  _globals['_HEALTHREQUEST']._serialized_end=911
-  _globals['_HEALTHREPLY']._serialized_start=914
-  _globals['_HEALTHREPLY']._serialized_end=1084
-  _globals['_GRID']._serialized_start=1087
-  _globals['_GRID']._serialized_end=1512
+  _globals['_JOINREPLY']._serialized_end=292
+  _globals['_SLOTACTION']._serialized_start=294
+  _globals['_SLOTACTION']._serialized_end=354
+  _globals['_SUBMISSION']._serialized_start=356
+  _globals['_SUBMISSION']._serialized_end=477
+  _globals['_SUBMITREPLY']._serialized_start=479
+  _globals['_SUBMITREPLY']._serialized_end=527
+  _globals['_SUBSCRIBEREQUEST']._serialized_start=529
+  _globals['_SUBSCRIBEREQUEST']._serialized_end=577
+  _globals['_BROADCAST']._serialized_start=580
+  _globals['_BROADCAST']._serialized_end=772
+  _globals['_EPISODEREQUEST']._serialized_start=774
+  _globals['_EPISODEREQUEST']._serialized_end=807
+  _globals['_EPISODEINFO']._serialized_start=809
+  _globals['_EPISODEINFO']._serialized_end=890
+  _globals['_HEALTHREQUEST']._serialized_start=892
+  _globals['_HEALTHREQUEST']._serialized_end=907
+  _globals['_HEALTHREPLY']._serialized_start=910
+  _globals['_HEALTHREPLY']._serialized_end=1080
+  _globals['_GRID']._serialized_start=1083
+  _globals['_GRID']._serialized_end=1508
 # @@protoc_insertion_point(module_scope)

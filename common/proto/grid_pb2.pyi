@@ -17,24 +17,24 @@ class JoinRequest(_message.Message):
     def __init__(self, ev_id: _Optional[str] = ..., bus_ids: _Optional[_Iterable[int]] = ..., token: _Optional[str] = ...) -> None: ...
 
 class JoinReply(_message.Message):
-    __slots__ = ("case_name", "station_bus_ids", "n_evs", "slots_per_episode", "slot_deadline_s", "world_seed", "bus_ids", "first_slot_deadline_s")
+    __slots__ = ("case_name", "station_bus_ids", "num_evs", "slots_per_episode", "slot_deadline_s", "seed", "bus_ids", "first_slot_deadline_s")
     CASE_NAME_FIELD_NUMBER: _ClassVar[int]
     STATION_BUS_IDS_FIELD_NUMBER: _ClassVar[int]
-    N_EVS_FIELD_NUMBER: _ClassVar[int]
+    NUM_EVS_FIELD_NUMBER: _ClassVar[int]
     SLOTS_PER_EPISODE_FIELD_NUMBER: _ClassVar[int]
     SLOT_DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
-    WORLD_SEED_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
     BUS_IDS_FIELD_NUMBER: _ClassVar[int]
     FIRST_SLOT_DEADLINE_S_FIELD_NUMBER: _ClassVar[int]
     case_name: str
     station_bus_ids: _containers.RepeatedScalarFieldContainer[int]
-    n_evs: int
+    num_evs: int
     slots_per_episode: int
     slot_deadline_s: float
-    world_seed: int
+    seed: int
     bus_ids: _containers.RepeatedScalarFieldContainer[int]
     first_slot_deadline_s: float
-    def __init__(self, case_name: _Optional[str] = ..., station_bus_ids: _Optional[_Iterable[int]] = ..., n_evs: _Optional[int] = ..., slots_per_episode: _Optional[int] = ..., slot_deadline_s: _Optional[float] = ..., world_seed: _Optional[int] = ..., bus_ids: _Optional[_Iterable[int]] = ..., first_slot_deadline_s: _Optional[float] = ...) -> None: ...
+    def __init__(self, case_name: _Optional[str] = ..., station_bus_ids: _Optional[_Iterable[int]] = ..., num_evs: _Optional[int] = ..., slots_per_episode: _Optional[int] = ..., slot_deadline_s: _Optional[float] = ..., seed: _Optional[int] = ..., bus_ids: _Optional[_Iterable[int]] = ..., first_slot_deadline_s: _Optional[float] = ...) -> None: ...
 
 class SlotAction(_message.Message):
     __slots__ = ("slot", "bus_id", "power_mw")

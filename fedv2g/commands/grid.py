@@ -154,7 +154,7 @@ def run_serve(args: argparse.Namespace) -> int:
     try:
         config, world_cfg = serve_settings(args)
         n_days = -(-args.slots // 24)
-        prices = PriceSchedule(world_cfg.prices, config.world_seed, OneDay(args.split, n_days=n_days))
+        prices = PriceSchedule(world_cfg.prices, config.seed, OneDay(args.split, n_days=n_days))
         if args.secret_file is None and not args.insecure:
             raise ValueError("the grid needs per-EV credentials: give --secret-file (a file of at least 16 random "
                              "bytes), or --insecure to serve without them")

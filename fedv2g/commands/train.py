@@ -9,10 +9,10 @@ from pathlib import Path
 from typing import Any
 
 from common.ev_world.config import world_fields
-from common.legacy_run_config import from_train_config
 from common.run_options import add_spec_options, spec_names, spec_options
 from common.run_profiles import PROFILES, build_spec
 from common.run_spec import RunSpec
+from common.saved_run_config import from_train_config
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,8 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "a checkpoint per round, then the held-out evaluation.",
     )
     train.add_argument("--profile", default="quick", choices=tuple(PROFILES),
-                       help="named settings (common.run_profiles.PROFILES): quick, the defaults (about 3 min with 2 "
-                       "CPU cores); paper, 6 x 5000 episodes and the paper's agent; the options below override it")
+                       help="named settings (common.run_profiles.PROFILES): quick, a budget of about 3 min on 2 CPU "
+                       "cores (the default); paper, the paper's 6 x 5000 episodes and agent (the run settings' "
+                       "defaults); the options below override it")
     train.add_argument("--config", type=Path, default=None,
                        help="JSON file of run settings (common.run_spec.RunSpec fields) over the profile's")
     train.add_argument("--out", type=Path, default=Path("runs/fedsac-quick"), help="run folder")
