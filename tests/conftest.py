@@ -7,11 +7,12 @@ from __future__ import annotations
 import background
 import pytest
 
-# Modules whose tests mostly wait, a core idle: keepalive timers and frozen connections, refusals paced at
-# 1 a second, deadlines waited out (each uses under 0.3 of a core). pyproject's addopts run the suite in
-# two pytest-xdist workers, grouped (`--dist loadgroup`): these modules in one, in their order, and every
-# other test in the other, in the order below. Without xdist (`-n 0`) the suite runs as one lane.
-WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "test_fedv2g_data_fetch")
+# Modules that leave a core idle, run in a lane of their own: those that mostly wait (keepalive timers and
+# frozen connections, refusals paced at 1 a second: under 0.3 of a core each), then `flwr run .` from a fresh
+# home (about 0.9 of a core; its deadlines are Flower's defaults, far above any wait). pyproject's addopts
+# run the suite in two pytest-xdist workers, grouped (`--dist loadgroup`): these modules in one, in this
+# order, and every other test in the other, in the order below. Without xdist (`-n 0`) the suite is one lane.
+WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "test_fedv2g_data_fetch", "test_flwr_run")
 
 
 def _module(item: pytest.Item) -> str:
@@ -21,7 +22,8 @@ def _module(item: pytest.Item) -> str:
 def pytest_collection_modifyitems(session, config, items):
     """Checks with background work last: they wait for it, and it uses the time the others leave idle.
     The waiting modules form a group of their own (a worker of their own under --dist loadgroup)."""
-    items[:] = ([i for i in items if _module(i) not in background.JOBS]
+    waiting = sorted((i for i in items if _module(i) in WAITING), key=lambda i: WAITING.index(_module(i)))
+    items[:] = ([i for i in items if _module(i) not in background.JOBS and _module(i) not in WAITING] + waiting
                 + [i for i in items if _module(i) in background.JOBS])
     for item in items:
         item.add_marker(pytest.mark.xdist_group("waiting" if _module(item) in WAITING else "main"))

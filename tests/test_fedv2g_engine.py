@@ -306,9 +306,10 @@ def test_a_checkpoint_of_the_earlier_layout_is_read_as_its_run(uninterrupted, tm
     state = load_checkpoint(uninterrupted / "checkpoints" / "round-002.pt")
     spec = RunSpec.from_flower(state["run_spec"])
     world = spec.world_config().model_dump(mode="json")
+    world["fleet"]["n_evs"] = world["fleet"].pop("num_evs")  # the fleet size's key in that layout
     old = {"algo": spec.algo, "seed": spec.seed, "rounds": spec.num_server_rounds,
            "episodes_per_round": spec.episodes_per_round,
-           "loop": {"gradient_steps": spec.gradient_steps, "day_end": spec.day_end,
+           "loop": {"gradient_steps_per_episode": spec.gradient_steps, "day_end": spec.day_end,
                     "reward_scale": spec.reward_scale, "n_step": spec.n_step, "learning_starts": spec.learning_starts},
            "agent": {"batch_size": spec.batch_size, "init_alpha": spec.init_alpha, "idle_band": spec.idle_band,
                      "gamma": spec.gamma},

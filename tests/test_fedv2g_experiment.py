@@ -75,6 +75,13 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
     assert done.returncode == 2 and "spec.episodes-per-round = 7 in the experiment, 1 now" in done.stderr
 
 
+def old_world(world) -> dict:
+    """A world as the earlier layout held it, whose fleet named its size n_evs."""
+    data = world.model_dump(mode="json")
+    data["fleet"]["n_evs"] = data["fleet"].pop("num_evs")
+    return data
+
+
 def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_path: Path) -> None:
     """experiment.json as the local engine's earlier config wrote it (rounds, loop, agent and the whole world
     under "train") holds the same runs as the profile's spec: accepted, then recorded in the spec's layout;
@@ -83,14 +90,14 @@ def test_an_experiment_file_of_the_earlier_layout_is_read_as_its_settings(tmp_pa
     from fedv2g.experiment import EXPERIMENT_FILE, check_settings
 
     train = {"rounds": 2, "episodes_per_round": 1,
-             "loop": {"gradient_steps": 2, "day_end": "auto", "reward_scale": 1.0, "n_step": 1,
+             "loop": {"gradient_steps_per_episode": 2, "day_end": "auto", "reward_scale": 1.0, "n_step": 1,
                       "learning_starts": 24},
              "agent": {"init_alpha": 0.02, "batch_size": 16, "idle_band": 0.05, "gamma": 0.9},
-             "world": world_config(fleet={"num_evs": 4}).model_dump(mode="json"), "sync_targets": False,
+             "world": old_world(world_config(fleet={"num_evs": 4})), "sync_targets": False,
              "episode_batching": False, "eval_days": 3}
     quick = {"rounds": 3, "episodes_per_round": 40,
              "agent": {"init_alpha": 0.02, "batch_size": 128, "idle_band": 0.05, "gamma": 0.9},
-             "loop": {"gradient_steps": 12, "learning_starts": 128}}
+             "loop": {"gradient_steps_per_episode": 12, "learning_starts": 128}}
     path = tmp_path / EXPERIMENT_FILE
     path.write_text(json.dumps({"profile": "tiny", "quick": quick, "train": train}))
     check_settings(tmp_path, "tiny")
