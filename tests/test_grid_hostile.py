@@ -252,10 +252,17 @@ def test_an_address_past_its_refusals_is_answered_slowly_whatever_its_connection
         assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT, err.value.details()
         return time.monotonic() - t0
 
+    start = time.monotonic()
     fast = [refused(first) for _ in range(burst)]
     assert max(fast) < 0.4, fast
-    paced = [refused(first) for _ in range(3)] + [refused(connection(target)) for _ in range(3)]
-    assert all(0.7 / REFUSALS_PER_S < t < 1.5 / REFUSALS_PER_S + 0.3 for t in paced), paced
+    paced, ended = [], []
+    for stub in [first] * 3 + [connection(target) for _ in range(3)]:
+        paced.append(refused(stub))
+        ended.append(time.monotonic() - start)
+    assert all(t < 1.5 / REFUSALS_PER_S + 0.3 for t in paced), paced
+    # the k-th refusal past the burst comes no sooner than k / REFUSALS_PER_S after the burst began (its
+    # bucket refills while the burst is answered, so on a loaded machine the first wait is shorter)
+    assert all(at > 0.7 * k / REFUSALS_PER_S for k, at in enumerate(ended, 1)), (paced, ended)
     answered = time.monotonic()
     assert connection(target).Episode(pb.EpisodeRequest(episode=0), timeout=5).n_days >= 1  # not refused
     assert time.monotonic() - answered < 0.4
