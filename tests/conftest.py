@@ -10,8 +10,7 @@ import pytest
 # Modules whose tests mostly wait, a core idle: keepalive timers and frozen connections, refusals paced at
 # 1 a second (each uses under 0.3 of a core). pyproject's addopts run the suite in two pytest-xdist workers,
 # grouped (`--dist loadgroup`): these modules in one, in this order, and every other test in the other, in
-# the order below. Without xdist (`-n 0`) the suite is one lane. A test of a core's work (`flwr run .` from a
-# fresh home) in this lane ran beside the container stacks, and the suite failed there once.
+# the order below. Without xdist (`-n 0`) the suite is one lane.
 WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "test_fedv2g_data_fetch")
 
 
