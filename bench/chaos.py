@@ -183,6 +183,7 @@ class Run:
         self.out, self.plan, self.settings = out, plan, settings
         self.proc: subprocess.Popen | None = None
         self.stub: Any = None
+        self.channel: Any = None
         self.port = 0
 
     def start(self, resume: bool) -> None:
@@ -226,11 +227,14 @@ class Run:
             if not match:
                 return None
             self.port = int(match[1])
-            self.stub = pb_grpc.GridStub(grpc.insecure_channel(f"127.0.0.1:{self.port}"))
+            self.channel = grpc.insecure_channel(f"127.0.0.1:{self.port}")
+            self.stub = pb_grpc.GridStub(self.channel)
         try:
             h = self.stub.Health(pb.HealthRequest(), timeout=1)
         except grpc.RpcError:
-            self.port = 0  # a new channel next time: a channel that failed waits out gRPC's reconnect backoff
+            # a new channel next time: a channel that failed waits out gRPC's reconnect backoff
+            self.channel.close()
+            self.port = 0
             return None
         return int(h.episode), int(h.slot)
 

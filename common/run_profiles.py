@@ -28,7 +28,7 @@ QUICK: dict[str, Any] = {"num_server_rounds": 3, "episodes_per_round": 40, "grad
                          "batch_size": 128, "init_alpha": 0.02, "gamma": 0.9, "idle_band": 0.05}
 
 # The named runs, each as (the profile it departs from, None for the run spec's defaults; its departures, field
-# names), each departure written once (tests/test_common_run_spec.py checks that none repeats its base's value).
+# names), each departure written once (tests/test_common_defaults.py checks that none repeats its base's value).
 DEPARTURES: dict[str, tuple[str | None, dict[str, Any]]] = {
     "quick": (None, QUICK),
     # The README's main job: quick's budget with the discrete head's tuning (fedsac-discrete).

@@ -21,6 +21,7 @@ def _battery_limits_mw(b: BatteryConfig) -> tuple[float, float]:
 # The run settings the grid shares: their defaults are the run spec's, and the fleet's are the EVs' world's.
 _RUN = RunSpec.model_fields
 _FLEET = FleetConfig.model_fields
+_WIRE = task.grid_wire(RunSpec())  # the wire of a run at the run spec's defaults
 
 
 class GridServiceConfig(BaseModel):
@@ -49,7 +50,7 @@ class GridServiceConfig(BaseModel):
         description="most power an EV may submit (eq. (8), G2V bound): a_g2v C / eta_c; default: the default battery's",
     )
     wire: Literal["slots", "batch"] = Field(
-        default_factory=lambda: task.grid_wire(RunSpec()),
+        _WIRE,
         description="how an episode is submitted, the grid's setting, never the first submitter's: "
         "'slots', one slot at a time; 'batch', all its slots in one submission solved at once (a run's "
         "episode-batching and episode-wire decide it: common.task.grid_wire)")
