@@ -251,6 +251,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-1:
     image: fedv2g:local
     pull_policy: never
@@ -285,6 +286,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-2:
     image: fedv2g:local
     pull_policy: never
@@ -319,6 +321,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-3:
     image: fedv2g:local
     pull_policy: never
@@ -353,6 +356,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-4:
     image: fedv2g:local
     pull_policy: never
@@ -387,6 +391,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-5:
     image: fedv2g:local
     pull_policy: never
@@ -421,6 +426,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-6:
     image: fedv2g:local
     pull_policy: never
@@ -455,6 +461,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-7:
     image: fedv2g:local
     pull_policy: never
@@ -489,6 +496,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-8:
     image: fedv2g:local
     pull_policy: never
@@ -523,6 +531,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-9:
     image: fedv2g:local
     pull_policy: never
@@ -557,6 +566,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-10:
     image: fedv2g:local
     pull_policy: never
@@ -591,6 +601,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-11:
     image: fedv2g:local
     pull_policy: never
@@ -625,6 +636,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-12:
     image: fedv2g:local
     pull_policy: never
@@ -659,6 +671,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-13:
     image: fedv2g:local
     pull_policy: never
@@ -693,6 +706,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-14:
     image: fedv2g:local
     pull_policy: never
@@ -727,6 +741,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-15:
     image: fedv2g:local
     pull_policy: never
@@ -761,6 +776,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-16:
     image: fedv2g:local
     pull_policy: never
@@ -795,6 +811,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-17:
     image: fedv2g:local
     pull_policy: never
@@ -829,6 +846,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-18:
     image: fedv2g:local
     pull_policy: never
@@ -863,6 +881,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-19:
     image: fedv2g:local
     pull_policy: never
@@ -897,6 +916,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-20:
     image: fedv2g:local
     pull_policy: never
@@ -931,6 +951,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-21:
     image: fedv2g:local
     pull_policy: never
@@ -965,6 +986,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-22:
     image: fedv2g:local
     pull_policy: never
@@ -999,6 +1021,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-23:
     image: fedv2g:local
     pull_policy: never
@@ -1033,6 +1056,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-24:
     image: fedv2g:local
     pull_policy: never
@@ -1067,6 +1091,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-25:
     image: fedv2g:local
     pull_policy: never
@@ -1101,6 +1126,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-26:
     image: fedv2g:local
     pull_policy: never
@@ -1135,6 +1161,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-27:
     image: fedv2g:local
     pull_policy: never
@@ -1169,6 +1196,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-28:
     image: fedv2g:local
     pull_policy: never
@@ -1203,6 +1231,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   supernode-29:
     image: fedv2g:local
     pull_policy: never
@@ -1237,6 +1266,7 @@ services:
         condition: service_started
       register:
         condition: service_completed_successfully
+    restart: on-failure
   run:
     image: fedv2g:local
     pull_policy: never

@@ -203,6 +203,11 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
             },
             "volumes": [f"ev-{k}:{DATA}/ev", PRICES_MOUNT, *ca_mount],
             "depends_on": {**completed, "grid": {"condition": "service_started"}, **nodes_ready},
+            # A SuperNode that dies without saying so (an edge device's power cut) stays online in the
+            # SuperLink until its heartbeats' patience runs out (2 x 30 s, Flower's own); started again before
+            # that, it is refused (Flower's exit code 305) and exits. Its policy starts it again until the
+            # SuperLink takes it back, in time for the next round.
+            "restart": "on-failure",
         }
     out["run"] = {
         "image": IMAGE, "pull_policy": "never",

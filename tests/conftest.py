@@ -1,39 +1,75 @@
 """Shared fixtures: networks are loaded once per session (they are immutable); long checks' work
-starts in the background as soon as the suite's first test starts (tests/background.py); the tests that
-mostly wait run in a lane of their own beside the rest (`WAITING`)."""
+starts in the background as soon as the suite's first test starts (tests/background.py); the suite runs in
+two lanes (`lane`).
+
+The lanes. pyproject's addopts run the suite in two pytest-xdist workers (`--dist loadgroup`):
+- "main", one worker, in file order: every test that runs processes of its own against deadlines (launches,
+  containers, the grid service's clock), and the checks of the background work, last. Two of these side by side
+  would share the cores their deadlines were set for.
+- "waiting", in the other worker first, in `WAITING`'s order: modules whose tests mostly wait, a core idle
+  (keepalive timers and frozen connections, refusals paced at 1 a second; each uses under 0.3 of a core).
+- the compute tests (`COMPUTE`: one process, no deadline), in no group: the waiting worker takes them one by
+  one once its group is done, at a lower CPU priority (nice 10), so that they take the cores the main lane
+  leaves idle and yield to it; the main worker takes what is left when it is done.
+Without xdist (`-n 0`) the suite is one lane, in this order.
+"""
 
 from __future__ import annotations
+
+import fnmatch
+import os
 
 import background
 import pytest
 
-# Modules whose tests mostly wait, a core idle: keepalive timers and frozen connections, refusals paced at
-# 1 a second (each uses under 0.3 of a core). pyproject's addopts run the suite in two pytest-xdist workers,
-# grouped (`--dist loadgroup`): these modules in one, in this order, and every other test in the other, in
-# the order below. Without xdist (`-n 0`) the suite is one lane.
 WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "test_fedv2g_data_fetch")
+# Modules of one process and no deadline or wall-clock bound: their timing does not matter, and they do not
+# disturb a test whose timing does (they run at nice 10).
+COMPUTE = ("test_client_*", "test_common_*", "test_fedv2g_*", "test_grid_equations", "test_grid_agreement",
+           "test_grid_cases", "test_grid_bad_input", "test_grid_power_change", "test_server_replies",
+           "test_structure", "test_bench_chaos")
+NOT_COMPUTE = ("test_common_processes", "test_common_grpc_tuning")  # process exits and keepalive timers
+COMPUTE_NICE = 10
+_NICED = pytest.StashKey[bool]()  # this worker runs at nice COMPUTE_NICE
 
 
 def _module(item: pytest.Item) -> str:
     return getattr(getattr(item, "module", None), "__name__", "")
 
 
+def lane(module: str) -> str:
+    """"waiting", "compute" or "main" (the module docstring)."""
+    if module in WAITING:
+        return "waiting"
+    if module in background.JOBS or module in NOT_COMPUTE:
+        return "main"
+    return "compute" if any(fnmatch.fnmatch(module, pattern) for pattern in COMPUTE) else "main"
+
+
 def pytest_collection_modifyitems(session, config, items):
-    """Checks with background work last: they wait for it, and it uses the time the others leave idle.
-    The waiting modules form a group of their own (a worker of their own under --dist loadgroup)."""
-    waiting = sorted((i for i in items if _module(i) in WAITING), key=lambda i: WAITING.index(_module(i)))
-    items[:] = ([i for i in items if _module(i) not in background.JOBS and _module(i) not in WAITING] + waiting
-                + [i for i in items if _module(i) in background.JOBS])
-    for item in items:
-        item.add_marker(pytest.mark.xdist_group("waiting" if _module(item) in WAITING else "main"))
+    """The main lane first (its checks of background work last: they wait for it, and it uses the time the
+    others leave idle), then the waiting modules, then the compute tests; the xdist groups of `lane`."""
+    by_lane = {name: [i for i in items if lane(_module(i)) == name] for name in ("main", "waiting", "compute")}
+    by_lane["main"].sort(key=lambda i: _module(i) in background.JOBS)  # stable: file order otherwise
+    by_lane["waiting"].sort(key=lambda i: WAITING.index(_module(i)))
+    items[:] = by_lane["main"] + by_lane["waiting"] + by_lane["compute"]
+    for item in by_lane["main"] + by_lane["waiting"]:
+        item.add_marker(pytest.mark.xdist_group(lane(_module(item))))
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    """The background work starts with the first test of the main group in this process (the xdist worker
-    that runs that group, or the one process without xdist): for each check module the session holds."""
+    """The background work starts with the first test of the main lane in this process (the xdist worker
+    that runs that lane, or the one process without xdist): for each check module the session holds. A worker
+    that has not run the main lane runs the compute tests at nice COMPUTE_NICE."""
     config = item.config
-    if background.KEY in config.stash or _module(item) in WAITING:
+    name = lane(_module(item))
+    if name == "compute" and hasattr(config, "workerinput") and background.KEY not in config.stash:
+        if not config.stash.get(_NICED, False):
+            os.nice(COMPUTE_NICE)
+            config.stash[_NICED] = True
+        return
+    if background.KEY in config.stash or name != "main":
         return
     wanted = {_module(i) for i in item.session.items} & set(background.JOBS)
     config.stash[background.KEY] = {name: background.JOBS[name]() for name in sorted(wanted)}

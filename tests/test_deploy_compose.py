@@ -137,6 +137,16 @@ def test_each_ev_mounts_only_its_own_credential_volume():
     assert "grid-token=" not in COMPOSE_FILE.read_text()  # tokens come from volumes, never from the file
 
 
+def test_the_grid_and_every_supernode_are_started_again_after_a_crash_and_no_one_shot_service_is():
+    """A crashed grid serves again as a resumed run's grid; a SuperNode started again before the SuperLink lets
+    its old session go is refused and must try again (deploy/compose.py). A one-shot service (credentials,
+    register, the run) started again would redo what it did."""
+    services = yaml.safe_load(COMPOSE_FILE.read_text())["services"]
+    restarted = {name for name, s in services.items() if s.get("restart") == "on-failure"}
+    assert restarted == {"grid", *(f"supernode-{k}" for k in range(30))}
+    assert all(s.get("restart") in (None, "on-failure") for s in services.values())
+
+
 def test_image_disables_telemetry_updates_and_runtime_installs():
     env = dockerfile_env()
     assert {k: env.get(k) for k in ("FLWR_TELEMETRY_ENABLED", "FLWR_DISABLE_UPDATE_CHECK",

@@ -1,16 +1,17 @@
-"""`docker compose up` in real containers: the image built with Podman, the secure 3-EV stack run to the end.
+"""`docker compose up` in real containers: the image built with Podman, the secure 3-EV stack run to the end
+through faults together.
 
 What runs: `deploy/podman-build.sh` (the image; its base made from Debian's packages when no
 registry is reachable), `deploy/compose.py --evs 3` into a temporary file with its loopback override
 (every service on the host's network, so the traffic stays on loopback), then Debian's
 `docker-compose` 1.29 against `podman system service` (the Docker API; docker-compose honours
 `service_completed_successfully`, which the credentials and register steps need and podman-compose
-1.0.3 ignores): `up -d`, wait for the `run` container (its grid's process SIGKILLed mid-round on the
-way, which the grid container's restart policy recovers), `down -v`; then faults together on a second
-stack of 3 rounds (`chaos_stack`: the grid crashed twice, a SuperNode's container killed and started, a
-`down` mid-round and `FEDV2G_RESUME=true` up). TLS and SuperNode authentication are on (the stack's
-default). Needs root, podman, debootstrap (apt-get install podman runc
-debootstrap uidmap fuse-overlayfs slirp4netns); skipped with the reason where they are missing.
+1.0.3 ignores): `up -d` of a run of 3 rounds, the faults on the way (the grid's process SIGKILLed in
+round 0 and again in round 1, which the grid container's restart policy recovers; a SuperNode's
+container killed and started; a `down` mid-round and `FEDV2G_RESUME=true` up), the `run` container
+waited for, `down -v`. TLS and SuperNode authentication are on (the stack's default). Needs root,
+podman, debootstrap (apt-get install podman runc debootstrap uidmap fuse-overlayfs slirp4netns);
+skipped with the reason where they are missing.
 
     .venv/bin/python -m pytest -q tests/test_deploy_compose_containers.py
 """
@@ -34,11 +35,12 @@ from repo_paths import REPO
 
 # The fleet (FEDV2G_COMPOSE_TEST_EVS=30 brings up the default 30-EV stack; its figures are in the README).
 EVS = int(os.environ.get("FEDV2G_COMPOSE_TEST_EVS", "3"))
-# Four episodes in the round: the grid is killed once episode 0 has closed (kill_the_grid_in_round_0),
-# and episodes 1-3 leave the kill time to land in the round.
-TINY = {"FEDV2G_NUM_SERVER_ROUNDS": "1", "FEDV2G_EPISODES_PER_ROUND": "4", "FEDV2G_LEARNING_STARTS": "24",
-        "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_SEED": "3",
-        "FEDV2G_FIRST_SLOT_DEADLINE_S": str(max(120, 10 * EVS))}  # 30 ClientApps take minutes to start
+# Three rounds of four episodes: the grid is killed once round 0's episode 0 has closed and again once round 1's
+# has, and the round's episodes 1-3 leave each kill time to land in its round; the stack goes down inside round 2.
+RUN = {"FEDV2G_NUM_SERVER_ROUNDS": "3", "FEDV2G_EPISODES_PER_ROUND": "4", "FEDV2G_LEARNING_STARTS": "24",
+       "FEDV2G_BATCH_SIZE": "16", "FEDV2G_GRADIENT_STEPS": "1", "FEDV2G_SEED": "3",
+       "FEDV2G_FIRST_SLOT_DEADLINE_S": str(max(120, 10 * EVS))}  # 30 ClientApps take minutes to start
+PER_ROUND = int(RUN["FEDV2G_EPISODES_PER_ROUND"])
 
 pytestmark = pytest.mark.slow
 
@@ -86,58 +88,6 @@ def compose_project(tmp, name: str, settings: dict[str, str], docker_api: str):
     return dc, env, out, project
 
 
-@pytest.fixture(scope="module")
-def stack(docker_api, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("stack")
-    t0 = time.monotonic()
-    build = subprocess.run(["bash", str(REPO / "deploy" / "podman-build.sh")], capture_output=True, text=True,
-                           timeout=1800, check=False)
-    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
-    build_s = time.monotonic() - t0
-    size = int(subprocess.run(["podman", "image", "inspect", "--format", "{{.Size}}", "fedv2g:local"],
-                              capture_output=True, text=True, check=True).stdout)
-    dc, env, out, project = compose_project(tmp, "fedv2g-test", TINY, docker_api)
-    t1 = time.monotonic()
-    try:
-        up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
-        assert up.returncode == 0, up.stderr[-3000:]
-        up_s = time.monotonic() - t1
-        wait = subprocess.Popen(["podman", "wait", f"{project}_run_1"], stdout=subprocess.PIPE, text=True)
-        killed: dict[str, object] = {}
-        killer = threading.Thread(target=kill_the_grid_in_round_0, args=(f"{project}_grid_1", killed), daemon=True)
-        killer.start()
-        peak = peak_memory(project, wait)
-        wait.wait(600)
-        killer.join(5)
-        restarts = subprocess.run(["podman", "inspect", "--format", "{{.RestartCount}}", f"{project}_grid_1"],
-                                  capture_output=True, text=True, check=False).stdout.strip()
-        run_s = time.monotonic() - t1
-        logs = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True, timeout=120,
-                              check=False).stdout
-    finally:
-        down = subprocess.run([*dc, "down", "-v"], env=env, capture_output=True, text=True, timeout=300, check=False)
-    label = f"label=com.docker.compose.project={project}"
-    queries = {"container": ["container", "ls", "-a", "-q", "--filter", label],
-               "volume": ["volume", "ls", "-q", "--filter", label],
-               "network": ["network", "ls", "-q", "--filter", label],
-               "pod": ["pod", "ls", "-q", "--filter", f"name={project}"]}
-    left = {kind: subprocess.run(["podman", *query], capture_output=True, text=True, check=False).stdout.split()
-            for kind, query in queries.items()}
-    made = subprocess.run(["podman", "volume", "ls", "-q"], capture_output=True, text=True, check=False).stdout
-    assert project not in made  # the stack's volumes are named after the project: none is left either way
-    print(f"image {size / 1e9:.2f} GB, built in {build_s:.0f} s; {EVS}-EV stack up to the run's end in {run_s:.0f} s")
-    rounds = [line for line in logs.splitlines() if "EVs replied in" in line]
-    print(f"{EVS} EVs: `up -d` {up_s:.0f} s, to the run's end {run_s:.0f} s; {rounds[-1] if rounds else 'no round'}")
-    idle = idle_ev_slots(logs)
-    print(f"idle EV-slots of the episodes the grid closed (the killed one never closes): "
-          f"{sum(i for i, _ in idle)} of {sum(n for _, n in idle)} ({idle_share(idle):.1%}), per episode {idle}")
-    print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
-          f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
-    (tmp / "compose.log").write_text(logs)  # the whole stack's logs, for a failure's reader
-    return {"run_rc": (wait.stdout.read() if wait.stdout else "").strip(), "logs": logs, "out": out, "down": down,
-            "left": left, "grid_killed": killed, "grid_restarts": restarts, "idle": idle}
-
-
 def idle_ev_slots(logs: str) -> list[tuple[int, int]]:
     """(idle EV-slots, EV-slots) of each episode the grid closed, from its log lines, in order."""
     return [(int(i), int(n)) for i, n in re.findall(r"fedv2g\.grid episode \d+: .* (\d+) idle EV-slots of (\d+)", logs)]
@@ -172,18 +122,11 @@ def kill_container_pid(container: str) -> int:
     return pid
 
 
-def kill_the_grid_in_round_0(container: str, killed: dict[str, object]) -> None:
-    """Once the grid container has closed episode 0, SIGKILL its process from the host (kill_container_pid)."""
-    if follow_until(container, r"fedv2g\.grid episode 0: \d+ EVs, \d+ slots in "):  # episode 0 closed
-        killed.update(pid=kill_container_pid(container), at=time.monotonic())
-
-
-def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
-    """Each container's peak memory (MB, `podman stats`) while `until` runs."""
-    peak: dict[str, float] = {}
+def sample_peak_memory(project: str, peak: dict[str, float], stop: threading.Event) -> None:
+    """Each of the project's containers' peak memory (MB, `podman stats`) into `peak` until `stop` is set."""
     units = {"B": 1e-6, "kB": 1e-3, "KB": 1e-3, "MB": 1.0, "GB": 1e3, "KiB": 1.024e-3, "MiB": 1.048576,
              "GiB": 1073.741824}
-    while until.poll() is None:
+    while not stop.is_set():
         stats = subprocess.run(["podman", "stats", "--no-stream", "--format", "{{.Name}} {{.MemUsage}}"],
                                capture_output=True, text=True, check=False).stdout
         for line in stats.splitlines():
@@ -194,8 +137,7 @@ def peak_memory(project: str, until: subprocess.Popen) -> dict[str, float]:
                 unit = used[len(number):]
                 peak[name[len(project) + 1:]] = max(peak.get(name[len(project) + 1:], 0.0),
                                                     float(number) * units.get(unit, 0.0))
-        time.sleep(2)
-    return peak
+        stop.wait(2)
 
 
 def failures(logs: str) -> str:
@@ -205,61 +147,27 @@ def failures(logs: str) -> str:
     return "\n".join(lines)[-5000:]
 
 
-def test_the_stack_runs_to_the_end_in_containers(stack):
-    assert stack["run_rc"] == "0", stack["logs"][-5000:]
-    replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
-    assert sorted(r["ev"] for r in replies) == list(range(EVS)), failures(stack["logs"])
-    logs = stack["logs"]
-    assert "(TLS)" in logs and "running on https://" in logs  # the grid and the SuperLink serve TLS
-    assert f"register: {EVS} SuperNode keys registered" in logs
+def container_log(container: str) -> str:
+    """A container's whole log, its process's stdout and stderr (every start of it: a restart appends)."""
+    return subprocess.run(["podman", "logs", container], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          check=False).stdout
 
 
-def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(stack):
-    """The grid's process SIGKILLed in round 0's episode 1: its container's restart policy starts it
-    again, the grid finds its restart marker and serves as a resumed run's grid, and every EV replays
-    the round (tries >= 2) to the run's end."""
-    assert stack["grid_killed"], "the grid never closed episode 0"
-    assert stack["grid_restarts"] not in ("", "0"), stack["grid_restarts"]
-    assert "started again (/var/lib/fedv2g/grid-started exists)" in stack["logs"]
-    replies = json.loads((stack["out"] / "round-000.json").read_text())["replies"]
-    assert sorted(r["ev"] for r in replies) == list(range(EVS)), failures(stack["logs"])
-    assert all(r["tries"] >= 2 for r in replies), [r["tries"] for r in replies]
+class LogFollower:
+    """`podman logs -f container` into `path` until the container stops; `read()` waits for that, then reads."""
 
+    def __init__(self, container: str, path) -> None:
+        self.path = path
+        with path.open("w") as out:
+            self.proc = subprocess.Popen(["podman", "logs", "-f", container], stdout=out, stderr=subprocess.STDOUT)
 
-def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
-    """EVs slow to start (ClientApps importing torch on 2 cores) and the kill's replay: the first slot
-    waits while EVs keep joining, and a late EV catches up; of the episodes the grid closed (the killed
-    one never closes), under 5 % of EV-slots idle."""
-    assert len(stack["idle"]) >= 5, stack["idle"]  # episode 0 before the kill, the round's 4 after it
-    assert idle_share(stack["idle"]) < 0.05, stack["idle"]
-
-
-def test_the_global_model_differs_from_the_initial_one(stack):
-    from client.agents.config import run_agent_config
-    from client.training import first_global_model
-    from common.run_spec import RunSpec
-
-    run = RunSpec.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
-    initial = first_global_model(run_agent_config(run), run.seed)
-    with np.load(stack["out"] / "global-round-000.npz") as data:
-        trained = {k: data[k] for k in data.files}
-    assert sorted(trained) == sorted(initial)
-    assert all(trained[k].shape == initial[k].shape for k in initial)
-    assert any(not np.allclose(trained[k], initial[k]) for k in initial)
-
-
-def test_down_leaves_no_container_volume_network_or_pod(stack):
-    assert stack["down"].returncode == 0, stack["down"].stderr[-2000:]
-    assert stack["left"] == {"container": [], "volume": [], "network": [], "pod": []}
-
-
-# Faults together in containers: 3 rounds of 4 episodes (3 after each kill, for it to land in its round);
-# the grid's process SIGKILLed in round 0 and again in round 1 (each time its container's policy restarts
-# it and the EVs replay the round), one SuperNode's container killed once round 1's checkpoint is written
-# and started again, then the stack stopped with `docker compose down` (volumes kept) in round 2 and the
-# run resumed with `FEDV2G_RESUME=true ... up`.
-CHAOS = {**TINY, "FEDV2G_NUM_SERVER_ROUNDS": "3"}
-PER_ROUND = int(CHAOS["FEDV2G_EPISODES_PER_ROUND"])
+    def read(self, timeout_s: float = 30) -> str:
+        try:
+            self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        return self.path.read_text(errors="replace")
 
 
 def wait_for(predicate, what: str, timeout_s: float = 600) -> None:
@@ -270,21 +178,49 @@ def wait_for(predicate, what: str, timeout_s: float = 600) -> None:
 
 
 @pytest.fixture(scope="module")
-def chaos_stack(docker_api, stack, tmp_path_factory):
-    """The faults together on the image `stack` built: what the run left and what each fault did."""
-    tmp = tmp_path_factory.mktemp("chaos-stack")
-    dc, env, out, project = compose_project(tmp, "fedv2g-chaos", CHAOS, docker_api)
-    grid, node = f"{project}_grid_1", f"{project}_supernode-1_1"
-    found: dict[str, object] = {"grid_kills": []}
+def image(docker_api):
+    """`deploy/podman-build.sh`: fedv2g:local, its size and build time."""
+    t0 = time.monotonic()
+    build = subprocess.run(["bash", str(REPO / "deploy" / "podman-build.sh")], capture_output=True, text=True,
+                           timeout=1800, check=False)
+    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
+    size = int(subprocess.run(["podman", "image", "inspect", "--format", "{{.Size}}", "fedv2g:local"],
+                              capture_output=True, text=True, check=True).stdout)
+    print(f"image {size / 1e9:.2f} GB, built in {time.monotonic() - t0:.0f} s")
+    return "fedv2g:local"
 
-    def restarts() -> int:
-        text = subprocess.run(["podman", "inspect", "--format", "{{.RestartCount}}", grid], capture_output=True,
+
+@pytest.fixture(scope="module")
+def stack(docker_api, image, tmp_path_factory):
+    """The stack run through its faults: the grid's process SIGKILLed from the host once round 0's first episode
+    has closed and again once round 1's has (each time its container's policy restarts it and the EVs replay the
+    round), one SuperNode's container killed once round 1's checkpoint is written and started again (an edge
+    device's power cut), then the stack stopped with `docker compose down` (volumes kept) inside round 2 and the
+    run resumed with `FEDV2G_RESUME=true ... up`. What the run left and what each fault did."""
+    tmp = tmp_path_factory.mktemp("stack")
+    dc, env, out, project = compose_project(tmp, "fedv2g-test", RUN, docker_api)
+    grid, node = f"{project}_grid_1", f"{project}_supernode-1_1"
+    found: dict[str, object] = {"grid_kills": [], "out": out}
+    followers: dict[str, LogFollower] = {}
+    peak: dict[str, float] = {}
+    stop = threading.Event()
+    sampler = threading.Thread(target=sample_peak_memory, args=(project, peak, stop), daemon=True)
+
+    def restarts(container: str = grid) -> int:
+        text = subprocess.run(["podman", "inspect", "--format", "{{.RestartCount}}", container], capture_output=True,
                               text=True, check=False).stdout.strip()
         return int(text) if text.isdigit() else 0
 
+    def logs() -> str:
+        return subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True, timeout=120,
+                              check=False).stdout
+
+    t0 = time.monotonic()
     try:
         up = subprocess.run([*dc, "up", "-d"], env=env, capture_output=True, text=True, timeout=600, check=False)
         assert up.returncode == 0, up.stderr[-3000:]
+        found["up_s"] = time.monotonic() - t0
+        sampler.start()
         for episode in (0, PER_ROUND):  # round 0's first episode closed, then round 1's: the rest need the grid
             assert follow_until(grid, rf"fedv2g\.grid episode {episode}: \d+ EVs, \d+ slots in "), f"episode {episode}"
             before = restarts()
@@ -292,51 +228,132 @@ def chaos_stack(docker_api, stack, tmp_path_factory):
             wait_for(lambda before=before: restarts() > before, "the grid's restart")
         wait_for(lambda: (out / "global-round-001.npz").exists(), "round 1's checkpoint")
         found["round_files"] = {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))}
+        found["grid_log_at_node_kill"] = container_log(grid)
         subprocess.run(["podman", "kill", node], check=True, capture_output=True)  # an edge device's power cut
         time.sleep(3)
         subprocess.run(["podman", "start", node], check=True, capture_output=True)
+        # `down` removes the containers and their logs: these four are followed from here into files (each
+        # follower prints the log so far, then follows it until its container stops), so that the down can come
+        # at once when round 2 is under way (reading the logs then takes seconds, in which its round could end)
+        followers = {name: LogFollower(f"{project}_{name}_1", tmp / f"{name}.log")
+                     for name in ("grid", "supernode-1", "serverapp", "run")}
         found["grid_restarts"] = restarts()
         assert follow_until(grid, rf"fedv2g\.grid episode {2 * PER_ROUND}: \d+ EVs, \d+ slots in "), "round 2's"
         found["round_2_before_down"] = (out / "round-002.json").exists()
+        found["node_restarts"] = restarts(node)
         # At once (no stop grace): this small fleet's episodes take seconds, and in a graceful down's 10 s the
         # ServerApp could finish the round, which is then no resume inside it (as a host's power cut is).
         down = subprocess.run([*dc, "down", "--timeout", "0"], env=env, capture_output=True, text=True, timeout=300,
                               check=False)
         assert down.returncode == 0, down.stderr[-3000:]
+        found["logs_before_down"] = {name: follower.read() for name, follower in followers.items()}
         resumed = subprocess.run([*dc, "up", "-d"], env={**env, "FEDV2G_RESUME": "true"}, capture_output=True,
                                  text=True, timeout=600, check=False)
         assert resumed.returncode == 0, resumed.stderr[-3000:]
         wait = subprocess.run(["podman", "wait", f"{project}_run_1"], capture_output=True, text=True, timeout=900,
                               check=False)
         found["run_rc"] = wait.stdout.strip()
-        found["logs"] = subprocess.run([*dc, "logs", "--no-color"], env=env, capture_output=True, text=True,
-                                       timeout=120, check=False).stdout
+        found["run_s"] = time.monotonic() - t0
+        found["logs"] = logs()
     finally:
+        stop.set()
+        for follower in followers.values():
+            if follower.proc.poll() is None:
+                follower.proc.kill()
+                follower.proc.wait()
         found["down"] = subprocess.run([*dc, "down", "-v"], env=env, capture_output=True, text=True, timeout=300,
                                        check=False)
-    (tmp / "compose.log").write_text(str(found.get("logs", "")))
-    found["out"] = out
+    label = f"label=com.docker.compose.project={project}"
+    queries = {"container": ["container", "ls", "-a", "-q", "--filter", label],
+               "volume": ["volume", "ls", "-q", "--filter", label],
+               "network": ["network", "ls", "-q", "--filter", label],
+               "pod": ["pod", "ls", "-q", "--filter", f"name={project}"]}
+    found["left"] = {kind: subprocess.run(["podman", *query], capture_output=True, text=True,
+                                          check=False).stdout.split() for kind, query in queries.items()}
+    made = subprocess.run(["podman", "volume", "ls", "-q"], capture_output=True, text=True, check=False).stdout
+    assert project not in made  # the stack's volumes are named after the project: none is left either way
+    found["all_logs"] = "\n".join([*dict(found.get("logs_before_down", {})).values(), str(found.get("logs", ""))])
+    (tmp / "compose.log").write_text(str(found["all_logs"]))  # the whole stack's logs, for a failure's reader
+    # The episodes before the SuperNode's kill and after the resume (the killed EV is idle in between, by design)
+    found["idle"] = idle = idle_ev_slots(f"{found.get('grid_log_at_node_kill', '')}\n{found.get('logs', '')}")
+    rounds = [line for line in str(found["all_logs"]).splitlines() if "EVs replied in" in line]
+    print(f"{EVS} EVs: `up -d` {found['up_s']:.0f} s, to the run's end {found.get('run_s', 0):.0f} s "
+          f"(3 rounds, 2 grid kills, a SuperNode killed, a down and a resume); {len(rounds)} rounds closed: {rounds}")
+    print(f"idle EV-slots of the episodes the grid closed before the SuperNode's kill and after the resume: "
+          f"{sum(i for i, _ in idle)} of {sum(n for _, n in idle)} ({idle_share(idle):.1%}), per episode {idle}")
+    print(f"peak memory (MB) {json.dumps({k: round(v) for k, v in sorted(peak.items())})}; "
+          f"sum of peaks {sum(peak.values()) / 1e3:.2f} GB")
     return found
 
 
-def test_faults_together_in_containers_end_in_a_completed_run(chaos_stack):
+def test_the_secure_stack_runs_to_the_end_in_containers(stack):
+    assert stack["run_rc"] == "0", failures(str(stack.get("logs", "")))
+    logs = str(stack["all_logs"])
+    assert "(TLS)" in logs and "running on https://" in logs  # the grid and the SuperLink serve TLS
+    assert f"register: {EVS} SuperNode keys registered" in logs
+    for r in range(3):
+        replies = json.loads((stack["out"] / f"round-{r:03d}.json").read_text())["replies"]
+        assert sorted(x["ev"] for x in replies) == list(range(EVS)), failures(logs)
+
+
+def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(stack):
+    """The grid's process SIGKILLed in rounds 0 and 1: its container's restart policy starts it again, the grid
+    finds its restart marker and serves as a resumed run's grid, and every EV replays the round (tries >= 2)."""
+    assert len(stack["grid_kills"]) == 2 and stack["grid_restarts"] >= 2
+    assert "started again (/var/lib/fedv2g/grid-started exists)" in stack["logs_before_down"]["grid"]
+    for r in (0, 1):
+        replies = json.loads((stack["out"] / f"round-{r:03d}.json").read_text())["replies"]
+        assert all(x["tries"] >= 2 for x in replies), [x["tries"] for x in replies]
+
+
+def test_a_supernode_killed_and_started_at_once_is_kept_running_by_its_policy(stack):
+    """Started again within its heartbeats' patience, the SuperLink still holds the killed SuperNode online and
+    refuses it (Flower's exit code 305); its container's restart policy keeps starting it until it is taken back."""
+    log = stack["logs_before_down"]["supernode-1"]
+    assert log.count("Starting Flower SuperNode") >= 2, log[-3000:]  # its first start and the one after the kill
+    if "Exit Code: 305" in log:  # refused: its policy started it again
+        assert stack["node_restarts"] >= 1, log[-3000:]
+
+
+def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
+    """EVs slow to start (ClientApps importing torch on 2 cores), the grid kills' replays and the resume: the first
+    slot waits while EVs keep joining, and a late EV catches up; of the episodes the grid closed before the
+    SuperNode's kill and after the resume (a killed grid's episode never closes), under 5 % of EV-slots idle."""
+    assert len(stack["idle"]) >= 3 * PER_ROUND, stack["idle"]
+    assert idle_share(stack["idle"]) < 0.05, stack["idle"]
+
+
+def test_a_resume_mid_round_completes_the_run_once_and_keeps_the_chain(stack):
     """Two grid crashes replayed, a SuperNode's container killed and started, and a `down` mid-round resumed:
-    the run completes, each round once, rounds 0 and 1 untouched by the resume, the chain of models unbroken."""
-    out = chaos_stack["out"]
-    assert chaos_stack["run_rc"] == "0", failures(str(chaos_stack.get("logs", "")))
-    assert len(chaos_stack["grid_kills"]) == 2 and chaos_stack["grid_restarts"] >= 2
-    assert not chaos_stack["round_2_before_down"]  # the stack went down inside round 2
+    each round once, rounds 0 and 1 untouched by the resume, the chain of models unbroken, metrics.csv holding
+    each (round, EV, episode) of the round files once."""
+    out = stack["out"]
+    assert not stack["round_2_before_down"]  # the stack went down inside round 2
     rounds = [json.loads((out / f"round-{r:03d}.json").read_text()) for r in range(3)]
-    for r in (0, 1):  # each grid kill's round: every EV replayed it
-        assert sorted(x["ev"] for x in rounds[r]["replies"]) == list(range(EVS))
-        assert all(x["tries"] >= 2 for x in rounds[r]["replies"]), [x["tries"] for x in rounds[r]["replies"]]
-    assert {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))} == chaos_stack["round_files"]
+    assert {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))} == stack["round_files"]
     assert [r["started-from-sha256"] for r in rounds[1:]] == [r["global-sha256"] for r in rounds[:-1]]
-    assert sorted(x["ev"] for x in rounds[2]["replies"]) == list(range(EVS)), failures(str(chaos_stack["logs"]))
     import csv
 
-    with open(out / "metrics.csv") as f:  # each (round, EV, episode) of the round files once, nothing else
+    with open(out / "metrics.csv") as f:
         rows = sorted((int(x["round"]), int(x["ev"]), int(x["episode_in_round"])) for x in csv.DictReader(f))
     assert rows == sorted((r, x["ev"], j) for r, record in enumerate(rounds) for x in record["replies"]
                           for j in range(len(x["sum"])))
-    assert chaos_stack["down"].returncode == 0
+
+
+def test_the_global_model_differs_from_the_initial_one(stack):
+    from client.agents.config import run_agent_config
+    from client.training import first_global_model
+    from common.run_spec import RunSpec
+
+    run = RunSpec.from_flower(json.loads((stack["out"] / "run-config.json").read_text()))
+    initial = first_global_model(run_agent_config(run), run.seed)
+    with np.load(stack["out"] / "global-round-002.npz") as data:
+        trained = {k: data[k] for k in data.files}
+    assert sorted(trained) == sorted(initial)
+    assert all(trained[k].shape == initial[k].shape for k in initial)
+    assert any(not np.allclose(trained[k], initial[k]) for k in initial)
+
+
+def test_down_leaves_no_container_volume_network_or_pod(stack):
+    assert stack["down"].returncode == 0, stack["down"].stderr[-2000:]
+    assert stack["left"] == {"container": [], "volume": [], "network": [], "pod": []}
