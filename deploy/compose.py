@@ -206,7 +206,7 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
             # A SuperNode that dies without saying so (an edge device's power cut) stays online in the
             # SuperLink until its heartbeats' patience runs out (2 x 30 s, Flower's own); started again before
             # that, it is refused (Flower's exit code 305) and exits. Its policy starts it again until the
-            # SuperLink takes it back, in time for the next round.
+            # SuperLink takes it back, and its EV takes part again (test_deploy_compose_containers).
             "restart": "on-failure",
         }
     out["run"] = {

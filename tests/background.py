@@ -4,15 +4,17 @@ Some checks wait minutes for work whose result does not depend on what runs besi
 main job on three seeds (7-9 minutes of both cores; the same seed and one torch thread each give the
 same numbers) and a plain `pip install` into a fresh venv. That work starts as soon as the process that
 runs the check's module (the xdist worker of the main group) starts its first test, at the lowest CPU
-priority (nice 19): it takes the cores the rest
+priority (nice 19, in a session and autogroup of its own: `lower_priority`): it takes the cores the rest
 of the suite leaves idle (processes starting, deadlines waited out) and yields them to every other
 test, whose timing is then what it is alone. The checks themselves run last and wait for what is left.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -26,8 +28,22 @@ from repo_paths import REPO
 SEEDS = (0, 1, 2)  # the main job's
 
 
+def lower_priority(nice: int) -> None:
+    """This process at `nice`, in a session of its own whose autogroup is at `nice` too.
+
+    Where the kernel schedules by autogroup (Linux's default, /proc/sys/kernel/sched_autogroup_enabled), a
+    session's processes share one scheduling entity with nice 0's weight beside every other session's (the
+    launcher's processes each start one) and every container's cgroup, whatever their own nice values: nice
+    alone lowers a process only against its own session's."""
+    with contextlib.suppress(OSError):  # already a session's leader
+        os.setsid()
+    os.nice(max(0, nice - os.nice(0)))
+    with contextlib.suppress(OSError):  # no autogroups in this kernel
+        Path("/proc/self/autogroup").write_text(str(nice))
+
+
 def _lowest_priority() -> None:
-    os.nice(19)
+    lower_priority(19)
 
 
 @dataclass
@@ -40,7 +56,8 @@ class Job:
     def stop(self) -> None:
         for _, proc in self.procs.values():
             if proc.poll() is None:
-                proc.kill()
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)  # its session's group: pip's children too
             proc.wait()
         shutil.rmtree(self.base, ignore_errors=True)
 

@@ -17,7 +17,6 @@ Without xdist (`-n 0`) the suite is one lane, in this order.
 from __future__ import annotations
 
 import fnmatch
-import os
 
 import background
 import pytest
@@ -66,7 +65,7 @@ def pytest_runtest_setup(item):
     name = lane(_module(item))
     if name == "compute" and hasattr(config, "workerinput") and background.KEY not in config.stash:
         if not config.stash.get(_NICED, False):
-            os.nice(COMPUTE_NICE)
+            background.lower_priority(COMPUTE_NICE)
             config.stash[_NICED] = True
         return
     if background.KEY in config.stash or name != "main":

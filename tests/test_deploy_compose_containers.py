@@ -306,13 +306,17 @@ def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(
         assert all(x["tries"] >= 2 for x in replies), [x["tries"] for x in replies]
 
 
-def test_a_supernode_killed_and_started_at_once_is_kept_running_by_its_policy(stack):
+def test_a_supernode_killed_and_started_at_once_takes_part_again(stack):
     """Started again within its heartbeats' patience, the SuperLink still holds the killed SuperNode online and
-    refuses it (Flower's exit code 305); its container's restart policy keeps starting it until it is taken back."""
+    refuses it (Flower's exit code 305); its container's restart policy keeps starting it until it is taken back,
+    and its EV is in round 2's first episode, which waits for the fleet to join: no EV-slot of it idle."""
     log = stack["logs_before_down"]["supernode-1"]
     assert log.count("Starting Flower SuperNode") >= 2, log[-3000:]  # its first start and the one after the kill
     if "Exit Code: 305" in log:  # refused: its policy started it again
         assert stack["node_restarts"] >= 1, log[-3000:]
+    closed = re.search(rf"fedv2g\.grid episode {2 * PER_ROUND}: .* (\d+) idle EV-slots of (\d+)",
+                       stack["logs_before_down"]["grid"])
+    assert closed and closed.group(1) == "0", closed and closed.group(0)
 
 
 def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):
