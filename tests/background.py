@@ -1,7 +1,7 @@
 """Long checks whose work starts with the suite's first test, in the background (`conftest`).
 
 Some checks wait minutes for work whose result does not depend on what runs beside it: the README's
-main job on three seeds (7-9 minutes of both cores; the same seed and one torch thread each give the
+main job (about 4 minutes of a core for each seed, SEEDS; the same seed and one torch thread give the
 same numbers) and a plain `pip install` into a fresh venv. That work starts as soon as the process that
 runs the check's module (the xdist worker of the main group) starts its first test, at the lowest CPU
 priority (nice 19, in a session and autogroup of its own: `lower_priority`): it takes the cores the rest
@@ -25,7 +25,9 @@ from pathlib import Path
 import pytest
 from repo_paths import REPO
 
-SEEDS = (0, 1, 2)  # the main job's
+# The main job's seeds: the README's command (seed 0) in the suite; FEDV2G_MAIN_JOB_SEEDS=0,1,2 checks the three
+# the README's table gives (each run is about 4 minutes of a core, and the suite's time is bound by its CPU).
+SEEDS = tuple(int(s) for s in os.environ.get("FEDV2G_MAIN_JOB_SEEDS", "0").split(","))
 
 
 def lower_priority(nice: int) -> None:

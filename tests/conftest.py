@@ -27,7 +27,9 @@ WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "te
 COMPUTE = ("test_client_*", "test_common_*", "test_fedv2g_*", "test_grid_equations", "test_grid_agreement",
            "test_grid_cases", "test_grid_bad_input", "test_grid_power_change", "test_server_replies",
            "test_structure", "test_bench_chaos")
-NOT_COMPUTE = ("test_common_processes", "test_common_grpc_tuning")  # process exits and keepalive timers
+# Process exits and keepalive timers; the checker of the main lane's reference launch (a session fixture: in
+# another worker it would launch the run again).
+NOT_COMPUTE = ("test_common_processes", "test_common_grpc_tuning", "test_fedv2g_run_check")
 COMPUTE_NICE = 10
 _NICED = pytest.StashKey[bool]()  # this worker runs at nice COMPUTE_NICE
 

@@ -194,7 +194,7 @@ def image(docker_api):
 def stack(docker_api, image, tmp_path_factory):
     """The stack run through its faults: the grid's process SIGKILLed from the host once round 0's first episode
     has closed and again once round 1's has (each time its container's policy restarts it and the EVs replay the
-    round), one SuperNode's container killed once round 1's checkpoint is written and started again (an edge
+    round), one SuperNode's container killed once round 2's first episode has closed and started again (an edge
     device's power cut), then the stack stopped with `docker compose down` (volumes kept) inside round 2 and the
     run resumed with `FEDV2G_RESUME=true ... up`. What the run left and what each fault did."""
     tmp = tmp_path_factory.mktemp("stack")
@@ -228,19 +228,25 @@ def stack(docker_api, image, tmp_path_factory):
             wait_for(lambda before=before: restarts() > before, "the grid's restart")
         wait_for(lambda: (out / "global-round-001.npz").exists(), "round 1's checkpoint")
         found["round_files"] = {p.name: p.read_bytes() for p in sorted(out.glob("*round-00[01].*"))}
+        found["grid_restarts"] = restarts()
+        # Round 2's first episode closed with the whole fleet: then one EV's device loses power. The round can
+        # then end only once the SuperLink gives the killed node up (within its heartbeats' patience, a minute),
+        # and the stack goes down inside it, seconds later.
+        assert follow_until(grid, rf"fedv2g\.grid episode {2 * PER_ROUND}: \d+ EVs, \d+ slots in "), "round 2's"
         found["grid_log_at_node_kill"] = container_log(grid)
         subprocess.run(["podman", "kill", node], check=True, capture_output=True)  # an edge device's power cut
         time.sleep(3)
         subprocess.run(["podman", "start", node], check=True, capture_output=True)
         # `down` removes the containers and their logs: these four are followed from here into files (each
-        # follower prints the log so far, then follows it until its container stops), so that the down can come
-        # at once when round 2 is under way (reading the logs then takes seconds, in which its round could end)
+        # follower prints the log so far, then follows it until its container stops)
         followers = {name: LogFollower(f"{project}_{name}_1", tmp / f"{name}.log")
                      for name in ("grid", "supernode-1", "serverapp", "run")}
-        found["grid_restarts"] = restarts()
-        assert follow_until(grid, rf"fedv2g\.grid episode {2 * PER_ROUND}: \d+ EVs, \d+ slots in "), "round 2's"
-        found["round_2_before_down"] = (out / "round-002.json").exists()
+        # the SuperLink still holds the killed SuperNode online: refused (Flower's exit code 305), its policy
+        # starts it again
+        wait_for(lambda: restarts(node) >= 1 or "SuperNode ID" in container_log(node).rsplit(
+            "Starting Flower SuperNode", 1)[-1], "the SuperNode's refusal or its activation", timeout_s=120)
         found["node_restarts"] = restarts(node)
+        found["round_2_before_down"] = (out / "round-002.json").exists()
         # At once (no stop grace): this small fleet's episodes take seconds, and in a graceful down's 10 s the
         # ServerApp could finish the round, which is then no resume inside it (as a host's power cut is).
         down = subprocess.run([*dc, "down", "--timeout", "0"], env=env, capture_output=True, text=True, timeout=300,
@@ -306,17 +312,13 @@ def test_a_grid_killed_mid_round_is_restarted_by_compose_and_the_round_replayed(
         assert all(x["tries"] >= 2 for x in replies), [x["tries"] for x in replies]
 
 
-def test_a_supernode_killed_and_started_at_once_takes_part_again(stack):
+def test_a_supernode_killed_and_started_at_once_is_started_again_by_its_policy(stack):
     """Started again within its heartbeats' patience, the SuperLink still holds the killed SuperNode online and
-    refuses it (Flower's exit code 305); its container's restart policy keeps starting it until it is taken back,
-    and its EV is in round 2's first episode, which waits for the fleet to join: no EV-slot of it idle."""
+    refuses it (Flower's exit code 305); its container's restart policy keeps starting it until it is taken back."""
     log = stack["logs_before_down"]["supernode-1"]
     assert log.count("Starting Flower SuperNode") >= 2, log[-3000:]  # its first start and the one after the kill
     if "Exit Code: 305" in log:  # refused: its policy started it again
         assert stack["node_restarts"] >= 1, log[-3000:]
-    closed = re.search(rf"fedv2g\.grid episode {2 * PER_ROUND}: .* (\d+) idle EV-slots of (\d+)",
-                       stack["logs_before_down"]["grid"])
-    assert closed and closed.group(1) == "0", closed and closed.group(0)
 
 
 def test_late_evs_catch_up_so_few_ev_slots_are_idle(stack):

@@ -1,16 +1,15 @@
 """The README's main job: FedSAC with the discrete head, placed between the random fleet and the clairvoyant.
 
-This runs the README's command itself (`fedv2g train --algo fedsac-discrete --profile quick-discrete`)
-on seeds 0, 1 and 2, all three at once, started with the suite at the lowest CPU priority
-(tests/background.py), on the prices shipped with the project (no price folder is named, as on a
-fresh clone), in the default world, and reads each run's eval.json and metrics.csv: the 100 held-out
-weekdays, the trained policy's seeded draws beside the hand-written fleets on the same days (random,
-always-charge, least laxity, the spread), and the stochastic training curve. The clairvoyant schedule
-of those days is the committed study's (results/study/runs/clairvoyant.json; the test days and
-drivers do not depend on the seed), not recomputed. It fails when the trained fleet's place,
-(sum - random) / (clairvoyant - random), is below PLACE on any seed, when its sum is not above
-always-charge's, least laxity's and the spread's, or when its training curve ends lower than after
-the warm-up.
+This runs the README's command itself (`fedv2g train --algo fedsac-discrete --profile quick-discrete`) on seed
+0 (FEDV2G_MAIN_JOB_SEEDS=0,1,2: on the three seeds of the README's table, all at once), started with the suite
+at the lowest CPU priority (tests/background.py), on the prices shipped with the project (no price folder is
+named, as on a fresh clone), in the default world, and reads each run's eval.json and metrics.csv: the 100
+held-out weekdays, the trained policy's seeded draws beside the hand-written fleets on the same days (random,
+always-charge, least laxity, the spread), and the stochastic training curve. The clairvoyant schedule of those
+days is the committed study's (results/study/runs/clairvoyant.json; the test days and drivers do not depend on
+the seed), not recomputed. It fails when the trained fleet's place, (sum - random) / (clairvoyant - random),
+is below PLACE on any seed, when its sum is not above always-charge's, least laxity's and the spread's, or
+when its training curve ends lower than after the warm-up.
 """
 
 from __future__ import annotations
