@@ -9,14 +9,16 @@ The lanes. pyproject's addopts run the suite in two pytest-xdist workers (`--dis
 - "waiting", in the other worker first, in `WAITING`'s order: modules whose tests mostly wait, a core idle
   (keepalive timers and frozen connections, refusals paced at 1 a second; each uses under 0.3 of a core).
 - the compute tests (`COMPUTE`: one process, no deadline), in no group: the waiting worker takes them one by
-  one once its group is done, at a lower CPU priority (nice 10), so that they take the cores the main lane
-  leaves idle and yield to it; the main worker takes what is left when it is done.
+  one once its group is done, at a lower CPU priority (nice 10, in a session and autogroup of its own:
+  background.lower_priority), so that they take the cores the main lane leaves idle and yield to it; the main
+  worker takes what is left when it is done.
 Without xdist (`-n 0`) the suite is one lane, in this order.
 """
 
 from __future__ import annotations
 
 import fnmatch
+import os
 
 import background
 import pytest
@@ -31,7 +33,6 @@ COMPUTE = ("test_client_*", "test_common_*", "test_fedv2g_*", "test_grid_equatio
 # another worker it would launch the run again).
 NOT_COMPUTE = ("test_common_processes", "test_common_grpc_tuning", "test_fedv2g_run_check")
 COMPUTE_NICE = 10
-_NICED = pytest.StashKey[bool]()  # this worker runs at nice COMPUTE_NICE
 
 
 def _module(item: pytest.Item) -> str:
@@ -66,9 +67,8 @@ def pytest_runtest_setup(item):
     config = item.config
     name = lane(_module(item))
     if name == "compute" and hasattr(config, "workerinput") and background.KEY not in config.stash:
-        if not config.stash.get(_NICED, False):
+        if os.nice(0) < COMPUTE_NICE:  # not lowered yet
             background.lower_priority(COMPUTE_NICE)
-            config.stash[_NICED] = True
         return
     if background.KEY in config.stash or name != "main":
         return

@@ -243,7 +243,8 @@ def stack(docker_api, image, tmp_path_factory):
                      for name in ("grid", "supernode-1", "serverapp", "run")}
         # the SuperLink still holds the killed SuperNode online: refused (Flower's exit code 305), its policy
         # starts it again
-        wait_for(lambda: restarts(node) >= 1 or "SuperNode ID" in container_log(node).rsplit(
+        node_log = followers["supernode-1"].path
+        wait_for(lambda: restarts(node) >= 1 or "SuperNode ID" in node_log.read_text(errors="replace").rsplit(
             "Starting Flower SuperNode", 1)[-1], "the SuperNode's refusal or its activation", timeout_s=120)
         found["node_restarts"] = restarts(node)
         found["round_2_before_down"] = (out / "round-002.json").exists()
