@@ -242,10 +242,13 @@ def stack(docker_api, image, tmp_path_factory):
         followers = {name: LogFollower(f"{project}_{name}_1", tmp / f"{name}.log")
                      for name in ("grid", "supernode-1", "serverapp", "run")}
         # the SuperLink still holds the killed SuperNode online: refused (Flower's exit code 305), its policy
-        # starts it again
-        node_log = followers["supernode-1"].path
-        wait_for(lambda: restarts(node) >= 1 or "SuperNode ID" in node_log.read_text(errors="replace").rsplit(
-            "Starting Flower SuperNode", 1)[-1], "the SuperNode's refusal or its activation", timeout_s=120)
+        # starts it again; or it is taken back at once and prints its ID. Both are judged on the start after the
+        # kill, once its log has it: the first start's "SuperNode ID" would end the wait at once.
+        def refused_or_back() -> bool:
+            starts = container_log(node).split("Starting Flower SuperNode")
+            return len(starts) > 2 and (restarts(node) >= 1 or "SuperNode ID" in starts[-1])
+
+        wait_for(refused_or_back, "the SuperNode's refusal or its activation", timeout_s=120)
         found["node_restarts"] = restarts(node)
         found["round_2_before_down"] = (out / "round-002.json").exists()
         # At once (no stop grace): this small fleet's episodes take seconds, and in a graceful down's 10 s the
