@@ -5,53 +5,20 @@ order, and broadcast to every listening EV; one log line per episode with its id
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from grid.clock_state import ClockState, OpenSlot
 from grid.membership import ev_order
-from grid.slot_result import Listener, SlotResult
-
-if TYPE_CHECKING:
-    from grid.membership import EVMember
-    from grid.physics.power_change import PowerChange
-    from grid.service_config import GridServiceConfig
+from grid.slot_result import SlotResult
 
 log = logging.getLogger("fedv2g.grid")
 
 
-@dataclass
-class OpenSlot:
-    """A slot not yet closed: what was submitted for it, and since when."""
-
-    submissions: dict[str, tuple[int, float]] = field(default_factory=dict)  # ev -> (bus, MW)
-    opened_at: float | None = None
-    # members[:checked] had submitted or were absent when last looked at (Barrier._still_waiting)
-    checked: int = 0
-
-
-class Barrier:
+class Barrier(ClockState):
     """When the open slot closes, and what closing it does."""
-
-    config: GridServiceConfig
-    power: PowerChange
-    evs: dict[str, EVMember]
-    members: list[str]
-    episode: int
-    slot: int
-    solve_ms: list[float]
-    _slots: dict[int, OpenSlot]
-    _batched: dict[str, dict[int, tuple[int, float]]]
-    _listeners: dict[str, Listener]
-    _deadline_task: asyncio.Task[None] | None
-    _first_deadline_passed: bool
-    _episode_started: float
-    _episode_idle: int
-    _closed: dict[int, list[SlotResult]]
 
     def _waiting_for(self, submitted: set[str]) -> list[str]:
         missing = [e for e in self.members if e not in submitted and not self.evs[e].absent]

@@ -10,37 +10,15 @@ missed slots then holds the power 0 the grid used (client.envs.fleet_env). The c
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
 
+from grid.clock_state import ClockState, EVMember
 from grid.errors import ClockError
-from grid.slot_result import Listener, SlotResult
-
-if TYPE_CHECKING:
-    from grid.membership import EVMember
-    from grid.service_config import GridServiceConfig
 
 log = logging.getLogger("fedv2g.grid")
 
 
-class CatchUp:
+class CatchUp(ClockState):
     """The closed slots kept for late EVs, what each EV's stream has had, and the catch-up itself."""
-
-    config: GridServiceConfig
-    members: list[str]
-    episode: int
-    slot: int
-    _listeners: dict[str, Listener]
-    # Each kept episode's closed slots in slot order; for each listening EV, the (episode, slot) from which
-    # its stream got every broadcast; late submissions per EV and episode of the slots they are for (at most
-    # one per slot: a loop of them is refused; an EV that missed a whole episode makes as many for it while
-    # the next one runs).
-    _closed: dict[int, list[SlotResult]]
-    _heard_from: dict[str, tuple[int, int]]
-    _replayed: dict[str, set[tuple[int, int]]]  # of them, sent to its stream since it opened
-    _late: dict[tuple[str, int], int]
-
-    if TYPE_CHECKING:  # GridClock's other part
-        def _members_open(self) -> bool: ...
 
     def _start_catch_up(self) -> None:
         self._closed = {}

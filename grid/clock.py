@@ -20,22 +20,21 @@ submissions.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
 from pathlib import Path
 
-from grid.barrier import Barrier, OpenSlot
+from grid.barrier import Barrier
 from grid.catch_up import CatchUp
+from grid.clock_state import EVMember, OpenSlot
 from grid.deadlines import Deadlines
 from grid.errors import ClockError
-from grid.membership import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, EVMember, Membership
+from grid.membership import JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV, Membership
 from grid.physics.network import RadialNetwork
 from grid.physics.power_change import PowerChange
 from grid.rate_limit import TokenBuckets
 from grid.restart_marker import record_episode
 from grid.service_config import GridServiceConfig
-from grid.slot_result import Listener
 from grid.submission_rules import SubmissionRules
 
 log = logging.getLogger("fedv2g.grid")
@@ -49,20 +48,20 @@ class GridClock(Membership, Deadlines, CatchUp, SubmissionRules, Barrier):
         self.config = config
         self.secret = secret
         self.power = PowerChange(network, solver=config.solver)  # type: ignore[arg-type]
-        self.evs: dict[str, EVMember] = {}
-        self.episode = -1  # the episode now running; -1 before the first
-        self.members: list[str] = []  # EVs of the running episode, in join order
-        self.slot = 0  # the first slot of the running episode not yet closed
-        self._slots: dict[int, OpenSlot] = {}
-        self._batched: dict[str, dict[int, tuple[int, float]]] = {}
-        self._listeners: dict[str, Listener] = {}
-        self._deadline_task: asyncio.Task[None] | None = None
-        self.solve_ms: list[float] = []
+        self.evs = {}
+        self.episode = -1
+        self.members = []
+        self.slot = 0
+        self._slots = {}
+        self._batched = {}
+        self._listeners = {}
+        self._deadline_task = None
+        self.solve_ms = []
         self._episode_started = 0.0
         self._episode_idle = 0
         self._first_deadline_passed = False
-        self._deadline_slot = 0  # the slot the armed deadline closes (-1: an episode batch)
-        self._joined_first_slot: set[str] = set()  # EVs whose join gave the first slot a fresh deadline
+        self._deadline_slot = 0
+        self._joined_first_slot = set()
         self._starting_logged = 0.0
         self._start_catch_up()
         self.joins = TokenBuckets(JOIN_BURST_PER_EV, JOINS_PER_S_PER_EV)

@@ -9,12 +9,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from grid.barrier import OpenSlot
-    from grid.membership import EVMember
-    from grid.service_config import GridServiceConfig
+from grid.clock_state import ClockState
 
 log = logging.getLogger("fedv2g.grid")
 # A slot's deadline counts the time the grid runs, not the wall clock's: it sleeps in ticks, and a tick
@@ -46,26 +42,8 @@ async def sleep_running(delay: float) -> None:
 
 
 
-class Deadlines:
+class Deadlines(ClockState):
     """When a slot stops waiting (grid.clock.GridClock)."""
-
-    config: GridServiceConfig
-    evs: dict[str, EVMember]
-    members: list[str]
-    episode: int
-    slot: int
-    _deadline_task: asyncio.Task[None] | None
-    _deadline_slot: int
-    _first_deadline_passed: bool
-    _joined_first_slot: set[str]
-    _starting_logged: float
-    _batched: dict[str, dict[int, tuple[int, float]]]
-    _slots: dict[int, OpenSlot]
-
-    if TYPE_CHECKING:  # GridClock's other parts
-        def _awaits_fleet(self, members: list[str]) -> bool: ...
-        def _waiting_for(self, submitted: set[str]) -> list[str]: ...
-        def _maybe_close(self) -> None: ...
 
     def _fleet_starting(self, ev_id: str) -> None:
         """An EV joined while its episode's first slot waits: the fleet is still starting (processes

@@ -13,20 +13,15 @@ from __future__ import annotations
 import hashlib
 import hmac
 import re
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from common.ev_world.config import FleetConfig
 from common.ev_world.drivers import ev_station_buses
+from grid.clock_state import ClockState, EVMember
 from grid.errors import ClockError
-from grid.rate_limit import TokenBuckets
 from grid.slot_result import Listener
 
-if TYPE_CHECKING:
-    from grid.physics.network import RadialNetwork
-    from grid.service_config import GridServiceConfig
 
 def ev_order(ev_id: str) -> tuple[int, int, str]:
     """A fleet's EVs in their index order (ev-2 before ev-10); other names after them, by name."""
@@ -43,19 +38,6 @@ def ev_token(secret: bytes, ev_id: str) -> str:
     return hmac.new(secret, ev_id.encode(), hashlib.sha256).hexdigest()
 
 
-@dataclass
-class EVMember:
-    """What the clock knows of one EV."""
-
-    ev_id: str
-    bus_ids: tuple[int, ...]
-    absent: bool = False
-    leaving: bool = False  # said it ends its session by choice (Submission.leaving)
-    # ended its round in the middle of an episode (it left, or was refused): absent for the rest of this
-    # round, waited for again at the next round's first episode, where its next ClientApp joins
-    back_next_round: bool = False
-
-
 # Joins of one EV (its credential's holder): a client process takes two when it starts or reconnects
 # (Join, then its Session or Subscribe stream), so 16 at once are 8 restarts back to back, and 2 a
 # second one restart each second, sustained. A loop that joins as fast as it can gets this far, no further.
@@ -63,25 +45,8 @@ JOIN_BURST_PER_EV = 16
 JOINS_PER_S_PER_EV = 2.0
 
 
-class Membership:
+class Membership(ClockState):
     """The fleet's side of the clock: credentials, joins, streams, leaving (grid.clock.GridClock)."""
-
-    network: RadialNetwork
-    config: GridServiceConfig
-    secret: bytes | None
-    evs: dict[str, EVMember]
-    members: list[str]
-    episode: int
-    slot: int
-    joins: TokenBuckets
-    _listeners: dict[str, Listener]
-
-    if TYPE_CHECKING:  # GridClock's other parts (the clock, its deadlines, the catch-up)
-        def _members_open(self) -> bool: ...
-        def _maybe_close(self) -> None: ...
-        def _fleet_starting(self, ev_id: str) -> None: ...
-        def _stream_opened(self, ev_id: str) -> None: ...
-        def _stream_closed(self, ev_id: str) -> None: ...
 
     def authenticate(self, ev_id: str, token: str) -> None:
         """Check `token` against `ev_id`'s credential (a grid without a secret is open).

@@ -7,19 +7,13 @@ the round a restarted grid's marker recorded). Each rule broken is a `ClockError
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
+from grid.clock_state import ClockState, EVMember
 from grid.errors import ClockError
 
-if TYPE_CHECKING:
-    from grid.membership import EVMember
-    from grid.service_config import GridServiceConfig
 
-
-class SubmissionRules:
+class SubmissionRules(ClockState):
     """The checks of a submission and of the first episode a grid opens."""
-
-    config: GridServiceConfig
 
     def _check_action(self, ev: EVMember, episode: int, slot: int, bus: int, power: float) -> None:
         cfg = self.config
