@@ -31,6 +31,7 @@ import json
 import sys
 import tomllib
 from pathlib import Path
+from types import ModuleType
 from typing import TypeAlias
 
 import yaml
@@ -43,22 +44,30 @@ LINK_PORT, NODE_PORT = 9091, 9094
 # In the grid container's own files, not a volume: a container started again by its restart policy
 # keeps them (the grid finds the marker and serves as a resumed run's grid), a new stack has none.
 GRID_RESTART_MARKER = f"{DATA}/grid-started"
+
+
+def _project_module(path: str) -> ModuleType:
+    """A module of the project loaded from its file (one of the standard library only): this script is not part
+    of the installed package and imports none of it."""
+    spec = importlib.util.spec_from_file_location(Path(path).stem, REPO / path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # The grid and every EV read prices from the same folder: FEDV2G_PRICE_DIR on the host, holding ISO-NE
-# CSV files, by default the ISO-NE prices shipped with the project (common/ev_world/data/isone).
-PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./common/ev_world/data/isone}}:{DATA}/prices:ro"
+# CSV files, by default the ISO-NE prices shipped with the project (common.ev_world.shipped_prices).
+SHIPPED_PRICES = _project_module("common/ev_world/shipped_prices.py").PACKAGED_FOLDER.as_posix()
+PRICES_MOUNT = f"${{FEDV2G_PRICE_DIR:-./{SHIPPED_PRICES}}}:{DATA}/prices:ro"
 # Checkpoints and metrics: FEDV2G_OUT on the host, by default ./runs/compose.
 OUT_MOUNT = f"${{FEDV2G_OUT:-./runs/compose}}:{DATA}/out"
 MAX_EVS = 1000
 
 
 def _grpc_client_env() -> dict[str, str]:
-    """common/grpc_tuning.py's CLIENT_ENV, loaded from its file (standard library only): this script is not
-    part of the installed package and imports none of it."""
-    spec = importlib.util.spec_from_file_location("grpc_tuning", REPO / "common" / "grpc_tuning.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return dict(module.CLIENT_ENV)
+    """common/grpc_tuning.py's CLIENT_ENV."""
+    return dict(_project_module("common/grpc_tuning.py").CLIENT_ENV)
 
 # Run-config keys that the compose stack fixes: where the services meet and keep their files.
 FIXED_KEYS = ("num-evs", "grid-address", "grid-spawn", "grid-secret-file", "out-dir", "state-dir", "price-dir")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import fnmatch
 import os
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,8 @@ from common.ev_world.day_split import split_weekdays
 from common.ev_world.price_files import PriceFormatError, price_files_in
 from common.ev_world.price_scale import station_price_table
 from common.ev_world.price_synth import CALIBRATION
-from common.ev_world.prices import PACKAGED_FOLDER, load_prices
+from common.ev_world.prices import load_prices
+from common.ev_world.shipped_prices import PACKAGED_FOLDER
 
 PACKAGED_DIR = REPO / PACKAGED_FOLDER  # the trimmed EIA file shipped with the project
 EIA_DIR = Path(os.environ.get("FEDV2G_SHARED", REPO.parent / "shared")) / "data" / "isone"  # the EIA's own files
@@ -102,6 +105,17 @@ def test_packaged_file_is_the_eia_files_trimmed(tmp_path):
     packaged = load_price_files(price_files_in(PACKAGED_DIR))
     i = full.day_index(packaged.first_date)
     np.testing.assert_array_equal(full.usd_per_mwh[i:i + packaged.n_days], packaged.usd_per_mwh)
+
+
+def test_the_shipped_prices_are_package_data():
+    """pyproject's package data ships every file of the shipped folder (a wheel or an image without them
+    would fall back to nothing)."""
+    patterns = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["*"]
+    package = next(p for p in PACKAGED_FOLDER.parents if (REPO / p / "__init__.py").is_file())
+    files = sorted(PACKAGED_DIR.iterdir())
+    assert files
+    for f in files:
+        assert any(fnmatch.fnmatch(f.relative_to(REPO / package).as_posix(), p) for p in patterns), f
 
 
 def test_default_prices_are_the_packaged_file(monkeypatch):

@@ -12,7 +12,7 @@ from common.ev_world.config import PriceConfig
 from common.ev_world.daily_prices import DailyPrices, PriceReport, load_price_files
 from common.ev_world.price_files import price_files_in
 from common.ev_world.price_scale import MIN_STD_USD_PER_MWH, price_centre, price_scale, station_price_table
-from common.ev_world.prices import PACKAGED_FOLDER
+from common.ev_world.shipped_prices import PACKAGED_FOLDER
 
 PACKAGED_DIR = REPO / PACKAGED_FOLDER  # the trimmed EIA file shipped with the project
 CLEAN = {"station_noise_usd_per_mwh": 0.0, "station_offset_max_h": 0}  # the hub price at every station

@@ -1,0 +1,10 @@
+"""Where the ISO-NE prices shipped with the project live, relative to the repository.
+
+`python -m common.ev_world.trim_prices` writes the file there, pyproject's package data ships it,
+`common.ev_world.prices.packaged_price_dir` finds it and deploy/compose.py mounts it into the grid's and
+every EV's container. The standard library only: deploy/compose.py reads this module by its path.
+"""
+
+from pathlib import Path
+
+PACKAGED_FOLDER = Path("common") / "ev_world" / "data" / "isone"  # the trimmed EIA file
