@@ -35,7 +35,7 @@ GRID_PORT = 50151  # the grid service's port, wherever a run does not name anoth
 RUN_CONFIG_FILE = "run-config.json"
 # What a field of the world may not set: the run's own fields set it in every form of run.
 WORLD_FROM_RUN = {("fleet", "num_evs"): "num-evs", ("fleet", "fleet_seed"): "fleet-seed",
-                   ("prices", "source"): "price-source", ("prices", "data_dir"): "price-dir",
+                   ("prices", "source"): "price-source", ("prices", "dir"): "price-dir",
                    ("observe_grid",): "observe-grid"}
 
 
@@ -239,8 +239,7 @@ class RunSpec(BaseModel):
 
     def world_config(self) -> EVWorldConfig:
         """The EVs' world: `world` with the run's fleet, fleet seed, prices and grid signal."""
-        world = self.world.with_prices(source=self.price_source, **({"data_dir": self.price_dir} if self.price_dir
-                                                                     else {}))
+        world = self.world.with_run_prices(self.price_source, self.price_dir)
         fleet = world.fleet.model_copy(update={"num_evs": self.num_evs, "fleet_seed": self.fleet_seed})
         return world.model_copy(update={"fleet": fleet, "observe_grid": self.observe_grid})
 

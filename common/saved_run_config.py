@@ -10,15 +10,33 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from common.ev_world.config import EVWorldConfig, world_fields
 from common.run_profiles import build_spec
-from common.run_spec import RUN_CONFIG_FILE, WORLD_FROM_RUN, RunSpec, run_key
+from common.run_spec import RUN_CONFIG_FILE, WORLD_FROM_RUN, RunSpec, run_key, world_text
+
+# World fields that older runs' files name otherwise: (section, their key, its key now).
+OLD_WORLD_KEYS = (("fleet", "n_evs", "num_evs"), ("prices", "data_dir", "dir"))
 
 
 def saved_run_config(saved: Mapping[str, Any]) -> dict[str, Any]:
     """A saved run's run config (run-config keys or field names), whole: a key the file lacks was not written
     by the version that ran it, which ran it at the quick profile's value (the learning settings quick sets) or
-    at the run spec's default (any other)."""
-    return {**build_spec("quick").to_flower(), **{run_key(k): v for k, v in saved.items()}}
+    at the run spec's default (any other). Its world is written as this version writes it (`world_as_now`)."""
+    out = {**build_spec("quick").to_flower(), **{run_key(k): v for k, v in saved.items()}}
+    out["world"] = world_as_now(out["world"])
+    return out
+
+
+def world_as_now(world: Any) -> Any:
+    """A saved run config's `world` text as this version writes it (common.run_spec.world_text), so that a world
+    whose fields older versions named otherwise (OLD_WORLD_KEYS) compares equal; a value that is not a valid
+    world is left as it is, for the run spec's check to name."""
+    if not isinstance(world, str):
+        return world
+    try:
+        return world_text(EVWorldConfig.model_validate(world_fields(world)))
+    except ValueError:
+        return world
 
 
 def saved_spec(saved: Mapping[str, Any]) -> RunSpec:
@@ -50,8 +68,9 @@ def from_train_config(old: Mapping[str, Any]) -> dict[str, Any]:
     world = old.get("world")
     if isinstance(world, Mapping):
         world = json.loads(json.dumps(world))
-        if "n_evs" in world.get("fleet", {}):  # the fleet size's key in that layout
-            world["fleet"]["num_evs"] = world["fleet"].pop("n_evs")
+        for section, old_key, key in OLD_WORLD_KEYS:
+            if old_key in world.get(section, {}):
+                world[section][key] = world[section].pop(old_key)
         for path, key in WORLD_FROM_RUN.items():
             *parents, leaf = path
             section = world

@@ -86,9 +86,8 @@ def serve_settings(args: argparse.Namespace) -> tuple[GridServiceConfig, EVWorld
     if args.world:  # a preset, or JSON of world fields
         world_data.update(world_fields(args.world))
     world = EVWorldConfig.model_validate(world_data)
-    price_fields = {**({"source": args.price_source} if args.price_source else {}),
-                    **({"data_dir": args.price_dir} if args.price_dir else {})}
-    return restarted(service_config(args, world), args.restart_marker), world.with_prices(**price_fields)
+    return restarted(service_config(args, world), args.restart_marker), world.with_run_prices(args.price_source,
+                                                                                               args.price_dir)
 
 
 def restarted(config: GridServiceConfig, marker: Path | None) -> GridServiceConfig:

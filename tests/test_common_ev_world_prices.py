@@ -131,17 +131,17 @@ def test_truncated_price_file_names_the_file_and_line(tmp_path):
     cut.mkdir()
     (cut / "prices.csv").write_text("".join(lines[:6000]))  # ends in March 2022
     with pytest.raises(PriceFormatError, match=r"prices\.csv:6000: prices cover 2021-06-27 \.\. 2022-03-"):
-        load_prices(PriceConfig(data_dir=cut))
+        load_prices(PriceConfig(dir=cut))
     (cut / "prices.csv").write_text("".join(lines[:6000]) + lines[6000][:9])  # cut inside a line
     with pytest.raises(PriceFormatError, match=r"prices\.csv:6001: cannot read time/price"):
-        load_prices(PriceConfig(data_dir=cut))
+        load_prices(PriceConfig(dir=cut))
 
 
 def test_price_file_without_the_hub_column_names_it(tmp_path):
     text = next(PACKAGED_DIR.glob("*.csv")).read_text().replace("Internal Hub LMP", "Internal Hub Price")
     (tmp_path / "prices.csv").write_text(text)
     with pytest.raises(PriceFormatError, match=r"prices\.csv:4: no column 'Internal Hub LMP'"):
-        load_prices(PriceConfig(data_dir=tmp_path))
+        load_prices(PriceConfig(dir=tmp_path))
 
 
 def test_price_centres(real):
@@ -278,4 +278,4 @@ def test_synthetic_source_is_labelled_and_splits():
 
 def test_isone_source_without_files_is_an_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no ISO-NE price files"):
-        load_prices(PriceConfig(source="isone", data_dir=tmp_path))
+        load_prices(PriceConfig(source="isone", dir=tmp_path))

@@ -116,6 +116,7 @@ def test_a_world_of_single_readings_travels_as_json_text():
 
 @pytest.mark.parametrize(("world", "key"), [({"fleet": {"num_evs": 4}}, "num-evs"),
                                              ({"prices": {"source": "synthetic"}}, "price-source"),
+                                             ({"prices": {"dir": "/srv/prices"}}, "price-dir"),
                                              ({"observe_grid": True}, "observe-grid")])
 def test_a_world_may_not_set_what_the_run_sets(world, key):
     with pytest.raises(ValueError, match=f"the run's {key} sets it"):
@@ -133,6 +134,25 @@ def test_a_resumed_run_keeps_the_identity_fields_and_may_change_the_others():
         key = name.replace("_", "-")
         assert (any(c.startswith(f"{key} =") for c in conflicts)) == (key in identity_keys()), name
     assert "num-server-rounds" not in identity_keys() and "algo" in identity_keys()
+
+
+def test_a_run_saved_with_a_world_of_older_field_names_resumes_as_the_same_run(tmp_path):
+    """run-config.json of a run whose world (JSON text) named the fleet size `n_evs` and the price folder
+    `data_dir`, as older versions wrote them: read as the same run, and its resume is no conflict."""
+    import json
+
+    from common.run_spec import RUN_CONFIG_FILE
+    from common.saved_run_config import check_resume, saved_spec
+
+    run = RunSpec(world={"preset": "alternative", "battery": {"min_rate": 0.0}}, num_evs=3)
+    world = run.world.model_dump(mode="json")
+    world["fleet"]["n_evs"] = world["fleet"].pop("num_evs")
+    world["prices"]["data_dir"] = world["prices"].pop("dir")
+    (tmp_path / RUN_CONFIG_FILE).write_text(json.dumps({**run.to_flower(), "world": json.dumps(world)}))
+    assert saved_spec(json.loads((tmp_path / RUN_CONFIG_FILE).read_text())) == run
+    check_resume(run, tmp_path)
+    with pytest.raises(ValueError, match="world = "):
+        check_resume(run.model_copy(update={"world": EVWorldConfig(preset="alternative")}), tmp_path)
 
 
 def test_profiles_are_valid_runs():

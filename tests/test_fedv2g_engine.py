@@ -307,6 +307,7 @@ def test_a_checkpoint_of_the_earlier_layout_is_read_as_its_run(uninterrupted, tm
     spec = RunSpec.from_flower(state["run_spec"])
     world = spec.world_config().model_dump(mode="json")
     world["fleet"]["n_evs"] = world["fleet"].pop("num_evs")  # the fleet size's key in that layout
+    world["prices"]["data_dir"] = world["prices"].pop("dir")  # and the price folder's
     old = {"algo": spec.algo, "seed": spec.seed, "rounds": spec.num_server_rounds,
            "episodes_per_round": spec.episodes_per_round,
            "loop": {"gradient_steps_per_episode": spec.gradient_steps, "day_end": spec.day_end,

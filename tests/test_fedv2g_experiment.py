@@ -76,9 +76,11 @@ def test_experiment_runs_resumes_after_a_stop_and_never_redoes_a_finished_run(tm
 
 
 def old_world(world) -> dict:
-    """A world as the earlier layout held it, whose fleet named its size n_evs."""
+    """A world as the earlier layout held it, whose fleet named its size n_evs and its prices their folder
+    data_dir."""
     data = world.model_dump(mode="json")
     data["fleet"]["n_evs"] = data["fleet"].pop("num_evs")
+    data["prices"]["data_dir"] = data["prices"].pop("dir")
     return data
 
 

@@ -1,6 +1,6 @@
 """Compute the synthetic price generator's calibration from the real ISO-NE files.
 
-    python -m common.ev_world.calibrate_prices [--data-dir DIR] [--first 2021-07-01] [--last 2022-06-30]
+    python -m common.ev_world.calibrate_prices [--price-dir DIR] [--first 2021-07-01] [--last 2022-06-30]
 
 Prints the numbers as a Python literal to paste into common/ev_world/price_synth.py (CALIBRATION) and, as its
 last line, the same numbers as JSON. The model they calibrate (see price_synth):
@@ -66,11 +66,12 @@ def calibrate(prices: DailyPrices, first: dt.date, last: dt.date) -> dict[str, o
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m common.ev_world.calibrate_prices", description=__doc__.split("\n")[0])
-    ap.add_argument("--data-dir", type=Path, default=None, help="folder of ISO-NE price files")
+    ap.add_argument("--price-dir", "--data-dir", type=Path, default=None,
+                    help="folder of ISO-NE price files (a run's price-dir); default: the search a run makes")
     ap.add_argument("--first", default="2021-07-01")
     ap.add_argument("--last", default="2022-06-30")
     args = ap.parse_args(argv)
-    prices = load_prices(PriceConfig(source="isone", data_dir=args.data_dir))
+    prices = load_prices(PriceConfig(source="isone", dir=args.price_dir))
     cal = calibrate(prices, dt.date.fromisoformat(args.first), dt.date.fromisoformat(args.last))
     print(prices.report.summary())
     print("CALIBRATION = " + json.dumps(cal, indent=4))

@@ -69,12 +69,14 @@ class PriceConfig(_Frozen):
 
     source: Literal["auto", "isone", "synthetic"] = Field(
         "auto",
-        description="'isone' and 'auto': real ISO-NE prices, from data_dir or $FEDV2G_PRICE_DIR when set, else "
+        description="'isone' and 'auto': real ISO-NE prices, from dir or $FEDV2G_PRICE_DIR when set, else "
         "the trimmed EIA file shipped with the project (common/ev_world/data/isone); 'synthetic': the embedded "
         "generator calibrated to ISO-NE Jul 2021-Jun 2022.",
     )
-    data_dir: Path | None = Field(
-        None,
+    # the run's price-dir (common.run_spec.RunSpec.price_dir); also read as `data_dir`, its key in the config
+    # files of older runs (the committed results among them)
+    dir: Path | None = Field(
+        None, validation_alias=AliasChoices("dir", "data_dir"),
         description="Folder of ISO-NE price files (EIA hub CSVs or ISO-NE day-ahead CSVs). None: "
         "$FEDV2G_PRICE_DIR, else the packaged file's folder.",
     )
@@ -313,6 +315,10 @@ class EVWorldConfig(_Frozen):
         """A copy with some price settings replaced, validated as PriceConfig validates them."""
         prices = PriceConfig.model_validate({**self.prices.model_dump(), **fields})
         return self.model_copy(update={"prices": prices})
+
+    def with_run_prices(self, source: str | None, folder: str | Path | None) -> EVWorldConfig:
+        """A copy with a run's price-source and price-dir (None or "": the world's own)."""
+        return self.with_prices(**({"source": source} if source else {}), **({"dir": folder} if folder else {}))
 
 
 def world_config(preset: str = "paper", **overrides: object) -> EVWorldConfig:

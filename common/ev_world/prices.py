@@ -60,11 +60,11 @@ def packaged_price_dir() -> Path:
         if folder.is_dir() and price_files_in(folder):
             return folder
     raise FileNotFoundError(f"the packaged ISO-NE price file is missing (looked in {[str(c) for c in candidates]}); "
-                            "reinstall fedv2g or set prices.data_dir")
+                            "reinstall fedv2g or set price-dir")
 
 
 def default_price_dirs() -> list[Path]:
-    """Folders searched for price files when PriceConfig.data_dir is None, in order."""
+    """Folders searched for price files when PriceConfig.dir is None, in order."""
     out: list[Path] = []
     if os.environ.get("FEDV2G_PRICE_DIR"):
         out.append(Path(os.environ["FEDV2G_PRICE_DIR"]))
@@ -95,7 +95,7 @@ def load_prices(cfg: PriceConfig, episode_days: int = 5) -> DailyPrices:
     """Prices for the environments as configured: real files (checked to cover the window), or the
     labelled synthetic year."""
     if cfg.source != "synthetic":
-        dirs = [cfg.data_dir] if cfg.data_dir is not None else default_price_dirs()
+        dirs = [cfg.dir] if cfg.dir is not None else default_price_dirs()
         for d in dirs:
             if d.is_dir() and price_files_in(d):
                 prices = load_price_files(price_files_in(d), cfg.location, cfg.max_fill_gap_hours, str(d))

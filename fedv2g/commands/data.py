@@ -42,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     fetch.add_argument("--end", required=True, type=dt.date.fromisoformat, help="last day, YYYY-MM-DD")
     fetch.add_argument("--out", type=Path, default=Path.home() / ".cache" / "fedv2g" / "isone",
                        help="folder for the files (default ~/.cache/fedv2g/isone); runs read them with "
-                       "FEDV2G_PRICE_DIR or prices.data_dir set to it")
+                       "FEDV2G_PRICE_DIR or price-dir set to it")
     fetch.add_argument("--base-url", default=DEFAULT_BASE_URL, help="URL folder of WW_DALMP_ISO_*.csv")
     fetch.add_argument("--referer", default=DEFAULT_REFERER,
                        help="page opened first for the session cookie and sent as Referer ('' = none)")
