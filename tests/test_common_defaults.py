@@ -16,9 +16,9 @@ import pytest
 from client.agents.config import DDPGConfig, DiscreteSACConfig, SACConfig, TD3Config
 from client.training import LoopConfig
 from common import task
-from common.ev_world.config import EVWorldConfig, FleetConfig, PriceConfig
+from common.ev_world.config import EVWorldConfig
 from common.run_profiles import DEPARTURES, PROFILES, build_spec
-from common.run_spec import RunSpec
+from common.run_spec import WORLD_FROM_RUN, RunSpec
 from grid.service_config import GridServiceConfig
 
 RUN = RunSpec()
@@ -82,9 +82,18 @@ def test_a_component_takes_each_run_settings_default_from_the_run_spec(cls: type
 
 
 def test_the_run_spec_takes_the_fleets_and_the_prices_defaults_from_the_ev_world() -> None:
-    from_world = {"num_evs": FleetConfig().num_evs, "fleet_seed": FleetConfig().fleet_seed,
-                  "price_source": PriceConfig().source, "observe_grid": EVWorldConfig().observe_grid}
-    assert not set(from_world) & literal_defaults(RunSpec), "the run spec states a default the EV world states"
+    """Every world field the run sets (WORLD_FROM_RUN): the run spec's default is the world's, not a literal of
+    its own; the price folder's unset (None) is "" in the run config, which TOML writes without a null."""
+    plain = EVWorldConfig()
+    from_world = {}
+    for path, key in WORLD_FROM_RUN.items():
+        value = plain
+        for name in path:
+            value = getattr(value, name)
+        from_world[key.replace("-", "_")] = "" if value is None else value
+    assert set(from_world) == {"num_evs", "fleet_seed", "price_source", "price_dir", "observe_grid"}
+    assert not (set(from_world) - {"price_dir"}) & literal_defaults(RunSpec), \
+        "the run spec states a default the EV world states"
     assert {k: getattr(RUN, k) for k in from_world} == from_world
 
 
