@@ -1,4 +1,4 @@
-# Written by `.venv/bin/python deploy/compose.py --evs 30`: edit that script, not this file.
+# Written by `.venv/bin/python deploy/compose.py --num-evs 30`: edit that script, not this file.
 # TLS and SuperNode authentication on
 # docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.
 #                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)
@@ -11,7 +11,7 @@ services:
     command:
       - python
       - /app/deploy/credentials.py
-      - --evs
+      - --num-evs
       - '30'
       - --ca-dir
       - /var/lib/fedv2g/ca

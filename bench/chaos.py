@@ -1,9 +1,9 @@
 """A seeded fault schedule for a real run: `fedv2g launch --local` supervised on loopback, faults injected
 where the grid's clock stands, then every invariant of the run checked (fedv2g.run_check).
 
-    python -m bench.chaos --seed S [--evs 6 --rounds 10 --episodes 2] [--transparent] [--twin DIR]
-                          [--replay report.json] [--only KIND ...] [--out runs/chaos]
-    python -m bench.chaos --soak --rounds 40 [--out runs/soak]
+    python -m bench.chaos --seed S [--num-evs 6 --num-server-rounds 10 --episodes-per-round 2]
+                          [--transparent] [--twin DIR] [--replay report.json] [--only KIND ...] [--out runs/chaos]
+    python -m bench.chaos --soak --num-server-rounds 40 [--out runs/soak]
 
 A fault is placed by a round, an episode of it and a slot (the grid's Health: the episode running and
 its first slot not yet closed), never by wall time, and lands only where its phase says (else it is
@@ -187,8 +187,9 @@ class Run:
         self.port = 0
 
     def start(self, resume: bool) -> None:
-        cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(self.plan.evs), "--rounds",
-               str(self.plan.rounds), "--episodes", str(self.plan.episodes), "--seed", str(self.plan.seed),
+        cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--num-evs", str(self.plan.evs),
+               "--num-server-rounds",
+               str(self.plan.rounds), "--episodes-per-round", str(self.plan.episodes), "--seed", str(self.plan.seed),
                "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else []),
                *(a for k in sorted({f.ev for f in self.plan.faults if f.kind in LINK_FREEZE_S})
                  for a in ("--forward-ev", str(k)))]
@@ -607,12 +608,13 @@ def recheck(path: Path, twin: Path | None) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.chaos", description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--evs", type=int, default=6)
-    p.add_argument("--rounds", type=int, default=10)
-    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=6)
+    p.add_argument("--num-server-rounds", "--rounds", dest="rounds", type=int, default=10)
+    p.add_argument("--episodes-per-round", "--episodes", dest="episodes", type=int, default=2)
     p.add_argument("--transparent", action="store_true", help="only the faults a run must not notice")
     p.add_argument("--fault-free", action="store_true", help="no fault: the twin of a transparent run")
-    p.add_argument("--soak", action="store_true", help="no fault, every round's resources sampled (use --rounds 40)")
+    p.add_argument("--soak", action="store_true",
+                   help="no fault, every round's resources sampled (use --num-server-rounds 40)")
     p.add_argument("--twin", type=Path, help="a fault-free run's folder (its `run`), to compare bit for bit")
     p.add_argument("--replay", type=Path, help="a report whose faults to inject again")
     p.add_argument("--only", nargs="+", default=None, metavar="KIND",

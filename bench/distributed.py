@@ -1,6 +1,6 @@
 """Distributed bench: the slot round trip of N real EV client processes against the grid service.
 
-What runs: `fedv2g grid serve --evs N --secret-file ...` as a process on a free loopback port, then N
+What runs: `fedv2g grid serve --num-evs N --secret-file ...` as a process on a free loopback port, then N
 processes of bench.distributed_ev, each one EV with its own RemoteGridLink (one bidi Session
 stream) and its own credential (grid.membership.ev_token of the secret, handed over in the process's
 environment), running FleetEnv(ev_indices=[k]) through client.training.run_episode without
@@ -32,7 +32,7 @@ before one unmeasured cool-down episode (so that no measured slot races the proc
   learn=False), measured in the same run after the distributed part, on one torch thread.
 Also the load average before and after, since the machine is shared.
 
-    .venv/bin/python -m bench.distributed [--evs 30] [--episodes 10] [--warmup 1] [--solver sweep]
+    .venv/bin/python -m bench.distributed [--num-evs 30] [--episodes 10] [--warmup 1] [--solver sweep]
                                           [--schedule per-slot|planned]
 
 Progress goes to stderr; the last line printed is one JSON object. Every process started is stopped
@@ -151,7 +151,7 @@ def run_distributed(args: argparse.Namespace, tmp: Path) -> dict:
         for k in range(args.evs):
             logs.append(open(ev_logs[k], "w"))  # noqa: SIM115 - closed in finally
             cmd = [sys.executable, "-m", "bench.distributed_ev", "--target", target, "--ev", str(k),
-                   "--n-evs", str(args.evs), "--episodes", str(run_episodes), "--seed", str(args.seed),
+                   "--num-evs", str(args.evs), "--episodes", str(run_episodes), "--seed", str(args.seed),
                    "--out", str(outs[k]), "--nice", str(args.ev_nice), "--policy", args.policy,
                    "--schedule", args.schedule]
             procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=logs[-1], stderr=subprocess.STDOUT,
@@ -263,7 +263,7 @@ def run_local(args: argparse.Namespace) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="slot round trip of N EV processes against the grid service")
-    p.add_argument("--evs", type=int, default=30, help="EV client processes (default 30)")
+    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30, help="EV client processes (default 30)")
     p.add_argument("--episodes", type=int, default=10, help="measured episodes of 24 slots (default 10)")
     p.add_argument("--warmup", type=int, default=1, help="episodes run first and not measured (default 1)")
     p.add_argument("--solver", choices=("sweep", "ipopt"), default="sweep", help="the grid's solver")
@@ -280,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     args = p.parse_args(argv)
     if args.evs < 1 or args.episodes < 1 or args.warmup < 1:
-        p.error("--evs, --episodes and --warmup must be >= 1 (the first episode waits for every EV to join)")
+        p.error("--num-evs, --episodes and --warmup must be >= 1 (the first episode waits for every EV to join)")
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: stop every process
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="fedv2g-bench-dist-") as tmp:

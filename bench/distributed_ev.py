@@ -11,7 +11,7 @@ time.perf_counter_ns, which is CLOCK_MONOTONIC on Linux, so the parent can compa
 all processes). `--schedule planned`: the episode's actions are chosen first, then sent slot by
 slot on the grid's per-slot barrier (FleetEnv(episode_batching=True), episode_wire "slots").
 
-    python -m bench.distributed_ev --target 127.0.0.1:P --ev K --n-evs 30 --episodes E --out FILE
+    python -m bench.distributed_ev --target 127.0.0.1:P --ev K --num-evs 30 --episodes E --out FILE
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--target", required=True)
     p.add_argument("--ev", type=int, required=True)
-    p.add_argument("--n-evs", type=int, required=True)
+    p.add_argument("--num-evs", "--n-evs", type=int, required=True)
     p.add_argument("--episodes", type=int, required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)

@@ -1,6 +1,6 @@
 """Fleet-steps per second of the EV world: 30 EVs on case74ds, each step one 31-scenario grid solve.
 
-    python bench/env.py [--evs 30] [--episodes 40] [--prices synthetic|auto]
+    python bench/env.py [--num-evs 30] [--episodes 40] [--prices synthetic|auto]
 
 Random actions in [-0.2, 1.0]; resets are counted in the time (one per 24 steps). Also times the env
 alone (a grid link that answers zeros) and the grid call alone, to show where the time goes.
@@ -87,7 +87,7 @@ def run_vector(cfg: EVWorldConfig, grid: InProcessGridLink, episodes: int, actio
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--evs", type=int, default=30)
+    ap.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30)
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--prices", default="synthetic", choices=["synthetic", "auto", "isone"])
     args = ap.parse_args()

@@ -2,8 +2,9 @@
 
 Why one array: Flower 1.42 moves every Array of a message as its own object, one HTTP request
 each way through the SuperLink. The actor and both critics are 28 arrays, so a round of 3 EVs was
-about 170 object requests. Measured with `fedv2g launch --local --evs 3 --rounds 1 --episodes 3`
-with 2 CPU cores: from the grid's last slot to the ServerApp holding every reply, 10-13 s before and
+about 170 object requests. Measured with
+`fedv2g launch --local --num-evs 3 --num-server-rounds 1 --episodes-per-round 3` with 2 CPU cores: from
+the grid's last slot to the ServerApp holding every reply, 10-13 s before and
 2.6-3.4 s packed; the round 27.6 s -> 12.5-13.2 s, the whole launch 55.8 s -> 32-36 s.
 
 The layout (names, shapes, dtype) travels beside it in a ConfigRecord, so the receiver checks

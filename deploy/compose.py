@@ -1,4 +1,4 @@
-"""Write docker-compose.yml for N EVs: `.venv/bin/python deploy/compose.py --evs N [--out docker-compose.yml]`.
+"""Write docker-compose.yml for N EVs: `.venv/bin/python deploy/compose.py --num-evs N [--out docker-compose.yml]`.
 
 Services (one image, deploy/Dockerfile):
   credentials   one-shot (deploy/credentials.py): the stack's CA and the SuperLink's and grid's TLS
@@ -135,7 +135,7 @@ def services(evs: int, secure: bool = True) -> dict[str, Yaml]:
     credential_dirs = ("ca", "ca-key", "grid", "superlink", "keys", "evs")  # each at DATA/<name>
     credentials: Yaml = {
         "build": {"context": ".", "dockerfile": "deploy/Dockerfile"}, "image": IMAGE,
-        "command": ["python", f"{APP}/deploy/credentials.py", "--evs", str(evs),
+        "command": ["python", f"{APP}/deploy/credentials.py", "--num-evs", str(evs),
                     *[a for name in credential_dirs for a in (f"--{name}-dir", f"{DATA}/{name}")],
                     *([] if secure else ["--insecure"])],
         "volumes": [f"grid-secret:{DATA}/grid"] + [f"ev-{k}:{DATA}/evs/ev-{k}" for k in range(evs)]
@@ -248,19 +248,20 @@ def loopback_override(evs: int, secure: bool = True) -> str:
             override["command"] = command
         out[name] = override
     flag = "" if secure else " --insecure"
-    header = (f"# Written by `.venv/bin/python deploy/compose.py --evs {evs}{flag} --loopback-override FILE`: "
+    header = (f"# Written by `.venv/bin/python deploy/compose.py --num-evs {evs}{flag} --loopback-override FILE`: "
               "host networking.\n")
     return header + _dump({"services": out})
 
 
 def compose(evs: int, secure: bool = True) -> str:
     if not 1 <= evs <= MAX_EVS:
-        raise ValueError(f"--evs must be between 1 and {MAX_EVS}, got {evs}")
+        raise ValueError(f"--num-evs must be between 1 and {MAX_EVS}, got {evs}")
     doc: dict[str, Yaml] = {"services": services(evs, secure), "volumes": {name: {} for name in volumes(evs, secure)}}
     flag = "" if secure else " --insecure"
     security = ("# TLS and SuperNode authentication on" if secure else
                 "# INSECURE: plaintext, and the SuperLink admits any node (--insecure)")
-    header = (f"# Written by `.venv/bin/python deploy/compose.py --evs {evs}{flag}`: edit that script, not this file.\n"
+    header = (f"# Written by `.venv/bin/python deploy/compose.py --num-evs {evs}{flag}`: edit that script, not this "
+              "file.\n"
               f"{security}\n"
               "# docker compose up   (run-config key K overridden by FEDV2G_K in capitals, e.g.\n"
               "#                      FEDV2G_NUM_SERVER_ROUNDS=5 FEDV2G_EPISODES_PER_ROUND=4 docker compose up)\n")
@@ -286,7 +287,8 @@ def _dump(doc: dict[str, Yaml]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--evs", type=int, default=30, help="EVs, one SuperNode each (default 30)")
+    parser.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30,
+                        help="EVs, one SuperNode each (default 30)")
     parser.add_argument("--out", type=Path, default=REPO / "docker-compose.yml", help="compose file to write")
     parser.add_argument("--loopback-override", type=Path, default=None, metavar="FILE",
                         help="also write a compose override putting every service on the host's network "

@@ -1,6 +1,6 @@
 """The compose stack's credentials, made once by its `credentials` service (idempotent).
 
-    python deploy/credentials.py --evs N --ca-dir D --ca-key-dir D --grid-dir D --superlink-dir D
+    python deploy/credentials.py --num-evs N --ca-dir D --ca-key-dir D --grid-dir D --superlink-dir D
                                  --keys-dir D --evs-dir D [--insecure]
 
 What it writes, each into the volume of the only services that need it:
@@ -157,7 +157,7 @@ def grid_tokens(grid_dir: Path, evs_dir: Path, n: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--evs", type=int, required=True)
+    parser.add_argument("--num-evs", "--evs", dest="evs", type=int, required=True)
     for name in ("ca", "ca-key", "grid", "superlink", "keys", "evs"):
         parser.add_argument(f"--{name}-dir", type=Path, required=True)
     parser.add_argument("--insecure", action="store_true", help="the grid's secret and tokens only: no TLS, no "

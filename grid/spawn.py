@@ -42,9 +42,9 @@ def serve_command(config: GridServiceConfig, *, port: int, host: str = "127.0.0.
                   price_dir: str | Path | None = None, world: str | None = None) -> list[str]:
     """The `fedv2g grid serve` command line for `config` without a run (a grid of its own, as tests start)."""
     cmd = [sys.executable, "-m", "fedv2g", "grid", "serve", "--host", host, "--port", str(port),
-           "--case", config.case, "--solver", config.solver, "--evs", str(config.num_evs),
-           "--slots", str(config.slots_per_episode), "--deadline", str(config.slot_deadline_s),
-           "--first-deadline", str(config.first_slot_deadline_s), "--seed", str(config.seed),
+           "--case", config.case, "--solver", config.solver, "--num-evs", str(config.num_evs),
+           "--slots", str(config.slots_per_episode), "--slot-deadline-s", str(config.slot_deadline_s),
+           "--first-slot-deadline-s", str(config.first_slot_deadline_s), "--seed", str(config.seed),
            "--wire", config.wire]
     cmd += ["--secret-file", str(secret_file)] if secret_file else ["--insecure"]
     if price_source:

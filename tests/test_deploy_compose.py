@@ -105,7 +105,7 @@ def test_our_interpolation_is_docker_compose_s(tmp_path):
 
 
 def test_committed_file_is_the_script_s_output_for_30_evs():
-    assert COMPOSE_FILE.read_text() == compose.compose(30), "run: .venv/bin/python deploy/compose.py --evs 30"
+    assert COMPOSE_FILE.read_text() == compose.compose(30), "run: .venv/bin/python deploy/compose.py --num-evs 30"
 
 
 def test_script_writes_n_supernodes(tmp_path):
@@ -123,7 +123,7 @@ def test_script_writes_n_supernodes(tmp_path):
 def test_script_rejects_a_bad_fleet_size(tmp_path):
     res = subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", "0", "--out",
                           str(tmp_path / "c.yml")], capture_output=True, text=True, timeout=60, check=False)
-    assert res.returncode == 2 and "--evs must be between 1 and" in res.stderr and "got 0" in res.stderr
+    assert res.returncode == 2 and "--num-evs must be between 1 and" in res.stderr and "got 0" in res.stderr
     assert not (tmp_path / "c.yml").exists()
 
 

@@ -2,7 +2,7 @@
 through faults together.
 
 What runs: `deploy/podman-build.sh` (the image; its base made from Debian's packages when no
-registry is reachable), `deploy/compose.py --evs 3` into a temporary file with its loopback override
+registry is reachable), `deploy/compose.py --num-evs 3` into a temporary file with its loopback override
 (every service on the host's network, so the traffic stays on loopback), then Debian's
 `docker-compose` 1.29 against `podman system service` (the Docker API; docker-compose honours
 `service_completed_successfully`, which the credentials and register steps need and podman-compose
