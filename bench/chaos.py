@@ -608,9 +608,11 @@ def recheck(path: Path, twin: Path | None) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.chaos", description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=6)
-    p.add_argument("--num-server-rounds", "--rounds", dest="rounds", type=int, default=10)
-    p.add_argument("--episodes-per-round", "--episodes", dest="episodes", type=int, default=2)
+    # the bench's own plan (a short run with room for its faults), not the run spec's defaults
+    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=6, help="EVs (default 6)")
+    p.add_argument("--num-server-rounds", "--rounds", dest="rounds", type=int, default=10, help="rounds (default 10)")
+    p.add_argument("--episodes-per-round", "--episodes", dest="episodes", type=int, default=2,
+                   help="episodes per round (default 2)")
     p.add_argument("--transparent", action="store_true", help="only the faults a run must not notice")
     p.add_argument("--fault-free", action="store_true", help="no fault: the twin of a transparent run")
     p.add_argument("--soak", action="store_true",

@@ -263,12 +263,13 @@ def run_local(args: argparse.Namespace) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="slot round trip of N EV processes against the grid service")
-    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30, help="EV client processes (default 30)")
+    p.add_argument("--num-evs", "--evs", dest="evs", type=int, default=RunSpec().num_evs,
+                   help="EV client processes (default: the run's, %(default)s)")
     p.add_argument("--episodes", type=int, default=10, help="measured episodes of 24 slots (default 10)")
     p.add_argument("--warmup", type=int, default=1, help="episodes run first and not measured (default 1)")
     p.add_argument("--solver", choices=("sweep", "ipopt"), default="sweep", help="the grid's solver")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--deadline", type=float, default=30.0,
+    p.add_argument("--slot-deadline-s", "--deadline", dest="deadline", type=float, default=30.0,
                    help="the grid's slot deadline, s: long, so that a loaded machine never counts an EV idle")
     p.add_argument("--policy", choices=("sac-numpy", "sac-torch"), default="sac-numpy",
                    help="EV policy: SAC's deterministic action in numpy (default) or in torch (same weights)")

@@ -87,7 +87,7 @@ def run_vector(cfg: EVWorldConfig, grid: InProcessGridLink, episodes: int, actio
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30)
+    ap.add_argument("--num-evs", "--evs", dest="evs", type=int, default=FleetConfig().num_evs)
     ap.add_argument("--episodes", type=int, default=40)
     ap.add_argument("--prices", default="synthetic", choices=["synthetic", "auto", "isone"])
     args = ap.parse_args()

@@ -763,7 +763,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--parts", default="load,hostile", help="which parts to run: load, hostile or both")
     p.add_argument("--power-scale", type=float, default=0.2,
                    help="each submission's power is uniform over this fraction of eq. (8)'s range (default 0.2)")
-    p.add_argument("--deadline", type=float, default=120.0,
+    p.add_argument("--slot-deadline-s", "--deadline", dest="deadline", type=float, default=120.0,
                    help="the grid's slot deadline, s: long, so that a loaded machine never counts an EV idle")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile-grid", default="", metavar="PATH",

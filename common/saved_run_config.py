@@ -14,22 +14,23 @@ from common.ev_world.config import EVWorldConfig, world_fields
 from common.run_profiles import build_spec
 from common.run_spec import RUN_CONFIG_FILE, WORLD_FROM_RUN, RunSpec, run_key, world_text
 
-# World fields that older runs' files name otherwise: (section, their key, its key now).
+# World fields that the earlier layout's saved worlds name otherwise: (section, the saved key, the field).
 OLD_WORLD_KEYS = (("fleet", "n_evs", "num_evs"), ("prices", "data_dir", "dir"))
 
 
 def saved_run_config(saved: Mapping[str, Any]) -> dict[str, Any]:
     """A saved run's run config (run-config keys or field names), whole: a key the file lacks was not written
     by the version that ran it, which ran it at the quick profile's value (the learning settings quick sets) or
-    at the run spec's default (any other). Its world is written as this version writes it (`world_as_now`)."""
+    at the run spec's default (any other). Its world is in the text the run spec writes for it (`canonical_world`)."""
     out = {**build_spec("quick").to_flower(), **{run_key(k): v for k, v in saved.items()}}
-    out["world"] = world_as_now(out["world"])
+    out["world"] = canonical_world(out["world"])
     return out
 
 
-def world_as_now(world: Any) -> Any:
-    """A saved run config's `world` text as this version writes it (common.run_spec.world_text), so that a world
-    whose fields older versions named otherwise (OLD_WORLD_KEYS) compares equal; a value that is not a valid
+def canonical_world(world: Any) -> Any:
+    """A saved run config's `world` in the text common.run_spec.world_text writes for it: its fields read under
+    their aliases too (`n_evs`, `data_dir`), and a field it lacks at its default (as `saved_run_config` reads a
+    missing key), so that one world compares equal however its text was written. A value that is not a valid
     world is left as it is, for the run spec's check to name."""
     if not isinstance(world, str):
         return world

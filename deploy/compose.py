@@ -287,8 +287,8 @@ def _dump(doc: dict[str, Yaml]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--num-evs", "--evs", dest="evs", type=int, default=30,
-                        help="EVs, one SuperNode each (default 30)")
+    parser.add_argument("--num-evs", "--evs", dest="evs", type=int, default=int(str(pyproject_run_config()["num-evs"])),
+                        help="EVs, one SuperNode each (default: pyproject's num-evs, %(default)s)")
     parser.add_argument("--out", type=Path, default=REPO / "docker-compose.yml", help="compose file to write")
     parser.add_argument("--loopback-override", type=Path, default=None, metavar="FILE",
                         help="also write a compose override putting every service on the host's network "

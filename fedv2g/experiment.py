@@ -29,7 +29,7 @@ from common.algorithms import ALGOS, head
 from common.files import atomic_write
 from common.run_profiles import HEAD_TUNING, build_spec
 from common.run_spec import RunSpec, run_key
-from common.saved_run_config import from_train_config, saved_spec, world_as_now
+from common.saved_run_config import canonical_world, from_train_config, saved_spec
 from fedv2g.engine import LocalEngine
 from fedv2g.results import EVAL_FILE, EXPERIMENT_FILE, clairvoyant_path, read_eval, references_path, run_dir, write_eval
 
@@ -65,8 +65,8 @@ def _recorded(saved: dict[str, Any]) -> dict[str, Any]:
     if "train" in saved:
         flower = saved_spec(from_train_config(saved["train"])).to_flower()
         saved = {"profile": saved["profile"], "spec": {k: v for k, v in flower.items() if k not in PER_RUN}}
-    elif "world" in saved.get("spec", {}):  # as this version writes it (a world whose fields had other names)
-        saved = {**saved, "spec": {**saved["spec"], "world": world_as_now(saved["spec"]["world"])}}
+    elif "world" in saved.get("spec", {}):  # its world as _settings writes one (common.saved_run_config)
+        saved = {**saved, "spec": {**saved["spec"], "world": canonical_world(saved["spec"]["world"])}}
     return {"tuning": _tuning(), **saved}
 
 

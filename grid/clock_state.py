@@ -59,7 +59,7 @@ class ClockState:
     # --- where the clock is
     episode: int  # the episode now running; -1 before the first
     slot: int  # the first slot of the running episode not yet closed
-    _slots: dict[int, OpenSlot]  # the running episode's open slot
+    _slots: dict[int, OpenSlot]  # the running episode's slots not yet closed, by slot
     _batched: dict[str, dict[int, tuple[int, float]]]  # an episode batch's submissions: ev -> slot -> (bus, MW)
     _episode_started: float
     _episode_idle: int  # idle EV-slots of the running episode

@@ -28,7 +28,7 @@ WAITING = ("test_grid_hostile", "test_grid_network_faults", "test_grid_tls", "te
 # disturb a test whose timing does (they run at nice 10).
 COMPUTE = ("test_client_*", "test_common_*", "test_fedv2g_*", "test_grid_equations", "test_grid_agreement",
            "test_grid_cases", "test_grid_bad_input", "test_grid_power_change", "test_server_replies",
-           "test_structure", "test_bench_chaos")
+           "test_structure", "test_bench_chaos", "test_resume_records")
 # Process exits and keepalive timers; the checker of the main lane's reference launch (a session fixture: in
 # another worker it would launch the run again).
 NOT_COMPUTE = ("test_common_processes", "test_common_grpc_tuning", "test_fedv2g_run_check")
@@ -106,8 +106,8 @@ def service(tmp_path):
     """`fedv2g grid serve` of 2 EVs with credentials (service_helpers.SECRET): (target, process)."""
     from service_helpers import SECRET, grid_service
 
-    with grid_service(tmp_path, "--evs", "2", "--slots", "24", "--deadline", "1", "--first-deadline", "3",
-                      secret=SECRET) as (target, proc):
+    with grid_service(tmp_path, "--num-evs", "2", "--slots", "24", "--slot-deadline-s", "1",
+                      "--first-slot-deadline-s", "3", secret=SECRET) as (target, proc):
         yield target, proc
 
 

@@ -29,8 +29,8 @@ SETTINGS = (f"gradient-steps={LOOP['gradient_steps']} learning-starts={LOOP['lea
 def launch_cmd(out: Path, *flags: str) -> list[str]:
     """`fedv2g launch --local` of the small run into `out`, a process of its own (as a user starts it;
     several can run at once, as a launch owns its process's signal handlers)."""
-    return [sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", str(EVS), "--rounds", str(ROUNDS),
-            "--episodes", str(EPISODES), "--run-config", SETTINGS, "--out", str(out), *flags]
+    return [sys.executable, "-m", "fedv2g", "launch", "--local", "--num-evs", str(EVS), "--num-server-rounds",
+            str(ROUNDS), "--episodes-per-round", str(EPISODES), "--run-config", SETTINGS, "--out", str(out), *flags]
 
 
 class ReferenceLaunch:

@@ -110,7 +110,7 @@ def test_committed_file_is_the_script_s_output_for_30_evs():
 
 def test_script_writes_n_supernodes(tmp_path):
     out = tmp_path / "c.yml"
-    res = subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", "3", "--out", str(out)],
+    res = subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--num-evs", "3", "--out", str(out)],
                          capture_output=True, text=True, timeout=60, check=False)
     assert res.returncode == 0, res.stderr
     services = yaml.safe_load(out.read_text())["services"]
@@ -121,7 +121,7 @@ def test_script_writes_n_supernodes(tmp_path):
 
 
 def test_script_rejects_a_bad_fleet_size(tmp_path):
-    res = subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", "0", "--out",
+    res = subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--num-evs", "0", "--out",
                           str(tmp_path / "c.yml")], capture_output=True, text=True, timeout=60, check=False)
     assert res.returncode == 2 and "--num-evs must be between 1 and" in res.stderr and "got 0" in res.stderr
     assert not (tmp_path / "c.yml").exists()

@@ -76,8 +76,8 @@ def compose_project(tmp, name: str, settings: dict[str, str], docker_api: str):
     """The EVS-EV compose file and its loopback override in `tmp`, a project of its own named `name`-<hex>, and
     its run's out folder: (the docker-compose command, its environment with `settings`, out, project)."""
     compose_file, override = tmp / "docker-compose.yml", tmp / "loopback.yml"
-    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--evs", str(EVS), "--out", str(compose_file),
-                    "--loopback-override", str(override)], check=True, capture_output=True)
+    subprocess.run([sys.executable, str(REPO / "deploy" / "compose.py"), "--num-evs", str(EVS), "--out",
+                    str(compose_file), "--loopback-override", str(override)], check=True, capture_output=True)
     project = f"{name}-{uuid.uuid4().hex[:8]}"
     out = tmp / "out"
     out.mkdir()

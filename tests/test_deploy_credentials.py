@@ -18,8 +18,8 @@ def credentials(root: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     for k in range(EVS):
         (dirs["evs"] / f"ev-{k}").mkdir(exist_ok=True)
     args = [f"--{name}-dir={d}" for name, d in dirs.items()]
-    return subprocess.run([sys.executable, str(REPO / "deploy" / "credentials.py"), "--evs", str(EVS), *args, *extra],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run([sys.executable, str(REPO / "deploy" / "credentials.py"), "--num-evs", str(EVS), *args,
+                           *extra], capture_output=True, text=True, timeout=60)
 
 
 def files(root: Path) -> dict[str, bytes]:

@@ -66,7 +66,7 @@ def test_distributed_equals_local(local_engine_rewards, distributed, schedule):
 
 def test_the_discrete_head_distributed_equals_local(tmp_path):
     """fedsac-discrete (SAC-Discrete, FedAvg of its categorical actor and Q(s, .) critics) through
-    `fedv2g launch --local --evs 3 --rounds 2` computes the local engine's rewards."""
+    `fedv2g launch --local --num-evs 3 --num-server-rounds 2` computes the local engine's rewards."""
     done = subprocess.run(launch_cmd(tmp_path / "launch", "--algo", "fedsac-discrete"), cwd=REPO,
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]

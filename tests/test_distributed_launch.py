@@ -143,7 +143,8 @@ def test_episode_wire_slots_needs_episode_batching() -> None:
 def test_local_is_the_default_and_the_flag_changes_nothing() -> None:
     from fedv2g.cli import build_parser
 
-    plain, flagged = (vars(build_parser().parse_args(["launch", *flag, "--evs", "2"])) for flag in ([], ["--local"]))
+    plain, flagged = (vars(build_parser().parse_args(["launch", *flag, "--num-evs", "2"]))
+                      for flag in ([], ["--local"]))
     assert plain.pop("local") is False and flagged.pop("local") is True
     assert plain == flagged
 
@@ -155,9 +156,9 @@ def test_launch_checks_the_run_config_before_starting_anything(tmp_path) -> None
     out = tmp_path / "never"
     for args, reason in [(["--episode-wire", "slots"], "episode-wire 'slots'"),
                          (["--run-config", "batch-size=0"], "batch-size"),
-                         (["--evs", "2", "--run-config", "num-evs=4"], "num-evs: given in --run-config and as")]:
+                         (["--num-evs", "2", "--run-config", "num-evs=4"], "num-evs: given in --run-config and as")]:
         # with and without --local (accepted, the only mode)
-        local = ["--local"] if "--evs" in args else []
+        local = ["--local"] if "--num-evs" in args else []
         cli = subprocess.run([sys.executable, "-m", "fedv2g", "launch", *local, "--out", str(out), *args],
                              capture_output=True, text=True, timeout=120, check=False)
         assert cli.returncode == 2 and reason in cli.stderr and "Traceback" not in cli.stderr, cli.stderr
@@ -173,8 +174,9 @@ def test_ctrl_c_stops_every_process_the_launch_started(tmp_path) -> None:
     # 500 episodes: the run cannot end by itself before the Ctrl-C, however slow the machine is
     # Started with SIGINT ignored, as a shell starts a background job (and CI may run the suite so):
     # the launcher must still stop on it.
-    proc = subprocess.Popen([sys.executable, "-m", "fedv2g", "launch", "--local", "--evs", "2", "--rounds", "1",
-                             "--episodes", "500", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, "-m", "fedv2g", "launch", "--local", "--num-evs", "2",
+                             "--num-server-rounds", "1", "--episodes-per-round", "500", "--out", str(out)],
+                            env=env, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         deadline = time.monotonic() + 120

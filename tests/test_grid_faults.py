@@ -29,8 +29,8 @@ DEADLINE_S, MARGIN_S = 1.0, 2.0
 
 @pytest.fixture
 def grid(tmp_path):
-    with grid_service(tmp_path, "--evs", "1", "--slots", "24", "--deadline", str(DEADLINE_S), "--first-deadline",
-                      "3", "--price-source", "synthetic", secret=SECRET) as (target, proc):
+    with grid_service(tmp_path, "--num-evs", "1", "--slots", "24", "--slot-deadline-s", str(DEADLINE_S),
+                      "--first-slot-deadline-s", "3", "--price-source", "synthetic", secret=SECRET) as (target, proc):
         yield target, proc
 
 

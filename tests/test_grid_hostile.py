@@ -212,8 +212,8 @@ def test_a_fleet_of_30_joins_at_once_and_an_ev_rejoins_after_reconnecting(tmp_pa
     and a session stream each) run slot 0 together; then one EV reconnects 5 times, back to back, and
     runs its next slot each time. None is refused."""
     n = 30
-    with grid_service(tmp_path, "--evs", str(n), "--slots", "24", "--deadline", "30", "--first-deadline", "60",
-                      secret=SECRET) as (target, _):
+    with grid_service(tmp_path, "--num-evs", str(n), "--slots", "24", "--slot-deadline-s", "30",
+                      "--first-slot-deadline-s", "60", secret=SECRET) as (target, _):
         failures: list[BaseException] = []
 
         def ev(k: int) -> None:

@@ -30,8 +30,8 @@ FREEZE_S = 10.0
 def two_ev_grid(tmp_path: Path, deadline_s: float) -> Iterator[tuple[str, object, ProcessGroup]]:
     """A grid of 2 EVs (slot deadline `deadline_s`; the first slot waits up to 60 s for both EVs to
     start) and a process group for the EVs, stopped afterwards: (target, grid process, group)."""
-    with grid_service(tmp_path, "--evs", "2", "--slots", str(SLOTS), "--deadline", str(deadline_s),
-                      "--first-deadline", "60", "--price-source", "synthetic", secret=SECRET) as (target, proc):
+    with grid_service(tmp_path, "--num-evs", "2", "--slots", str(SLOTS), "--slot-deadline-s", str(deadline_s),
+                      "--first-slot-deadline-s", "60", "--price-source", "synthetic", secret=SECRET) as (target, proc):
         group = ProcessGroup(tmp_path / "evs")
         try:
             yield target, proc, group
@@ -125,7 +125,7 @@ def lone_ev(tmp_path_factory) -> Iterator[Path]:
     at the first slot, mostly asleep, so the module's other tests run meanwhile (its own grid and EV
     processes: nothing they freeze or cut is its)."""
     tmp_path = tmp_path_factory.mktemp("lone-ev")
-    with grid_service(tmp_path, "--evs", "2", "--first-deadline", str(FIRST_DEADLINE_S),
+    with grid_service(tmp_path, "--num-evs", "2", "--first-slot-deadline-s", str(FIRST_DEADLINE_S),
                       "--price-source", "synthetic", secret=SECRET) as (target, _):
         group = ProcessGroup(tmp_path / "evs")
         try:

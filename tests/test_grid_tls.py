@@ -68,7 +68,7 @@ def _serve(tmp_path, pki, *extra: str, client: bool = False):
     creds = grpc.ssl_channel_credentials(
         (pki / "ca.pem").read_bytes(),
         (pki / "ev-0.key").read_bytes() if client else None, (pki / "ev-0.pem").read_bytes() if client else None)
-    return grid_service(tmp_path, "--evs", "1", "--wire", "batch", "--tls-cert", str(pki / "grid.pem"), "--tls-key",
+    return grid_service(tmp_path, "--num-evs", "1", "--wire", "batch", "--tls-cert", str(pki / "grid.pem"), "--tls-key",
                         str(pki / "grid.key"), *extra, secret=SECRET, credentials=creds)
 
 

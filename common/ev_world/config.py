@@ -12,6 +12,8 @@ from typing import Any, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, model_validator
 
+from common.ev_world.shipped_prices import PACKAGED_FOLDER
+
 
 class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
@@ -70,11 +72,11 @@ class PriceConfig(_Frozen):
     source: Literal["auto", "isone", "synthetic"] = Field(
         "auto",
         description="'isone' and 'auto': real ISO-NE prices, from dir or $FEDV2G_PRICE_DIR when set, else "
-        "the trimmed EIA file shipped with the project (common/ev_world/data/isone); 'synthetic': the embedded "
+        f"the trimmed EIA file shipped with the project ({PACKAGED_FOLDER.as_posix()}); 'synthetic': the embedded "
         "generator calibrated to ISO-NE Jul 2021-Jun 2022.",
     )
-    # the run's price-dir (common.run_spec.RunSpec.price_dir); also read as `data_dir`, its key in the config
-    # files of older runs (the committed results among them)
+    # the run's price-dir (common.run_spec.RunSpec.price_dir); also read as `data_dir`, its key in the saved
+    # worlds of the earlier layout (the committed results among them)
     dir: Path | None = Field(
         None, validation_alias=AliasChoices("dir", "data_dir"),
         description="Folder of ISO-NE price files (EIA hub CSVs or ISO-NE day-ahead CSVs). None: "

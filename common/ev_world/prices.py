@@ -47,7 +47,6 @@ def source_tree() -> Path:
     return Path(__file__).resolve().parents[2]
 
 
-
 def packaged_price_dir() -> Path:
     """The folder of the price file shipped with the project (python -m common.ev_world.trim_prices made it).
 
