@@ -19,7 +19,7 @@ from common.ev_world.config import PriceConfig
 from common.ev_world.daily_prices import DailyPrices, load_price_files
 from common.ev_world.day_split import after_days, margin_days
 from common.ev_world.price_files import PriceFormatError, price_files_in
-from common.ev_world.shipped_prices import PACKAGED_FOLDER
+from common.ev_world.shipped_prices import LOADED_TREE, PACKAGED_FOLDER
 
 
 def source_tree() -> Path:
@@ -44,7 +44,7 @@ def source_tree() -> Path:
         root = Path(str(dist.locate_file("")))
         if (root / "common" / "ev_world" / "prices.py").is_file() and (root / "pyproject.toml").is_file():
             return root
-    return Path(__file__).resolve().parents[2]
+    return LOADED_TREE
 
 
 def packaged_price_dir() -> Path:
@@ -53,7 +53,7 @@ def packaged_price_dir() -> Path:
     Looked up in the installed project's source tree first (Flower runs apps from copies that may
     lack data files), then beside this module, then in every installed fedv2g distribution.
     """
-    candidates = [source_tree() / PACKAGED_FOLDER, Path(__file__).resolve().parents[2] / PACKAGED_FOLDER]
+    candidates = [source_tree() / PACKAGED_FOLDER, LOADED_TREE / PACKAGED_FOLDER]
     candidates += [Path(str(d.locate_file(PACKAGED_FOLDER))) for d in importlib.metadata.distributions(name="fedv2g")]
     for folder in candidates:
         if folder.is_dir() and price_files_in(folder):

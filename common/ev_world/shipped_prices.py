@@ -8,3 +8,5 @@ every EV's container. The standard library only: deploy/compose.py reads this mo
 from pathlib import Path
 
 PACKAGED_FOLDER = Path("common") / "ev_world" / "data" / "isone"  # the trimmed EIA file
+# The folder that holds the `common` package this module was loaded from (a checkout, or site-packages).
+LOADED_TREE = Path(__file__).resolve().parents[2]

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from common.ev_world.price_files import EIA_TIME_COLUMN, price_files_in
-from common.ev_world.shipped_prices import PACKAGED_FOLDER
+from common.ev_world.shipped_prices import LOADED_TREE, PACKAGED_FOLDER
 
 FIRST_LOCAL_DAY = dt.date(2021, 6, 27)  # 2021-07-01 minus the 48 h history and the 4 h offset, with a spare day
 LAST_LOCAL_DAY = dt.date(2022, 7, 10)  # 2022-06-30 plus a five-weekday trip and the 4 h offset, with spare days
@@ -61,7 +61,7 @@ def trim(src_files: list[Path], out_file: Path, first: dt.date = FIRST_LOCAL_DAY
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m common.ev_world.trim_prices", description=__doc__.splitlines()[0])
     p.add_argument("--src", type=Path, required=True, help="folder of the EIA's isone_lmp_rt_hr_hubs_<year>.csv")
-    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[2] / PACKAGED_FOLDER,
+    p.add_argument("--out", type=Path, default=LOADED_TREE / PACKAGED_FOLDER,
                    help="output folder (default: the shipped one, %(default)s)")
     args = p.parse_args(argv)
     files = price_files_in(args.src)
