@@ -190,7 +190,7 @@ class RunSpec(BaseModel):
     def _world_leaves_the_run_its_fields(cls, world: EVWorldConfig) -> EVWorldConfig:
         plain = EVWorldConfig(preset=world.preset)
         for path, key in WORLD_FROM_RUN.items():
-            if _at(world, path) != _at(plain, path):
+            if field_at(world, path) != field_at(plain, path):
                 raise ValueError(f"world sets {'.'.join(path)}: the run's {key} sets it")
         return world
 
@@ -286,7 +286,8 @@ def levels_of(text: str) -> tuple[float, ...]:
     return levels
 
 
-def _at(model: Any, path: tuple[str, ...]) -> Any:
+def field_at(model: Any, path: tuple[str, ...]) -> Any:
+    """The field of `model` a WORLD_FROM_RUN path names (("fleet", "num_evs"): `model.fleet.num_evs`)."""
     for name in path:
         model = getattr(model, name)
     return model

@@ -18,7 +18,7 @@ from client.training import LoopConfig
 from common import task
 from common.ev_world.config import EVWorldConfig
 from common.run_profiles import DEPARTURES, PROFILES, build_spec
-from common.run_spec import WORLD_FROM_RUN, RunSpec
+from common.run_spec import WORLD_FROM_RUN, RunSpec, field_at
 from grid.service_config import GridServiceConfig
 
 RUN = RunSpec()
@@ -87,9 +87,7 @@ def test_the_run_spec_takes_the_fleets_and_the_prices_defaults_from_the_ev_world
     plain = EVWorldConfig()
     from_world = {}
     for path, key in WORLD_FROM_RUN.items():
-        value = plain
-        for name in path:
-            value = getattr(value, name)
+        value = field_at(plain, path)
         from_world[key.replace("-", "_")] = "" if value is None else value
     assert set(from_world) == {"num_evs", "fleet_seed", "price_source", "price_dir", "observe_grid"}
     assert not (set(from_world) - {"price_dir"}) & literal_defaults(RunSpec), \
