@@ -188,8 +188,8 @@ class Run:
 
     def start(self, resume: bool) -> None:
         cmd = [sys.executable, "-m", "fedv2g", "launch", "--local", "--num-evs", str(self.plan.evs),
-               "--num-server-rounds",
-               str(self.plan.rounds), "--episodes-per-round", str(self.plan.episodes), "--seed", str(self.plan.seed),
+               "--num-server-rounds", str(self.plan.rounds), "--episodes-per-round", str(self.plan.episodes),
+               "--seed", str(self.plan.seed),
                "--run-config", self.settings, "--out", str(self.out), *(["--resume"] if resume else []),
                *(a for k in sorted({f.ev for f in self.plan.faults if f.kind in LINK_FREEZE_S})
                  for a in ("--forward-ev", str(k)))]
